@@ -1,0 +1,1 @@
+"""railbench benchmark: methods, study runner, results and the command line."""
