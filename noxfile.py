@@ -34,3 +34,27 @@ def lint(session: nox.Session) -> None:
     """ruff over the whole tree."""
     session.install(*CONSTRAINTS, "ruff")
     session.run("ruff", "check", ".")
+
+
+@nox.session(python=PYTHON)
+def parity(session: nox.Session) -> None:
+    """Compare our tasks with Gymnasium-Robotics FetchPush-v4/FetchPickAndPlace-v4 (a few
+    minutes on one core); writes results/parity/report.md and parity.json. Extra
+    arguments go to ``python -m tasks.parity`` (e.g. ``-- --quick``)."""
+    install_project(session, "fetch")
+    session.run("python", "-m", "tasks.parity", "--out", "results/parity", *session.posargs,
+                env={"MUJOCO_GL": "disable"})
+
+
+@nox.session(python=PYTHON)
+def bench(session: nox.Session) -> None:
+    """Env step/reset rates (pytest-benchmark, tests/bench) beside raw mj_step and
+    FetchPush-v4; writes results/bench/env_bench.json and env_bench.md."""
+    install_project(session, "dev", "fetch")
+    json_path = "results/bench/env_bench.json"
+    os.makedirs(os.path.dirname(json_path), exist_ok=True)
+    # pyproject's addopts skip benchmarks (--benchmark-skip); --benchmark-only overrides it.
+    session.run("pytest", "tests/bench", "--benchmark-only", f"--benchmark-json={json_path}",
+                *session.posargs, env={"MUJOCO_GL": "disable"})
+    session.run("python", "-m", "tasks.bench_report", json_path,
+                "--out", "results/bench/env_bench.md")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -20,6 +21,83 @@ def _demo_play(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demos_generate(args: argparse.Namespace) -> int:
+    from tasks import datasets
+
+    path = args.out or datasets.default_path(args.task, args.level, args.episodes, args.seed)
+    dataset = datasets.generate_dataset(args.task, args.level, args.episodes, args.seed,
+                                        levels_path=args.levels, progress=not args.quiet)
+    datasets.save_dataset(dataset, path)
+    measured = dataset.quality
+    low, high = measured["success_ci95"]
+    print(f"wrote {path}")
+    print(f"{args.task} {args.level}: success {measured['success_rate']:.3f} "
+          f"(95% CI {low:.3f}-{high:.3f}, {measured['successes']}/{measured['episodes']}), "
+          f"mean return {measured['mean_return']:.2f}, "
+          f"mean final distance {measured['mean_final_distance_m']:.4f} m")
+    return 0
+
+
+def _demos_info(args: argparse.Namespace) -> int:
+    from tasks import datasets
+
+    print(datasets.describe(datasets.load_dataset(args.path, expected_task=args.task)))
+    return 0
+
+
+def _demos_report(args: argparse.Namespace) -> int:
+    from tasks import demo_report
+
+    command = "railbench " + " ".join(args.argv)
+    files = demo_report.write_quality_report(args.tasks, episodes=args.episodes, seed=args.seed,
+                                             out_dir=args.out_dir, levels_path=args.levels,
+                                             progress=not args.quiet, command=command)
+    for row in files.rows:
+        low, high = row.quality["success_ci95"]
+        print(f"{row.task:>12} {row.level:<6}  success {row.quality['success_rate']:.3f} "
+              f"({low:.3f}-{high:.3f})  {'reused' if row.reused else 'generated'} "
+              f"{row.dataset_path}")
+    print(f"wrote {files.markdown}, {files.figure}, {files.table}")
+    return 0
+
+
+def _add_demos(commands: argparse._SubParsersAction) -> None:
+    from tasks import demo_report, quality
+
+    demos = commands.add_parser("demos", help="demonstration datasets at controlled quality")
+    actions = demos.add_subparsers(dest="demos_command", required=True)
+
+    generate = actions.add_parser(
+        "generate", help="generate a dataset of degraded scripted demonstrations")
+    generate.add_argument("--task", required=True, choices=demo_report.REPORT_TASKS)
+    generate.add_argument("--level", required=True, choices=quality.LEVELS)
+    generate.add_argument("--episodes", type=int, default=100)
+    generate.add_argument("--seed", type=int, default=0, help="root seed of the dataset")
+    generate.add_argument("--out", type=Path, default=None,
+                          help="output file (default: the cache, $RAILBENCH_CACHE/demos/...)")
+    generate.add_argument("--levels", type=Path, default=None,
+                          help="levels file (default: ablations/demo_levels.toml)")
+    generate.add_argument("--quiet", action="store_true", help="no progress bar")
+    generate.set_defaults(handler=_demos_generate)
+
+    info = actions.add_parser("info", help="validate a dataset file and print its metadata")
+    info.add_argument("path", type=Path)
+    info.add_argument("--task", default=None, help="fail unless the dataset is for this task")
+    info.set_defaults(handler=_demos_info)
+
+    report = actions.add_parser(
+        "report", help="write the quality report (quality.md, .png, .json) of the ladder")
+    report.add_argument("--tasks", nargs="+", default=list(demo_report.REPORT_TASKS),
+                        choices=demo_report.REPORT_TASKS)
+    report.add_argument("--episodes", type=int, default=200, help="episodes per level")
+    report.add_argument("--seed", type=int, default=0, help="root seed of every dataset")
+    report.add_argument("--out-dir", type=Path, default=demo_report.DEFAULT_OUT_DIR)
+    report.add_argument("--levels", type=Path, default=None,
+                        help="levels file (default: ablations/demo_levels.toml)")
+    report.add_argument("--quiet", action="store_true", help="no progress bars")
+    report.set_defaults(handler=_demos_report)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     import tasks
@@ -27,23 +105,29 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="railbench", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
 
-    play = commands.add_parser("demo-play", help="run the scripted demonstrator and print its success rate")
+    play = commands.add_parser("demo-play",
+                               help="run the scripted demonstrator and print its success rate")
     play.add_argument("--task", required=True, choices=tasks.TASK_NAMES)
     play.add_argument("--episodes", type=int, default=100)
     play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     play.add_argument("--quiet", action="store_true", help="no progress bar")
     play.set_defaults(handler=_demo_play)
+    _add_demos(commands)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``railbench`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     handler: Handler = args.handler
     try:
         return handler(args)
     except (ValueError, FileNotFoundError) as error:
-        print(f"railbench {args.command}: error: {error}", file=sys.stderr)
+        command = " ".join(filter(None, (args.command, getattr(args, "demos_command", None))))
+        message = " ".join(str(error).split())  # one line, whatever the message holds
+        print(f"railbench {command}: error: {message}", file=sys.stderr)
         return 2
 
 

@@ -25,7 +25,7 @@ def make(name: str, **kwargs: object) -> gym.Env:
     return gym.make(gym_id(name), **kwargs)
 
 
-def make_composer_env(name: str, seed: int | None = None):  # noqa: ANN201 - composer type
+def make_composer_env(name: str, seed: int | None = None):  # -> composer.Environment
     """The task as a dm_control composer (dm_env) environment."""
     from dm_control import composer
 

@@ -22,6 +22,10 @@ class TableArena(composer.Arena):
         root.visual.__getattr__("global").offwidth = 640
         root.visual.__getattr__("global").offheight = 480
         root.asset.add(
+            "texture", name="sky", type="skybox", builtin="gradient", width=256, height=256,
+            rgb1=[0.4, 0.6, 0.8], rgb2=[0.0, 0.0, 0.0],
+        )
+        root.asset.add(
             "texture", name="grid", type="2d", builtin="checker", width=256, height=256,
             rgb1=[0.2, 0.3, 0.4], rgb2=[0.1, 0.2, 0.3],
         )

@@ -40,6 +40,17 @@ class ScriptParams:
     """Distance behind the cube's centre where the push starts."""
     push_depth_m: float = 0.012
     """How far below the cube centre the grip site pushes (fingertips near the table)."""
+    grasp_height_m: float = 0.0
+    """Height above the cube centre at which the fingers close (m). 0 for the expert;
+    above 0 the grasp is shallow (a pinch of the cube's top edge), and from about
+    0.04 (the fingertips reach 1.5 cm below the grip site, the cube's top is 2.5 cm
+    above its centre) the fingers close above the cube and miss it. A flaw that
+    ``tasks.quality`` switches on per episode (PickAndPlace)."""
+    push_lateral_offset_m: float = 0.0
+    """Sideways offset of the push line from the cube centre (m). 0 for the expert;
+    above 0 the contact is off-line (the cube turns and drifts off the line), and
+    beyond about 0.035 (cube half-width plus the finger's half-depth) the gripper
+    slides past the cube. A flaw that ``tasks.quality`` switches on per episode (Push)."""
 
 
 DEFAULT_PARAMS = ScriptParams()
@@ -58,11 +69,18 @@ def reach_action(obs: Observation, params: ScriptParams = DEFAULT_PARAMS) -> np.
 
 
 def pick_and_place_action(obs: Observation, params: ScriptParams = DEFAULT_PARAMS) -> np.ndarray:
-    """Above the cube (open), down (open), close, then carry to the goal (closed)."""
+    """Above the cube (open), down (open), close, then carry to the goal (closed).
+
+    The fingers close at ``params.grasp_height_m`` above the cube centre (0: at
+    the centre, the expert's grasp).
+    """
     flat = obs["observation"]
     grip, cube, goal = flat[0:3], flat[3:6], obs["desired_goal"]
     finger_opening = float(flat[9] + flat[10])
-    rel = cube - grip
+    # The point the fingers close on: the cube centre for the expert (adding
+    # 0.0 leaves it bit-identical).
+    grasp_point = cube + np.array([0.0, 0.0, params.grasp_height_m])
+    rel = grasp_point - grip
     xy_error = float(np.linalg.norm(rel[:2]))
     action = np.zeros(4)
     holding = float(np.linalg.norm(rel)) < 0.02 and finger_opening < 0.055
@@ -77,16 +95,20 @@ def pick_and_place_action(obs: Observation, params: ScriptParams = DEFAULT_PARAM
         action[:3] = _toward(target, grip, params.gain)
         action[3] = 1.0
     elif float(np.linalg.norm(rel)) > params.grasp_tolerance_m:
-        action[:3] = _toward(cube, grip, params.gain)
+        action[:3] = _toward(grasp_point, grip, params.gain)
         action[3] = 1.0
     else:
-        action[:3] = _toward(cube, grip, params.gain)
+        action[:3] = _toward(grasp_point, grip, params.gain)
         action[3] = -1.0
     return action
 
 
 def push_action(obs: Observation, params: ScriptParams = DEFAULT_PARAMS) -> np.ndarray:
-    """Behind the cube on the goal-cube line (travelling high), down, then push through."""
+    """Behind the cube on the goal-cube line (travelling high), down, then push through.
+
+    The push line runs ``params.push_lateral_offset_m`` to the side of the cube
+    centre (0: through the centre, the expert's push).
+    """
     flat = obs["observation"]
     grip, cube, goal = flat[0:3], flat[3:6], obs["desired_goal"]
     to_goal = goal[:2] - cube[:2]
@@ -95,15 +117,23 @@ def push_action(obs: Observation, params: ScriptParams = DEFAULT_PARAMS) -> np.n
     if distance < 0.01:
         return action  # arrived: stop pushing
     direction = to_goal / distance
+    # The point the push line passes through: the cube centre for the expert
+    # (adding 0.0 leaves it bit-identical).
+    line_point = cube[:2] + params.push_lateral_offset_m * np.array([-direction[1], direction[0]])
     offset = grip[:2] - cube[:2]
-    along = float(offset @ direction)
-    lateral = abs(float(offset[0] * direction[1] - offset[1] * direction[0]))
+    line_offset = grip[:2] - line_point
+    along = float(line_offset @ direction)
+    lateral = abs(float(line_offset[0] * direction[1] - line_offset[1] * direction[0]))
     low_z = cube[2] - params.push_depth_m
-    behind = cube[:2] - params.push_standoff_m * direction
+    behind = line_point - params.push_standoff_m * direction
     if along < -0.03 and lateral < params.align_tolerance_m and grip[2] < cube[2] + 0.01:
         # Pushing: keep the grip behind the cube and drive it to the goal.
-        target_xy = goal[:2] - (params.push_standoff_m - 0.03) * direction
+        target_xy = (goal[:2] + (line_point - cube[:2])
+                     - (params.push_standoff_m - 0.03) * direction)
         target = np.array([*target_xy, low_z])
+        # Slow down over the last 10 cm so the 2 kg cube does not slide past the goal.
+        action[:3] = _toward(target, grip, params.gain) * min(1.0, max(0.3, distance / 0.1))
+        return action
     elif float(np.linalg.norm(grip[:2] - behind)) > params.align_tolerance_m:
         high = cube[2] + params.hover_height_m
         target_z = high if float(np.linalg.norm(offset)) < 0.09 or grip[2] > low_z + 0.02 else low_z
@@ -130,7 +160,7 @@ def expert_policy(task: str, params: ScriptParams = DEFAULT_PARAMS) -> Policy:
     return lambda obs: script(obs, params).astype(np.float32)
 
 
-def run_episode(env, policy: Policy, seed: int | None = None) -> dict[str, np.ndarray]:  # noqa: ANN001
+def run_episode(env, policy: Policy, seed: int | None = None) -> dict[str, np.ndarray]:
     """Roll out one episode; returns per-step arrays and the final success."""
     obs, info = env.reset(seed=seed)
     observations, achieved, desired, actions, rewards, successes = [], [], [], [], [], []

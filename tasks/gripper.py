@@ -33,6 +33,10 @@ class Gripper(composer.Entity):
         finger_class.joint.set_attributes(
             type="slide", limited=True, range=[0.0, FINGER_TRAVEL_M], armature=100.0,
             damping=1000.0,
+            # A stiff joint limit, as Fetch's fingers have: with MuJoCo's default
+            # solref/solimp the 30 kN/m actuator pushes the fingers ~1.2 cm past
+            # the 5 cm limit (Fetch settles at 0.05).
+            solreflimit=[0.01, 1.0], solimplimit=[0.99, 0.999, 0.01],
         )
         finger_class.geom.set_attributes(
             type="box", size=[0.0135, 0.007, 0.0385], condim=4, friction=[1.0, 0.05, 0.01],

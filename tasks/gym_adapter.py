@@ -10,7 +10,8 @@ composer's per-substep Python loop costs more than the physics here.
 
 from __future__ import annotations
 
-from typing import Any
+import math
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -24,11 +25,24 @@ RENDER_SIZE = (480, 480)
 """Height and width of rendered frames (pixels)."""
 
 
+def _distance(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> float:
+    """Euclidean distance of two 3-vectors, on Python floats.
+
+    Bit-identical to ``tasks.task.goal_distance`` (numpy's row-wise norm sums the
+    three squares in this order), so a step's reward always agrees with
+    ``compute_reward`` on the same goals, and several times cheaper for one pair.
+    """
+    ax, ay, az = achieved_goal.tolist()
+    bx, by, bz = desired_goal.tolist()
+    dx, dy, dz = ax - bx, ay - by, az - bz
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
 class GoalEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     """A Fetch-like multi-goal task as a Gymnasium environment (no time limit here:
     ``gymnasium.make`` adds the 50-step truncation)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
 
     def __init__(self, task: str = "Push", render_mode: str | None = None,
                  camera: str = "overview") -> None:
@@ -79,15 +93,14 @@ class GoalEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.task.initialize_episode(self.physics, self.np_random)
         mujoco.mj_forward(self._model, self._data)
         obs = self._get_obs()
-        success = bool(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) < self._threshold)
+        success = _distance(obs["achieved_goal"], obs["desired_goal"]) < self._threshold
         return obs, {"is_success": success}
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         self.task.apply_action(validate_action(action))
         mujoco.mj_step(self._model, self._data, nstep=self._n_substeps)
         obs = self._get_obs()
-        distance = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
-        success = distance < self._threshold
+        success = _distance(obs["achieved_goal"], obs["desired_goal"]) < self._threshold
         reward = 0.0 if success else -1.0
         return obs, reward, False, False, {"is_success": success}
 
@@ -97,7 +110,7 @@ class GoalEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         if self._renderer is None:
             try:
                 self._renderer = mujoco.Renderer(self._model, *RENDER_SIZE)
-            except Exception as error:  # noqa: BLE001 - GL back-ends raise many types
+            except Exception as error:  # GL back-ends raise many types
                 raise RuntimeError(
                     "rendering needs an OpenGL back-end: set MUJOCO_GL=egl (with Debian's "
                     f"libegl1 and libgl1 installed) or MUJOCO_GL=osmesa; got: {error}"

@@ -18,7 +18,9 @@ from tasks import spec as task_spec
 class UniformSource(Protocol):
     """The one method the samplers need; both numpy RNG classes provide it."""
 
-    def uniform(self, low: float = ..., high: float = ..., size: int | None = ...) -> np.ndarray: ...
+    def uniform(
+        self, low: float = ..., high: float = ..., size: int | None = ...
+    ) -> np.ndarray: ...
 
 
 def sample_object_start_xy(spec: task_spec.TaskSpec, random_state: UniformSource) -> np.ndarray:

@@ -36,15 +36,22 @@ def sparse_reward(
 
 
 def validate_action(action: object) -> np.ndarray:
-    """The action as float64 in [-1, 1]; wrong shape or non-finite values raise."""
-    array = np.asarray(action, dtype=np.float64)
+    """The action as a new float64 array in [-1, 1]; wrong shape or non-finite values raise."""
+    array = np.array(action, dtype=np.float64)
     if array.shape != (ACTION_SIZE,):
         raise ValueError(
-            f"action must have shape ({ACTION_SIZE},) (dx, dy, dz, gripper); got shape {array.shape}"
+            f"action must have shape ({ACTION_SIZE},) (dx, dy, dz, gripper); "
+            f"got shape {array.shape}"
         )
+    # Hot path: scalar comparisons on four floats cost a fraction of numpy's
+    # isfinite/clip on a tiny array; NaN fails every comparison, so it falls
+    # through to the checks below.
+    a0, a1, a2, a3 = array.tolist()
+    if -1.0 <= a0 <= 1.0 and -1.0 <= a1 <= 1.0 and -1.0 <= a2 <= 1.0 and -1.0 <= a3 <= 1.0:
+        return array
     if not np.isfinite(array).all():
         raise ValueError(f"action must be finite (no NaN or inf); got {array.tolist()}")
-    return np.clip(array, -1.0, 1.0)
+    return np.clip(array, -1.0, 1.0, out=array)
 
 
 class _Indices:
@@ -80,6 +87,16 @@ class _Indices:
             joint = physics.bind(task.block_joint)
             self.object_qpos = int(joint.qposadr)
             self.object_dof = int(joint.dofadr)
+        # Plain-Python copies for the hot path (apply_action, flat_observation),
+        # which works on Python floats: for a handful of numbers that is several
+        # times cheaper than numpy's per-call overhead, and bit-identical.
+        self.hand_origin_xyz = tuple(float(v) for v in self.hand_origin)
+        self.mocap_row = data.mocap_pos[self.mocap_id]  # a view into MjData
+        self.finger_qpos_list = [int(i) for i in self.finger_qpos]
+        self.finger_dof_list = [int(i) for i in self.finger_dof]
+        self.finger_ctrl_list = (
+            None if self.finger_ctrl is None else [int(i) for i in self.finger_ctrl]
+        )
 
 
 class FetchLikeTask(composer.Task):
@@ -108,7 +125,6 @@ class FetchLikeTask(composer.Task):
         self._goal = np.asarray(spec.initial_gripper_pos, dtype=np.float64).copy()
         self._indices: _Indices | None = None
         self._dt = spec.control_dt_s
-        self._flat = np.zeros(spec.observation_size)
         for entity in (self._gripper, self._block):
             if entity is not None:
                 entity.observables.enable_all()
@@ -169,9 +185,16 @@ class FetchLikeTask(composer.Task):
 
     def before_step(self, physics: mjcf.Physics, action: np.ndarray, random_state: object) -> None:
         self.apply_action(validate_action(action))
+        # composer's (legacy) physics step begins with mj_step2, which would use
+        # the kinematics of the last mj_step1, i.e. the old mocap target, for the
+        # first substep; recompute them so that the new target acts from the first
+        # substep, as in the Gymnasium adapter's (and Fetch's) mj_step.
+        physics.forward()
 
     def get_reward(self, physics: mjcf.Physics) -> float:
-        return float(sparse_reward(self.achieved_goal(), self._goal, self._spec.distance_threshold_m))
+        return float(
+            sparse_reward(self.achieved_goal(), self._goal, self._spec.distance_threshold_m)
+        )
 
     def get_discount(self, physics: mjcf.Physics) -> float:
         return 1.0
@@ -179,7 +202,7 @@ class FetchLikeTask(composer.Task):
     def should_terminate_episode(self, physics: mjcf.Physics) -> bool:
         return False  # Fetch tasks only ever truncate.
 
-    def action_spec(self, physics: mjcf.Physics):  # noqa: ANN201 - dm_env spec type
+    def action_spec(self, physics: mjcf.Physics):  # -> dm_env.specs.BoundedArray
         from dm_env import specs
 
         return specs.BoundedArray(
@@ -194,12 +217,21 @@ class FetchLikeTask(composer.Task):
         ``action`` must already be validated and clipped (``validate_action``).
         """
         ix = self._indices
-        grip = ix.hand_origin + ix.qpos[ix.slide_qpos:ix.slide_qpos + 3]
-        ix.mocap_pos[ix.mocap_id] = grip + self._spec.action_scale_m * action[:3]
-        if ix.finger_ctrl is not None:
+        qpos = ix.qpos.tolist()
+        s = ix.slide_qpos
+        scale = self._spec.action_scale_m
+        dx, dy, dz, grip_command = action.tolist()
+        hx, hy, hz = ix.hand_origin_xyz
+        row = ix.mocap_row
+        row[0] = hx + qpos[s] + scale * dx
+        row[1] = hy + qpos[s + 1] + scale * dy
+        row[2] = hz + qpos[s + 2] + scale * dz
+        if ix.finger_ctrl_list is not None:
             # Position actuators with an affine bias: the target is relative to
             # the current opening (as Fetch's ctrl_set_action), clipped by ctrlrange.
-            ix.ctrl[ix.finger_ctrl] = ix.qpos[ix.finger_qpos] + action[3]
+            ctrl = ix.ctrl
+            for actuator, address in zip(ix.finger_ctrl_list, ix.finger_qpos_list, strict=True):
+                ctrl[actuator] = qpos[address] + grip_command
 
     def grip_position(self) -> np.ndarray:
         ix = self._indices
@@ -217,32 +249,34 @@ class FetchLikeTask(composer.Task):
 
         Read from qpos/qvel after the step, so every entry describes the same
         instant. Velocities are multiplied by the control dt, as in Fetch.
+        Computed on Python floats (see ``_Indices``), in the same operation order
+        as the numpy expressions in the comments, so the values are identical.
         """
         ix = self._indices
-        qpos, qvel, dt, out = ix.qpos, ix.qvel, self._dt, self._flat
+        qpos, qvel, dt = ix.qpos.tolist(), ix.qvel.tolist(), self._dt
         s, sd = ix.slide_qpos, ix.slide_dof
-        grip = ix.hand_origin + qpos[s:s + 3]
-        grip_vel = qvel[sd:sd + 3] * dt
-        fingers = qpos[ix.finger_qpos]
-        finger_vel = qvel[ix.finger_dof] * dt
+        hx, hy, hz = ix.hand_origin_xyz
+        f0, f1 = ix.finger_qpos_list
+        v0, v1 = ix.finger_dof_list
+        gx, gy, gz = hx + qpos[s], hy + qpos[s + 1], hz + qpos[s + 2]  # hand origin + slides
+        gvx, gvy, gvz = qvel[sd] * dt, qvel[sd + 1] * dt, qvel[sd + 2] * dt
         if self._block is None:
-            out[0:3] = grip
-            out[3:5] = fingers
-            out[5:8] = grip_vel
-            out[8:10] = finger_vel
-            return out.copy()
+            return np.array([gx, gy, gz, qpos[f0], qpos[f1], gvx, gvy, gvz,
+                             qvel[v0] * dt, qvel[v1] * dt])
         o, od = ix.object_qpos, ix.object_dof
-        w, x, y, z = qpos[o + 3:o + 7].tolist()
-        out[0:3] = grip
-        out[3:6] = qpos[o:o + 3]
-        out[6:9] = out[3:6] - grip
-        out[9:11] = fingers
-        out[11:14] = rotations.quat_to_euler_xyz(w, x, y, z)
-        out[14:17] = qvel[od:od + 3] * dt - grip_vel
+        ox, oy, oz, w, x, y, z = qpos[o:o + 7]
+        rot_a, rot_b, rot_c = rotations.quat_to_euler_xyz(w, x, y, z)
         # A free joint's angular velocity is in the body frame; Fetch reports it
         # in the world frame.
-        out[17:20] = rotations.rotate_by_quat(w, x, y, z, *qvel[od + 3:od + 6].tolist())
-        out[17:20] *= dt
-        out[20:23] = grip_vel
-        out[23:25] = finger_vel
-        return out.copy()
+        wx, wy, wz = rotations.rotate_by_quat(w, x, y, z, qvel[od + 3], qvel[od + 4], qvel[od + 5])
+        return np.array([
+            gx, gy, gz,
+            ox, oy, oz,
+            ox - gx, oy - gy, oz - gz,
+            qpos[f0], qpos[f1],
+            rot_a, rot_b, rot_c,
+            qvel[od] * dt - gvx, qvel[od + 1] * dt - gvy, qvel[od + 2] * dt - gvz,
+            wx * dt, wy * dt, wz * dt,
+            gvx, gvy, gvz,
+            qvel[v0] * dt, qvel[v1] * dt,
+        ])

@@ -1,0 +1,196 @@
+"""The plumbing every goal-conditioned off-policy method shares.
+
+:class:`OffPolicyRun` owns one run's envs, seeds, DDPG agent, replay and
+evaluator; a method's ``train`` reads as the loop of baselines HER::
+
+    run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder)
+    run.evaluate_if_due()
+    while not run.done:
+        run.collect_episodes()                 # 2 exploratory episodes, stored, normalisers fed
+        for _ in range(config.updates_per_cycle):
+            run.log(run.agent.train_step(run.sample_batch()))
+        run.agent.update_targets()             # polyak, once per cycle
+        run.evaluate_if_due()
+    return run.finish()
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from benchmark.core.config import DDPGConfig
+from benchmark.core.ddpg import DDPGAgent, EnvDims
+from benchmark.core.replay import (
+    EpisodeArrays,
+    EpisodeReplayBuffer,
+    TransitionBatch,
+    env_reward_function,
+    sample_her_transitions,
+)
+from benchmark.evaluation import (
+    EvaluationConfig,
+    EvaluationRecord,
+    Evaluator,
+    MeanAccumulator,
+    Recorder,
+    numpy_generator,
+    torch_generator,
+    training_episode_seed,
+)
+
+EnvFactory = Callable[[], gym.Env]
+"""Makes a fresh goal env (with its 50-step time limit), e.g. ``lambda: tasks.make("Push")``."""
+Demos = EpisodeArrays | Mapping[str, np.ndarray] | Sequence[Mapping[str, np.ndarray]] | Any
+"""Demonstrations: :class:`EpisodeArrays`; a mapping of stacked arrays, or an object with
+such an ``arrays`` mapping (``tasks.datasets.DemoDataset``); or per-episode dicts as
+``tasks.demonstrator.run_episode`` returns them."""
+
+
+def as_episode_arrays(demos: Demos) -> EpisodeArrays:
+    """Demonstrations in the stacked form the replay stores."""
+    if isinstance(demos, EpisodeArrays):
+        return demos
+    arrays = getattr(demos, "arrays", demos)
+    if isinstance(arrays, Mapping):
+        return EpisodeArrays.from_stacked(arrays)
+    return EpisodeArrays.from_episodes(list(arrays))
+
+
+def episode_horizon(env: gym.Env) -> int:
+    """Steps per episode from the env's time limit."""
+    if env.spec is None or env.spec.max_episode_steps is None:
+        raise ValueError("the env has no time limit (max_episode_steps); make it with "
+                         "gymnasium.make / tasks.make")
+    return int(env.spec.max_episode_steps)
+
+
+class OffPolicyRun:
+    """Envs, seeds, agent, replay, diagnostics and evaluation of one training run."""
+
+    def __init__(self, env_factory: EnvFactory, budget_env_steps: int, seed: int,
+                 config: DDPGConfig, evaluation: EvaluationConfig | None = None,
+                 recorder: Recorder | None = None) -> None:
+        if budget_env_steps < 0:
+            raise ValueError(f"budget_env_steps must be >= 0; got {budget_env_steps}")
+        torch.set_num_threads(config.torch_threads)
+        self.start_time = time.perf_counter()
+        self.config = config
+        self.seed = seed
+        self.budget_env_steps = budget_env_steps
+        self.envs = [env_factory() for _ in range(config.episodes_per_cycle)]
+        self.eval_env = env_factory()
+        self.dims = EnvDims.from_env(self.envs[0])
+        self.horizon = episode_horizon(self.envs[0])
+        self.reward_function = env_reward_function(self.envs[0])
+        self.exploration_rng = numpy_generator(seed, "exploration")
+        self.replay_rng = numpy_generator(seed, "replay")
+        self.method_rng = numpy_generator(seed, "method")
+        self.method_torch_generator = torch_generator(seed, "method")
+        self.agent = DDPGAgent(self.dims, config, torch_generator(seed, "network_init"))
+        self.buffer = self.make_buffer(max(1, config.buffer_transitions // self.horizon))
+        self.evaluator = Evaluator(self.eval_env, seed, evaluation or EvaluationConfig(),
+                                   recorder, self.start_time)
+        self.diagnostics = MeanAccumulator()
+        self.env_steps = 0
+        self.episodes = 0
+        self.last_train_success_rate = 0.0
+        """Success (at the last step) of the most recent cycle's exploratory episodes."""
+
+    def make_buffer(self, capacity_episodes: int) -> EpisodeReplayBuffer:
+        """An episode replay for this env with the config's hindsight setting."""
+        return EpisodeReplayBuffer(capacity_episodes, self.horizon, self.dims.obs_size,
+                                   self.dims.goal_size, self.dims.action_size,
+                                   self.reward_function, self.config.relabel_probability)
+
+    @property
+    def done(self) -> bool:
+        """Budget spent, or the recorder asked to stop."""
+        return self.env_steps >= self.budget_env_steps or self.evaluator.stop_requested
+
+    # ----- data -----------------------------------------------------------------------------
+    def collect_episodes(self) -> EpisodeArrays:
+        """One exploratory episode per env, in lock-step; stored in the replay, fed (HER-
+        relabelled, as baselines) to the normalisers. Returns the new episodes."""
+        n, horizon, dims = len(self.envs), self.horizon, self.dims
+        observations = np.zeros((n, horizon + 1, dims.obs_size), np.float32)
+        achieved = np.zeros((n, horizon + 1, dims.goal_size), np.float32)
+        desired = np.zeros((n, horizon, dims.goal_size), np.float32)
+        actions = np.zeros((n, horizon, dims.action_size), np.float32)
+        obs_now = np.zeros((n, dims.obs_size))
+        goal_now = np.zeros((n, dims.goal_size))
+        successes = np.zeros(n, dtype=bool)
+        for i, env in enumerate(self.envs):
+            obs, _ = env.reset(seed=training_episode_seed(self.seed, self.episodes + i))
+            observations[i, 0], achieved[i, 0] = obs["observation"], obs["achieved_goal"]
+            obs_now[i], goal_now[i] = obs["observation"], obs["desired_goal"]
+        for t in range(horizon):
+            action = self.agent.act(obs_now, goal_now, self.exploration_rng, explore=True)
+            actions[:, t] = action
+            desired[:, t] = goal_now
+            for i, env in enumerate(self.envs):
+                obs, _, terminated, truncated, info = env.step(action[i])
+                if terminated or (truncated and t < horizon - 1):
+                    raise RuntimeError("episode ended before its time limit; the replay "
+                                       "stores fixed-length episodes")
+                observations[i, t + 1], achieved[i, t + 1] = obs["observation"], \
+                    obs["achieved_goal"]
+                obs_now[i], goal_now[i] = obs["observation"], obs["desired_goal"]
+                successes[i] = info["is_success"]
+        episodes = EpisodeArrays(observations, achieved, desired, actions)
+        self.buffer.store(episodes)
+        self.feed_normalizers(episodes)
+        self.episodes += n
+        self.env_steps += n * horizon
+        self.last_train_success_rate = float(successes.mean())
+        self.diagnostics.add({"train_success_rate": self.last_train_success_rate})
+        return episodes
+
+    def feed_normalizers(self, episodes: EpisodeArrays, transitions: int | None = None) -> None:
+        """Update the input statistics with HER-relabelled transitions of ``episodes``."""
+        count = self.config.normalizer_transitions_per_cycle if transitions is None \
+            else transitions
+        if count == 0:
+            return
+        batch = sample_her_transitions(episodes, count, self.config.relabel_probability,
+                                       self.reward_function, self.replay_rng)
+        self.agent.update_normalizers(batch)
+
+    def sample_batch(self, batch_size: int | None = None) -> TransitionBatch:
+        """A HER batch from the agent's replay."""
+        return self.buffer.sample(batch_size or self.config.batch_size, self.replay_rng)
+
+    # ----- bookkeeping ----------------------------------------------------------------------
+    def log(self, diagnostics: Mapping[str, float]) -> None:
+        """Accumulate diagnostics until the next evaluation record."""
+        self.diagnostics.add(diagnostics)
+
+    def policy(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The deterministic policy on one Dict observation (for test episodes)."""
+        return self.agent.act(obs["observation"][None], obs["desired_goal"][None])[0]
+
+    def evaluate_if_due(self, extra: Mapping[str, float] | None = None) -> None:
+        """Run the protocol's evaluation when due, with the diagnostics since the last."""
+        if self.evaluator.due(self.env_steps):
+            self._evaluate(extra)
+
+    def _evaluate(self, extra: Mapping[str, float] | None) -> EvaluationRecord:
+        diagnostics = self.diagnostics.pop_means()
+        diagnostics.update(extra or {})
+        diagnostics["updates"] = float(self.agent.updates)
+        diagnostics["episodes"] = float(self.episodes)
+        return self.evaluator.evaluate(self.env_steps, self.policy, diagnostics)
+
+    def finish(self, extra: Mapping[str, float] | None = None) -> list[EvaluationRecord]:
+        """Evaluate at the final step unless just done; close the envs; the records."""
+        records = self.evaluator.records
+        if not records or records[-1].env_steps != self.env_steps:
+            self._evaluate(extra)
+        for env in [*self.envs, self.eval_env]:
+            env.close()
+        return list(self.evaluator.records)

@@ -1,0 +1,208 @@
+"""The evaluation protocol (DESIGN.md section 5) and the seeds of a run.
+
+- Every ``every_env_steps`` training env steps (and at step 0), the current
+  policy plays ``episodes`` deterministic test episodes (no exploration
+  noise); success is ``info["is_success"]`` at the episode's last step.
+- The test episodes are the same at every evaluation of a run (lower-variance
+  curves) and depend only on the run seed, so every method meets the same
+  test episodes for a given seed.
+- All seeds of a run derive from its root seed with ``numpy.random.SeedSequence``
+  spawn keys (one stream per purpose, then one key per episode), so they do
+  not depend on execution order. Training episode seeds are even and test
+  episode seeds odd: the two sets are disjoint by construction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+SEED_STREAMS: dict[str, int] = {
+    "train_episodes": 0,
+    "eval_episodes": 1,
+    "network_init": 2,
+    "exploration": 3,
+    "replay": 4,
+    "method": 5,
+}
+"""Spawn key of each random stream of a run (a new purpose takes a new key; never reuse)."""
+
+
+def _stream_key(stream: str) -> int:
+    try:
+        return SEED_STREAMS[stream]
+    except KeyError:
+        raise ValueError(f"unknown seed stream {stream!r}; known: {sorted(SEED_STREAMS)}") \
+            from None
+
+
+def seed_sequence(run_seed: int, stream: str, *index: int) -> np.random.SeedSequence:
+    """The SeedSequence of a stream (and optional sub-index) of a run."""
+    return np.random.SeedSequence(run_seed, spawn_key=(_stream_key(stream), *index))
+
+
+def numpy_generator(run_seed: int, stream: str) -> np.random.Generator:
+    """A numpy Generator for one stream of a run."""
+    return np.random.default_rng(seed_sequence(run_seed, stream))
+
+
+def torch_generator(run_seed: int, stream: str) -> torch.Generator:
+    """A torch CPU Generator for one stream of a run."""
+    state = seed_sequence(run_seed, stream).generate_state(1, np.uint64)[0]
+    return torch.Generator().manual_seed(int(state) & 0x7FFF_FFFF_FFFF_FFFF)
+
+
+def _episode_seed(run_seed: int, stream: str, index: int, parity: int) -> int:
+    state = seed_sequence(run_seed, stream, index).generate_state(1, np.uint64)[0]
+    return (int(state) >> 2) * 2 + parity  # 62-bit, with the stream's parity
+
+
+def training_episode_seed(run_seed: int, episode_index: int) -> int:
+    """Env reset seed of the ``episode_index``-th training episode (even)."""
+    return _episode_seed(run_seed, "train_episodes", episode_index, 0)
+
+
+def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
+    """Env reset seeds of the test episodes of a run (odd, so disjoint from training)."""
+    return [_episode_seed(run_seed, "eval_episodes", i, 1) for i in range(episodes)]
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationConfig:
+    """When and how much to evaluate (the protocol, shared by all methods)."""
+
+    every_env_steps: int = 5000
+    """Training env steps between evaluations (baselines: one epoch, 5000 steps)."""
+    episodes: int = 20
+    """Deterministic test episodes per evaluation."""
+    at_start: bool = True
+    """Also evaluate the untrained policy at env step 0."""
+
+    def __post_init__(self) -> None:
+        if self.every_env_steps < 1:
+            raise ValueError(f"config field 'every_env_steps': must be >= 1; "
+                             f"got {self.every_env_steps}")
+        if self.episodes < 1:
+            raise ValueError(f"config field 'episodes': must be >= 1; got {self.episodes}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationRecord:
+    """One point of a learning curve."""
+
+    env_steps: int
+    """Training env steps taken before this evaluation."""
+    success_rate: float
+    """Fraction of test episodes successful at their last step."""
+    mean_return: float
+    """Mean undiscounted task return of the test episodes."""
+    mean_final_distance: float
+    """Mean distance achieved-to-desired goal at the last step (m)."""
+    wall_s: float
+    """Wall time since training started, at the start of this evaluation (s)."""
+    episodes: int
+    """Number of test episodes."""
+    diagnostics: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    """Method diagnostics averaged since the previous evaluation (losses, D outputs, ...)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Flat dict: the fields, then the diagnostics by name."""
+        row = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name != "diagnostics"}
+        row.update(self.diagnostics)
+        return row
+
+
+Recorder = Callable[[EvaluationRecord], bool | None]
+"""Called with each new record; returning True ends the run early."""
+Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
+"""Deterministic policy on one Dict observation."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TestEpisodesSummary:
+    """Outcome of a set of test episodes."""
+
+    success_rate: float
+    mean_return: float
+    mean_final_distance: float
+
+
+def run_test_episodes(env, policy: Policy, seeds: Sequence[int]) -> TestEpisodesSummary:
+    """Play one episode per seed (until truncation or termination) with ``policy``."""
+    successes, returns, distances = [], [], []
+    for seed in seeds:
+        obs, info = env.reset(seed=int(seed))
+        episode_return = 0.0
+        done = False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            episode_return += float(reward)
+            done = terminated or truncated
+        successes.append(bool(info["is_success"]))
+        returns.append(episode_return)
+        distances.append(float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"])))
+    return TestEpisodesSummary(float(np.mean(successes)), float(np.mean(returns)),
+                               float(np.mean(distances)))
+
+
+class MeanAccumulator:
+    """Running means of named diagnostics between evaluations."""
+
+    def __init__(self) -> None:
+        self._sums: dict[str, float] = {}
+        self._counts: dict[str, int] = {}
+
+    def add(self, values: Mapping[str, float]) -> None:
+        """Add one observation of each named value."""
+        for name, value in values.items():
+            self._sums[name] = self._sums.get(name, 0.0) + float(value)
+            self._counts[name] = self._counts.get(name, 0) + 1
+
+    def pop_means(self) -> dict[str, float]:
+        """The means so far, then reset."""
+        means = {name: self._sums[name] / self._counts[name] for name in self._sums}
+        self._sums.clear()
+        self._counts.clear()
+        return means
+
+
+class Evaluator:
+    """Runs the protocol for one training run and keeps its records."""
+
+    def __init__(self, env, run_seed: int, config: EvaluationConfig,
+                 recorder: Recorder | None = None, start_time: float | None = None) -> None:
+        self.env = env
+        self.config = config
+        self.seeds = evaluation_seeds(run_seed, config.episodes)
+        self.recorder = recorder
+        self.start_time = time.perf_counter() if start_time is None else start_time
+        self.records: list[EvaluationRecord] = []
+        self.next_env_steps = 0 if config.at_start else config.every_env_steps
+        self.stop_requested = False
+
+    def due(self, env_steps: int) -> bool:
+        """Whether an evaluation is due at ``env_steps``."""
+        return env_steps >= self.next_env_steps
+
+    def evaluate(self, env_steps: int, policy: Policy,
+                 diagnostics: Mapping[str, float] | None = None) -> EvaluationRecord:
+        """Evaluate now, record, and schedule the next evaluation."""
+        wall_s = time.perf_counter() - self.start_time
+        summary = run_test_episodes(self.env, policy, self.seeds)
+        record = EvaluationRecord(
+            env_steps=env_steps, success_rate=summary.success_rate,
+            mean_return=summary.mean_return, mean_final_distance=summary.mean_final_distance,
+            wall_s=wall_s, episodes=len(self.seeds), diagnostics=dict(diagnostics or {}),
+        )
+        self.records.append(record)
+        every = self.config.every_env_steps
+        self.next_env_steps = (env_steps // every + 1) * every
+        if self.recorder is not None and self.recorder(record):
+            self.stop_requested = True
+        return record

@@ -1,0 +1,44 @@
+"""DDPG + HER without demonstrations: the RL reference (Andrychowicz et al. 2017).
+
+As OpenAI baselines ``her`` with one worker: an epoch is 50 cycles; a cycle
+collects 2 exploratory episodes (Gaussian noise 0.2, random actions with
+probability 0.3), feeds the normalisers, runs 40 DDPG updates on batches of
+256 HER-relabelled transitions ("future", k = 4) and polyak-averages the
+target networks once. All the pieces live in ``benchmark.core``.
+"""
+
+from __future__ import annotations
+
+from benchmark.core.config import DDPGConfig
+from benchmark.core.training import Demos, EnvFactory, OffPolicyRun
+from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
+from benchmark.methods.registry import register_method
+
+# ----- config: the core's reference defaults (DESIGN.md section 4), nothing added -------------
+DDPGHERConfig = DDPGConfig
+
+
+# ----- train loop ----------------------------------------------------------------------------
+@register_method("ddpg-her")
+class DDPGHER:
+    """DDPG + HER, no demonstrations (``demos`` is ignored)."""
+
+    name = "ddpg-her"
+    config_type = DDPGHERConfig
+    uses_demos = False
+
+    def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
+              seed: int, config: DDPGHERConfig | None = None, *,
+              evaluation: EvaluationConfig | None = None,
+              recorder: Recorder | None = None) -> list[EvaluationRecord]:
+        """Train for ``budget_env_steps`` env steps (rounded up to whole cycles)."""
+        config = config or DDPGHERConfig()
+        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder)
+        run.evaluate_if_due()
+        while not run.done:
+            run.collect_episodes()
+            for _ in range(config.updates_per_cycle):
+                run.log(run.agent.train_step(run.sample_batch()))
+            run.agent.update_targets()
+            run.evaluate_if_due()
+        return run.finish()

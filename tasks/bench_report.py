@@ -1,0 +1,228 @@
+"""Turn the step-rate benchmarks' pytest-benchmark JSON into ``results/bench/env_bench.md``.
+
+The benchmarks (``tests/bench/test_env_steps.py``) time the same random-action
+episodes, one per round and in the same order, for every case (our env through
+``gymnasium.make``, our unwrapped env, the raw ``mj_step`` replay of our
+controls, and Gymnasium-Robotics Fetch), in interleaved repetitions. The
+machine is shared, so interference only ever adds time: the headline
+estimate takes, per episode, the fastest of the repetitions ("best of
+repetitions") and sums over episodes; the per-repetition medians are shown
+beside it to make the spread visible.
+
+Run ``python -m tasks.bench_report results/bench/env_bench.json --out
+results/bench/env_bench.md`` (``nox -s bench`` does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ENV_OVER_RAW_TARGET = 0.90
+"""Our env's step rate must be at least this fraction of its own raw physics rate."""
+
+OUR_TASKS: dict[str, str] = {"Push": "FetchPush-v4", "PickAndPlace": "FetchPickAndPlace-v4"}
+"""Our tasks and the Fetch env each is compared with."""
+
+
+def load_cases(path: Path) -> tuple[dict[tuple[str, str], dict[str, Any]], dict[str, Any]]:
+    """Per (env, mode): steps per round and, per repetition, the per-round seconds;
+    and the whole JSON document (for its provenance fields)."""
+    document = json.loads(Path(path).read_text())
+    cases: dict[tuple[str, str], dict[str, Any]] = {}
+    for bench in document["benchmarks"]:
+        info = bench.get("extra_info", {})
+        if "env" not in info or "mode" not in info:
+            continue
+        data = bench["stats"].get("data")
+        if data is None:
+            raise ValueError(f"{path}: benchmark {bench['name']} has no per-round data")
+        case = cases.setdefault((info["env"], info["mode"]),
+                                {"steps_per_round": int(info["steps_per_round"]), "reps": {}})
+        case["reps"][int(info["repetition"])] = np.asarray(data, dtype=np.float64)
+    return cases, document
+
+
+def case_rates(case: dict[str, Any]) -> dict[str, Any]:
+    """Steps/s of one case: best of repetitions per episode, and each repetition's median."""
+    steps = float(case["steps_per_round"])
+    reps = dict(sorted(case["reps"].items()))
+    length = min(len(data) for data in reps.values())
+    stacked = np.stack([data[:length] for data in reps.values()])
+    best = stacked.min(axis=0)
+    return {
+        "steps_per_round": steps,
+        "rounds": length,
+        "repetitions": len(reps),
+        "best_steps_per_s": steps * length / float(best.sum()),
+        "per_rep_median_steps_per_s": {rep: steps / float(np.median(data))
+                                       for rep, data in reps.items()},
+    }
+
+
+def ratio(rates: dict[tuple[str, str], dict[str, Any]], num: tuple[str, str],
+          den: tuple[str, str]) -> dict[str, Any] | None:
+    """num/den of steps/s: from the best-of-repetitions rates, and per repetition."""
+    if num not in rates or den not in rates:
+        return None
+    a, b = rates[num], rates[den]
+    per_rep = [a["per_rep_median_steps_per_s"][rep] / b["per_rep_median_steps_per_s"][rep]
+               for rep in a["per_rep_median_steps_per_s"] if rep in b["per_rep_median_steps_per_s"]]
+    return {
+        "best": a["best_steps_per_s"] / b["best_steps_per_s"],
+        "per_rep": per_rep,
+        "per_rep_median": float(np.median(per_rep)) if per_rep else None,
+    }
+
+
+def summarise(path: Path) -> dict[str, Any]:
+    """Rates, ratios and target verdicts from a pytest-benchmark JSON file."""
+    cases, document = load_cases(path)
+    steps = {key: value for key, value in cases.items() if key[1] != "reset"}
+    rates = {key: case_rates(value) for key, value in steps.items()}
+    resets = {}
+    for (env, mode), case in cases.items():
+        if mode == "reset":
+            seconds = np.concatenate(list(case["reps"].values()))
+            resets[env] = {"median_us": 1e6 * float(np.median(seconds)),
+                           "mean_us": 1e6 * float(np.mean(seconds))}
+    ratios: dict[str, Any] = {}
+    for task, fetch in OUR_TASKS.items():
+        ratios[f"{task} env / raw"] = ratio(rates, (task, "env"), (task, "raw"))
+        ratios[f"{task} unwrapped / raw"] = ratio(rates, (task, "unwrapped"), (task, "raw"))
+        ratios[f"{task} env / {fetch} env"] = ratio(rates, (task, "env"), (fetch, "env"))
+        ratios[f"{task} env / FetchPush-v4 env"] = ratio(rates, (task, "env"),
+                                                         ("FetchPush-v4", "env"))
+        ratios[f"{task} raw / {fetch} raw"] = ratio(rates, (task, "raw"), (fetch, "raw"))
+        ratios[f"{fetch} env / raw"] = ratio(rates, (fetch, "env"), (fetch, "raw"))
+    ratios = {key: value for key, value in ratios.items() if value is not None}
+    targets = []
+    for task in OUR_TASKS:
+        r = ratios.get(f"{task} env / raw")
+        if r is not None:
+            targets.append({
+                "target": f"{task}: env step >= {ENV_OVER_RAW_TARGET:.0%} of raw physics rate",
+                "measured": f"{r['best']:.3f} (per repetition {_range(r['per_rep'])})",
+                "met": r["best"] >= ENV_OVER_RAW_TARGET,
+            })
+        f = ratios.get(f"{task} env / FetchPush-v4 env")
+        if f is not None:
+            targets.append({
+                "target": f"{task}: env step faster than FetchPush-v4 in the same run",
+                "measured": f"{f['best']:.2f}x (per repetition {_range(f['per_rep'])})",
+                "met": f["best"] > 1.0,
+            })
+    return {"rates": rates, "resets": resets, "ratios": ratios, "targets": targets,
+            "document": document}
+
+
+def _range(values: Sequence[float]) -> str:
+    if not values:
+        return "-"
+    return f"{min(values):.3f}-{max(values):.3f}"
+
+
+def _provenance_lines(document: dict[str, Any], json_path: Path) -> list[str]:
+    machine = document.get("machine_info", {})
+    ours = machine.get("railbench", {})
+    commit = document.get("commit_info", {})
+    packages = ours.get("packages", {})
+    versions = ", ".join(f"{name} {version}" for name, version in packages.items() if version)
+    host = ours.get("host", {})
+    dirty = " (with uncommitted changes)" if commit.get("dirty") else ""
+    return [
+        f"- command: `{ours.get('command', 'unknown')}` (via `nox -s bench`), JSON: `{json_path}`",
+        f"- date (UTC): {document.get('datetime')}",
+        f"- git commit: `{commit.get('id')}`{dirty}",
+        f"- packages: {versions}; pytest-benchmark JSON version {document.get('version')}",
+        f"- host: {machine.get('node')}, {machine.get('system')} {machine.get('release')}, "
+        f"Python {machine.get('python_version')}",
+        f"- CPU: {ours.get('cpu', machine.get('processor'))}; {host.get('logical_cpus')} logical "
+        f"CPUs, {host.get('usable_cpus')} usable; single-threaded benchmarks",
+    ]
+
+
+def render(summary: dict[str, Any], json_path: Path) -> str:
+    """The Markdown report."""
+    rates, ratios = summary["rates"], summary["ratios"]
+    any_rate = next(iter(rates.values()))
+    lines = [
+        "# Env step benchmarks",
+        "",
+        "Generated by `tasks/bench_report.py` from the pytest-benchmark JSON of "
+        "`tests/bench/test_env_steps.py` (`nox -s bench`).",
+        "",
+        "## Provenance",
+        "",
+        *_provenance_lines(summary["document"], json_path),
+        "",
+        "## Method",
+        "",
+        f"Each case times the same {any_rate['rounds']} random-action episodes "
+        f"({int(any_rate['steps_per_round'])} steps each, seeded resets not timed), in "
+        f"{any_rate['repetitions']} interleaved repetitions. `env`: `env.step` through "
+        "`gymnasium.make`'s wrappers (`tasks.make` for ours); `unwrapped`: the bare env's "
+        "`step`; `raw`: bare `mj_step(model, data, nstep=20)` replaying the controls the env "
+        "wrote in that episode (same states; ~1 us of array writes per step). "
+        "`best`: per episode the fastest repetition, summed (interference on a shared "
+        "machine only adds time); `per repetition`: steps/s from each repetition's median "
+        "episode.",
+        "",
+        "## Targets",
+        "",
+        "| target | measured | met |",
+        "|---|---|---|",
+    ]
+    for target in summary["targets"]:
+        lines.append(f"| {target['target']} | {target['measured']} | "
+                     f"{'yes' if target['met'] else 'NO'} |")
+    lines += ["", "## Steps per second", "",
+              "| env | mode | best | per repetition (median episode) |", "|---|---|---|---|"]
+    for (env, mode), rate in sorted(rates.items()):
+        per_rep = ", ".join(f"{v:.0f}" for v in rate["per_rep_median_steps_per_s"].values())
+        lines.append(f"| {env} | {mode} | {rate['best_steps_per_s']:.0f} | {per_rep} |")
+    lines += ["", "## Ratios", "", "| ratio | best | per repetition |", "|---|---|---|"]
+    for name, r in ratios.items():
+        per_rep = ", ".join(f"{v:.3f}" for v in r["per_rep"])
+        lines.append(f"| {name} | {r['best']:.3f} | {per_rep} |")
+    if summary["resets"]:
+        lines += ["", "## Reset", "", "| env | median (us) | mean (us) |", "|---|---|---|"]
+        for env, reset in summary["resets"].items():
+            lines.append(f"| {env} | {reset['median_us']:.1f} | {reset['mean_us']:.1f} |")
+    if not any(env.startswith("Fetch") for env, _ in rates):
+        lines += ["", "Fetch cases were skipped (gymnasium-robotics not installed)."]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(json_path: Path, out: Path) -> Path:
+    """Read the JSON, write the Markdown report atomically; the report's path."""
+    text = render(summarise(json_path), json_path)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=out.parent, delete=False, suffix=".tmp") as tmp:
+        tmp.write(text)
+    os.replace(tmp.name, out)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tasks.bench_report JSON --out MD``."""
+    parser = argparse.ArgumentParser(prog="python -m tasks.bench_report",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("json", type=Path, help="pytest-benchmark --benchmark-json output")
+    parser.add_argument("--out", type=Path, default=Path("results/bench/env_bench.md"))
+    args = parser.parse_args(argv)
+    out = write_report(args.json, args.out)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,118 @@
+"""Provenance of a measurement: command, code version, package versions, host, date.
+
+Every committed result file says where it came from; this module gathers
+those facts once, as plain data, and renders them as Markdown.
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib.metadata
+import os
+import platform
+import shlex
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+PACKAGES: tuple[str, ...] = (
+    "railbench", "mujoco", "dm_control", "gymnasium", "gymnasium-robotics", "numpy",
+    "pytest-benchmark",
+)
+"""Distributions whose versions decide the numbers of a task measurement."""
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+"""The checkout this module belongs to (where ``git`` is asked for the commit)."""
+
+
+def package_versions(names: Sequence[str] = PACKAGES) -> dict[str, str | None]:
+    """Installed version of each distribution (None where it is not installed)."""
+    versions: dict[str, str | None] = {}
+    for name in names:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def _git(*args: str) -> str | None:
+    try:
+        # --no-optional-locks: never touch the index, so this is safe beside a
+        # concurrent commit.
+        result = subprocess.run(
+            ["git", "--no-optional-locks", *args], cwd=REPO_ROOT, capture_output=True,
+            text=True, timeout=10, check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return result.stdout.strip()
+
+
+def git_state() -> dict[str, object]:
+    """The commit of the checkout and whether tracked files differ from it."""
+    commit = _git("rev-parse", "HEAD")
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status)}
+
+
+def cpu_model() -> str:
+    """The CPU's model name (from /proc/cpuinfo on Linux, else ``platform``)."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def host_info() -> dict[str, object]:
+    """Host name, OS, Python, CPU model and the CPUs this process may use."""
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {
+        "hostname": platform.node(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu": cpu_model(),
+        "logical_cpus": os.cpu_count(),
+        "usable_cpus": usable,
+    }
+
+
+def collect(command: Sequence[str] | None = None) -> dict[str, object]:
+    """All provenance facts; ``command`` defaults to this process's command line."""
+    argv = list(sys.argv if command is None else command)
+    return {
+        "command": shlex.join(argv),
+        "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "git": git_state(),
+        "packages": package_versions(),
+        "host": host_info(),
+        "env": {name: os.environ.get(name) for name in ("MUJOCO_GL", "OMP_NUM_THREADS")},
+    }
+
+
+def to_markdown(facts: dict[str, object]) -> str:
+    """A Markdown bullet list of the provenance facts from ``collect``."""
+    git = facts.get("git", {})
+    host = facts.get("host", {})
+    packages = facts.get("packages", {})
+    commit = git.get("commit") or "unknown"
+    dirty = " (with uncommitted changes)" if git.get("dirty") else ""
+    versions = ", ".join(f"{name} {version}" for name, version in packages.items() if version)
+    lines = [
+        f"- command: `{facts.get('command')}`",
+        f"- date (UTC): {facts.get('date_utc')}",
+        f"- git commit: `{commit}`{dirty}",
+        f"- packages: {versions}",
+        f"- host: {host.get('hostname')}, {host.get('platform')}, Python {host.get('python')}",
+        f"- CPU: {host.get('cpu')}; {host.get('logical_cpus')} logical CPUs, "
+        f"{host.get('usable_cpus')} usable by this process",
+    ]
+    env = {key: value for key, value in facts.get("env", {}).items() if value is not None}
+    if env:
+        lines.append("- environment: " + ", ".join(f"{k}={v}" for k, v in env.items()))
+    return "\n".join(lines)

@@ -1,0 +1,108 @@
+"""Step and reset rates of our envs, of their raw physics, and of Gymnasium-Robotics Fetch.
+
+One benchmark round is one 50-step episode of uniform random actions from a
+seeded reset (the reset itself untimed), so every case sees the same state
+distribution; 'raw' replays the controls our env wrote in that episode with
+bare ``mj_step(nstep=20)`` (``tasks.throughput``). The cases of a repetition
+run back to back and repetitions are interleaved, so ratios are taken between
+neighbours in time. ``nox -s bench`` runs them and ``tasks.bench_report``
+turns the JSON into ``results/bench/env_bench.md``.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from tasks import throughput
+from tests.bench.conftest import FETCH_IDS
+
+EPISODE_STEPS = 50
+ROUNDS = 20
+"""Episodes timed per case and repetition (round i is always episode i)."""
+REPETITIONS = 5
+"""Interleaved repetitions of the whole set of step cases."""
+ACTION_SEED = 20240601
+ACTIONS = throughput.random_actions(ACTION_SEED, ROUNDS, EPISODE_STEPS)
+SEEDS = list(range(1000, 1000 + ROUNDS))
+
+STEP_CASES: list[tuple[str, str]] = [
+    ("Push", "env"), ("Push", "unwrapped"), ("Push", "raw"),
+    ("PickAndPlace", "env"), ("PickAndPlace", "unwrapped"), ("PickAndPlace", "raw"),
+    (FETCH_IDS["Push"], "env"), (FETCH_IDS["Push"], "raw"),
+    (FETCH_IDS["PickAndPlace"], "env"), (FETCH_IDS["PickAndPlace"], "raw"),
+]
+"""(env, mode): 'env' steps through ``gymnasium.make``'s wrappers, 'unwrapped'
+calls the bare env's step, 'raw' replays the episode's controls with mj_step."""
+
+
+def _episode_rounds(env, mode: str):
+    """(setup, target) for pedantic: setup resets to the next seed, target runs 50 steps."""
+    rounds = itertools.count()
+    substeps = throughput.n_substeps(env)
+    model, data = throughput.raw_model_data(env)
+    if mode == "raw":
+        traces = [throughput.record_controls(env, ACTIONS[i], SEEDS[i]) for i in range(ROUNDS)]
+    # One untimed episode instead of pytest-benchmark's warm-up rounds, which
+    # would shift the round -> episode mapping the report relies on.
+    throughput.time_env_episode(env, ACTIONS[0], SEEDS[0])
+
+    def setup():
+        i = next(rounds) % ROUNDS
+        env.reset(seed=SEEDS[i])
+        if mode == "raw":
+            return (traces[i],), {}
+        return (ACTIONS[i],), {}
+
+    if mode == "raw":
+        def target(trace: throughput.ControlTrace) -> None:
+            throughput.replay_controls(model, data, trace, substeps)
+    elif mode == "unwrapped":
+        def target(actions: np.ndarray) -> None:
+            throughput.run_actions(env.unwrapped, actions)
+    else:
+        def target(actions: np.ndarray) -> None:
+            throughput.run_actions(env, actions)
+    return setup, target
+
+
+@pytest.mark.parametrize(
+    ("repetition", "name", "mode"),
+    [(rep, name, mode) for rep in range(REPETITIONS) for name, mode in STEP_CASES],
+    ids=[f"{name}-{mode}-rep{rep}" for rep in range(REPETITIONS) for name, mode in STEP_CASES],
+)
+def test_step_rate(benchmark, bench_envs, repetition: int, name: str, mode: str) -> None:
+    """Env steps per second of one (env, mode), one repetition."""
+    env = bench_envs(name)
+    setup, target = _episode_rounds(env, mode)
+    benchmark.group = f"{name}-{mode}"
+    benchmark.extra_info.update({
+        "env": name, "mode": mode, "repetition": repetition, "steps_per_round": EPISODE_STEPS,
+        "substeps": throughput.n_substeps(env), "kind": "step",
+    })
+    benchmark.pedantic(target, setup=setup, rounds=ROUNDS, iterations=1, warmup_rounds=0)
+
+
+@pytest.mark.parametrize("name", ["Push", "PickAndPlace", FETCH_IDS["Push"]])
+def test_reset_rate(benchmark, bench_envs, name: str) -> None:
+    """Seconds per ``env.reset(seed=...)`` (through ``gymnasium.make``'s wrappers)."""
+    env = bench_envs(name)
+    seeds = itertools.count()
+    benchmark.group = f"{name}-reset"
+    benchmark.extra_info.update({"env": name, "mode": "reset", "repetition": 0,
+                                 "steps_per_round": 0, "kind": "reset"})
+    benchmark.pedantic(lambda: env.reset(seed=next(seeds)), rounds=300, iterations=1,
+                       warmup_rounds=5)
+
+
+@pytest.mark.parametrize("name", ["Push", "PickAndPlace"])
+def test_raw_replay_reproduces_the_env(bench_envs, name: str) -> None:
+    """The 'raw' case simulates exactly the env's episode (so the ratio compares like with like)."""
+    env = bench_envs(name)
+    model, data = throughput.raw_model_data(env)
+    trace = throughput.record_controls(env, ACTIONS[0], SEEDS[0])
+    env.reset(seed=SEEDS[0])
+    throughput.replay_controls(model, data, trace, throughput.n_substeps(env))
+    np.testing.assert_array_equal(data.qpos, trace.final_qpos)

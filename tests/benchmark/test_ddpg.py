@@ -1,0 +1,145 @@
+"""DDPG pieces on hand cases: TD target and clipping, actor loss, exploration, the
+shared backward pass, target averaging."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from benchmark.core.config import DDPGConfig
+from benchmark.core.ddpg import (
+    DDPGAgent,
+    EnvDims,
+    deterministic_policy_loss,
+    exploration_actions,
+    td_target,
+)
+from benchmark.core.replay import TransitionBatch
+
+
+def test_td_target_and_clipping_on_a_hand_case() -> None:
+    gamma = 0.98
+    clip = 1.0 / (1.0 - gamma)  # 50
+    reward = torch.tensor([-1.0, 0.0, -1.0, 0.0])
+    next_q = torch.tensor([-10.0, 5.0, -60.0, -0.5])
+    # -1 - 9.8 = -10.8; 0 + 4.9 -> clipped to 0; -1 - 58.8 = -59.8 -> -50; -0.49
+    expected = torch.tensor([-10.8, 0.0, -50.0, -0.49])
+    torch.testing.assert_close(td_target(reward, next_q, gamma, clip), expected)
+    unclipped_above = td_target(reward, next_q, gamma, clip, clip_positive=False)
+    torch.testing.assert_close(unclipped_above, torch.tensor([-10.8, 4.9, -50.0, -0.49]))
+    assert DDPGConfig().clip_return == pytest.approx(50.0)
+
+
+def test_actor_loss_on_a_hand_case() -> None:
+    q_pi = torch.tensor([-1.0, -3.0])
+    pi = torch.tensor([[0.5, 0.0], [1.0, -1.0]])
+    # -mean(Q) = 2; mean((pi/1)^2) = (0.25 + 0 + 1 + 1) / 4 = 0.5625
+    loss = deterministic_policy_loss(q_pi, pi, max_action=1.0, action_l2=1.0)
+    assert float(loss) == pytest.approx(2.5625)
+    loss_scaled = deterministic_policy_loss(q_pi, 2 * pi, max_action=2.0, action_l2=0.5)
+    assert float(loss_scaled) == pytest.approx(2.0 + 0.5 * 0.5625)
+
+
+def test_exploration_noise_and_random_actions() -> None:
+    greedy = np.full((4000, 4), 0.9, np.float32)
+    rng = np.random.default_rng(0)
+    np.testing.assert_allclose(exploration_actions(greedy, 0.0, 0.0, 1.0, rng), greedy)
+    noisy = exploration_actions(greedy, 0.2, 0.0, 1.0, rng)
+    assert noisy.max() == 1.0  # clipped to the action bound (0.9 + noise often exceeds it)
+    centred = exploration_actions(np.zeros_like(greedy), 0.2, 0.0, 1.0, rng)
+    assert np.std(centred) == pytest.approx(0.2, abs=0.005)
+    mixed = exploration_actions(greedy, 0.0, 0.3, 1.0, rng)
+    replaced = np.any(mixed != greedy, axis=1)
+    assert replaced.mean() == pytest.approx(0.3, abs=0.03)
+    assert mixed[replaced].min() < -0.5  # uniform on [-1, 1], unlike the greedy 0.9
+
+
+def _batch(rng: np.random.Generator, size: int = 32) -> TransitionBatch:
+    def f(*shape: int) -> np.ndarray:
+        return rng.standard_normal((size, *shape)).astype(np.float32)
+
+    return TransitionBatch(
+        obs=f(5), action=np.clip(f(2), -1, 1), next_obs=f(5), achieved_goal=f(3),
+        next_achieved_goal=f(3), goal=f(3), reward=-np.ones(size, np.float32),
+        relabelled=np.zeros(size, bool), is_demo=np.zeros(size, bool),
+        episode_index=np.zeros(size, np.int64), step=np.zeros(size, np.int64),
+    )
+
+
+def _agent(**overrides: object) -> DDPGAgent:
+    config = DDPGConfig(hidden_sizes=(16, 16), **overrides)  # type: ignore[arg-type]
+    return DDPGAgent(EnvDims(5, 3, 2), config, torch.Generator().manual_seed(0))
+
+
+def test_actor_loss_does_not_leak_into_the_critic_gradient() -> None:
+    agent = _agent()
+    batch = _batch(np.random.default_rng(0))
+    agent.update_normalizers(batch)
+    t = agent.to_torch(batch)
+    with torch.no_grad():
+        next_q = agent.critic_target(t.next_obs_goal, agent.actor_target(t.next_obs_goal))
+        target = td_target(t.reward, next_q, 0.98, 50.0)
+    critic_only = (agent.critic(t.obs_goal, t.action) - target).square().mean()
+    expected = torch.autograd.grad(critic_only, list(agent.critic.parameters()))
+    before = [p.detach().clone() for p in agent.critic.parameters()]
+    agent.train_step(batch)
+    for gradient, parameter in zip(expected, agent.critic.parameters(), strict=True):
+        torch.testing.assert_close(parameter.grad, gradient)
+    # Adam's first step moves each weight by about lr * sign(grad).
+    moved = [(p.detach() - b).abs().max() for p, b in zip(agent.critic.parameters(), before,
+                                                            strict=True)]
+    assert max(moved) == pytest.approx(1e-3, rel=0.05)
+
+
+def test_actor_gradient_is_that_of_the_pre_update_critic() -> None:
+    agent = _agent()
+    batch = _batch(np.random.default_rng(1))
+    agent.update_normalizers(batch)
+    t = agent.to_torch(batch)
+    pi = agent.actor(t.obs_goal)
+    loss = deterministic_policy_loss(agent.critic(t.obs_goal, pi), pi, 1.0, 1.0)
+    expected = torch.autograd.grad(loss, list(agent.actor.parameters()))
+    agent.train_step(batch)
+    for gradient, parameter in zip(expected, agent.actor.parameters(), strict=True):
+        torch.testing.assert_close(parameter.grad, gradient)
+
+
+def test_reward_hook_replaces_the_task_reward() -> None:
+    seen = {}
+
+    def hook(t):  # noqa: ANN001, ANN202
+        seen["relabelled"] = t.relabelled
+        return torch.full_like(t.reward, 7.0)
+
+    agent = _agent(clip_positive_returns=False)
+    diagnostics = agent.train_step(_batch(np.random.default_rng(2)), reward_hook=hook)
+    assert diagnostics["reward_mean"] == pytest.approx(7.0)
+    assert seen["relabelled"].dtype == torch.bool
+    plain = _agent(clip_positive_returns=False).train_step(_batch(np.random.default_rng(2)))
+    assert plain["reward_mean"] == pytest.approx(-1.0)
+
+
+def test_polyak_update_on_a_hand_case() -> None:
+    agent = _agent(polyak=0.95)
+    with torch.no_grad():
+        for p in agent.critic.parameters():
+            p.fill_(1.0)
+        for p in agent.critic_target.parameters():
+            p.fill_(0.0)
+    agent.update_targets()
+    for p in agent.critic_target.parameters():
+        torch.testing.assert_close(p, torch.full_like(p, 0.05))
+
+
+def test_acting_follows_the_latest_weights() -> None:
+    agent = _agent()
+    obs, goal = np.ones((2, 5)), np.zeros((2, 3))
+    before = agent.act(obs, goal)
+    agent.train_step(_batch(np.random.default_rng(3)))
+    after = agent.act(obs, goal)
+    x = torch.from_numpy(agent.normalized_inputs(obs, goal))
+    np.testing.assert_allclose(after, agent.actor(x).detach().numpy(), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(before, after)
+    with pytest.raises(ValueError, match="Generator"):
+        agent.act(obs, goal, explore=True)

@@ -1,0 +1,88 @@
+"""Discriminator: gradient penalties on a linear D computed by hand, the reward's sign
+and its stable form, and that it learns to separate."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from benchmark.core.config import DiscriminatorConfig
+from benchmark.core.discriminator import (
+    Discriminator,
+    DiscriminatorTrainer,
+    discriminator_inputs,
+    discriminator_loss,
+    gradient_penalty,
+    imitation_reward_from_logits,
+)
+
+
+def _linear(weights: list[float], bias: float = 0.0) -> Discriminator:
+    discriminator = Discriminator(len(weights), hidden_sizes=())
+    with torch.no_grad():
+        discriminator.body.layers[0].weight.copy_(torch.tensor([weights]))
+        discriminator.body.layers[0].bias.fill_(bias)
+    return discriminator
+
+
+def test_gradient_penalties_of_a_linear_discriminator() -> None:
+    # logit = 3 x0 + 4 x1: the input gradient is (3, 4, 0) everywhere, norm 5.
+    discriminator = _linear([3.0, 4.0, 0.0])
+    expert = torch.randn(8, 3, generator=torch.Generator().manual_seed(0))
+    agent = torch.randn(8, 3, generator=torch.Generator().manual_seed(1))
+    wgan = gradient_penalty(discriminator, expert, agent, "wgan-gp", torch.Generator())
+    assert wgan.item() == pytest.approx((5.0 - 1.0) ** 2)  # 16
+    r1 = gradient_penalty(discriminator, expert, agent, "r1")
+    assert r1.item() == pytest.approx(25.0)
+    assert float(gradient_penalty(discriminator, expert, agent, "none")) == 0.0
+    # The penalty is differentiable w.r.t. D's weights: d/dw (|w| - 1)^2 = 2 (|w| - 1) w/|w|.
+    wgan.backward()
+    torch.testing.assert_close(discriminator.body.layers[0].weight.grad,
+                               torch.tensor([[2 * 4 * 3 / 5, 2 * 4 * 4 / 5, 0.0]]))
+
+
+def test_loss_is_bce_plus_coefficient_times_penalty() -> None:
+    discriminator = _linear([1.0, 0.0], bias=0.0)
+    expert = torch.tensor([[2.0, 0.0]])  # logit 2
+    agent = torch.tensor([[-1.0, 0.0]])  # logit -1
+    config = DiscriminatorConfig(hidden_sizes=(), gradient_penalty="r1",
+                                 gradient_penalty_coef=0.5)
+    loss, diagnostics = discriminator_loss(discriminator, expert, agent, config)
+    bce = math.log(1 + math.exp(-2.0)) + math.log(1 + math.exp(-1.0))
+    assert loss.item() == pytest.approx(bce + 0.5 * 1.0)  # |grad|^2 = 1
+    assert float(diagnostics["d_expert"]) == pytest.approx(1 / (1 + math.exp(-2.0)))
+    assert float(diagnostics["d_agent"]) == pytest.approx(1 / (1 + math.exp(1.0)))
+
+
+def test_imitation_reward_is_softplus_and_grows_with_d() -> None:
+    logits = torch.tensor([-20.0, -3.0, -0.5, 0.0, 0.5, 3.0, 20.0], dtype=torch.float64)
+    naive = -torch.log(1.0 - torch.sigmoid(logits))
+    torch.testing.assert_close(imitation_reward_from_logits(logits), naive)
+    # Stable where the naive form overflows: 1 - sigmoid(100) is 0 in float32.
+    big = imitation_reward_from_logits(torch.tensor([100.0]))
+    assert math.isfinite(float(big)) and float(big) == pytest.approx(100.0)
+    rewards = imitation_reward_from_logits(logits)
+    assert torch.all(rewards[1:] > rewards[:-1])
+    # A discriminator that scores a transition as expert-like rewards it more.
+    discriminator = _linear([1.0, 0.0])
+    expert_like, agent_like = torch.tensor([[2.0, 0.0]]), torch.tensor([[-2.0, 0.0]])
+    assert discriminator.probability(expert_like) > discriminator.probability(agent_like)
+    assert discriminator.reward(expert_like) > discriminator.reward(agent_like) > 0
+
+
+def test_training_separates_expert_from_agent_inputs() -> None:
+    generator = torch.Generator().manual_seed(0)
+    config = DiscriminatorConfig(hidden_sizes=(32,), lr=1e-2, gradient_penalty_coef=1.0)
+    trainer = DiscriminatorTrainer(4, config, generator)
+    expert = discriminator_inputs(torch.randn(128, 3, generator=generator) + 1.0,
+                                  torch.full((128, 1), 0.5))
+    agent = discriminator_inputs(torch.randn(128, 3, generator=generator) - 1.0,
+                                 torch.full((128, 1), -0.5))
+    first = trainer.train_step(expert, agent)
+    for _ in range(100):
+        last = trainer.train_step(expert, agent)
+    assert last["d_expert"] > 0.8 > 0.2 > last["d_agent"]
+    assert last["discriminator_bce"] < first["discriminator_bce"]
+    assert (trainer.reward(expert).mean() > trainer.reward(agent).mean()).item()

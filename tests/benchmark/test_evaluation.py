@@ -1,0 +1,80 @@
+"""Seeds of a run and the evaluation protocol."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tasks
+from benchmark.evaluation import (
+    EvaluationConfig,
+    Evaluator,
+    MeanAccumulator,
+    evaluation_seeds,
+    numpy_generator,
+    run_test_episodes,
+    training_episode_seed,
+)
+from tasks.demonstrator import expert_policy
+
+
+def test_training_and_evaluation_seeds_are_disjoint_and_reproducible() -> None:
+    train = {training_episode_seed(3, i) for i in range(5000)}
+    test = set(evaluation_seeds(3, 200))
+    assert len(train) == 5000 and len(test) == 200
+    assert not train & test
+    assert all(seed % 2 == 0 for seed in train) and all(seed % 2 == 1 for seed in test)
+    assert evaluation_seeds(3, 5) == evaluation_seeds(3, 20)[:5]  # prefix-stable
+    assert evaluation_seeds(3, 5) != evaluation_seeds(4, 5)
+    assert training_episode_seed(3, 7) == training_episode_seed(3, 7)
+    # ... and across run seeds: no training seed of run 4 is a test seed of run 3
+    assert not {training_episode_seed(4, i) for i in range(5000)} & test
+
+
+def test_streams_are_independent_of_each_other() -> None:
+    a = numpy_generator(0, "replay").random(4)
+    b = numpy_generator(0, "exploration").random(4)
+    assert not np.allclose(a, b)
+    np.testing.assert_array_equal(a, numpy_generator(0, "replay").random(4))
+    with pytest.raises(ValueError, match="unknown seed stream"):
+        numpy_generator(0, "nope")
+
+
+def test_test_episodes_score_the_expert_and_the_idle_policy() -> None:
+    env = tasks.make("Reach")
+    seeds = evaluation_seeds(0, 5)
+    expert = run_test_episodes(env, expert_policy("Reach"), seeds)
+    idle = run_test_episodes(env, lambda obs: np.zeros(4, np.float32), seeds)
+    env.close()
+    assert expert.success_rate == 1.0
+    assert idle.success_rate < 1.0
+    assert idle.mean_return < expert.mean_return <= 0.0
+    assert expert.mean_final_distance < 0.05 < idle.mean_final_distance
+
+
+def test_evaluator_schedule_records_and_early_stop() -> None:
+    env = tasks.make("Reach")
+    seen = []
+    evaluator = Evaluator(env, 0, EvaluationConfig(every_env_steps=1000, episodes=2),
+                          recorder=lambda record: seen.append(record) or record.env_steps >= 2000)
+    policy = expert_policy("Reach")
+    assert evaluator.due(0)
+    evaluator.evaluate(0, policy, {"critic_loss": 1.5})
+    assert not evaluator.due(900) and evaluator.due(1000)
+    evaluator.evaluate(1100, policy)
+    assert not evaluator.due(1999) and evaluator.due(2000)
+    assert not evaluator.stop_requested
+    evaluator.evaluate(2000, policy)
+    env.close()
+    assert evaluator.stop_requested
+    assert [r.env_steps for r in seen] == [0, 1100, 2000]
+    row = seen[0].to_dict()
+    assert row["critic_loss"] == 1.5 and row["success_rate"] == 1.0 and row["episodes"] == 2
+
+
+def test_mean_accumulator() -> None:
+    accumulator = MeanAccumulator()
+    accumulator.add({"a": 1.0, "b": 2.0})
+    accumulator.add({"a": 3.0})
+    assert accumulator.pop_means() == {"a": 2.0, "b": 2.0}
+    assert accumulator.pop_means() == {}

@@ -1,0 +1,55 @@
+"""Running mean/std normaliser on small hand cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from benchmark.core.normalizer import RunningNormalizer, running_mean_std
+
+
+def test_statistics_floor_and_clip_on_a_hand_case() -> None:
+    normalizer = RunningNormalizer(2, eps=1e-2, clip=5.0)
+    normalizer.update(np.array([[1.0, 10.0], [3.0, 10.0]]))
+    # mean (2, 10); variance (1, 0) -> std (1, eps floor 0.01)
+    np.testing.assert_allclose(normalizer.mean, [2.0, 10.0])
+    np.testing.assert_allclose(normalizer.std, [1.0, 0.01])
+    np.testing.assert_allclose(normalizer.normalize(np.array([[4.0, 10.03]])), [[2.0, 3.0]],
+                               rtol=1e-5)
+    # (10 - 2) / 1 = 8 -> 5; (9 - 10) / 0.01 = -100 -> -5
+    np.testing.assert_allclose(normalizer.normalize(np.array([[10.0, 9.0]])), [[5.0, -5.0]])
+    torch_out = normalizer.normalize_torch(torch.tensor([[4.0, 10.03], [10.0, 9.0]]))
+    np.testing.assert_allclose(torch_out.numpy(), [[2.0, 3.0], [5.0, -5.0]], rtol=1e-4)
+
+
+def test_incremental_updates_equal_one_batch() -> None:
+    rng = np.random.default_rng(0)
+    data = rng.normal(3.0, 2.0, size=(1000, 4))
+    whole, parts = RunningNormalizer(4), RunningNormalizer(4)
+    whole.update(data)
+    for chunk in np.array_split(data, 7):
+        parts.update(chunk)
+    np.testing.assert_allclose(parts.mean, data.mean(axis=0))
+    np.testing.assert_allclose(parts.std, data.std(axis=0))
+    np.testing.assert_allclose(parts.std, whole.std)
+    assert parts.count == 1000
+
+
+def test_empty_statistics_are_the_identity_and_sums_are_float64() -> None:
+    mean, std = running_mean_std(np.zeros(3), np.zeros(3), 0, 1e-2)
+    np.testing.assert_array_equal(mean, 0.0)
+    np.testing.assert_array_equal(std, 1.0)
+    normalizer = RunningNormalizer(1)
+    # float32 sums would lose the 1e-3 spread around 1e4 (float32 spacing there is 1e-3).
+    normalizer.update(np.array([[1e4 - 0.05], [1e4 + 0.05]], np.float32))
+    assert normalizer.sum.dtype == np.float64
+    assert normalizer.std[0] == pytest.approx(0.05, rel=0.05)
+
+
+def test_state_dict_round_trip() -> None:
+    source, restored = RunningNormalizer(2), RunningNormalizer(2)
+    source.update(np.array([[0.0, 1.0], [2.0, 5.0]]))
+    restored.load_state_dict(source.state_dict())
+    np.testing.assert_array_equal(restored.mean, source.mean)
+    np.testing.assert_array_equal(restored.std, source.std)

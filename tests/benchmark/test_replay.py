@@ -1,0 +1,171 @@
+"""Episode replay and hindsight relabelling against hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tasks
+from benchmark.core.config import DDPGConfig, future_probability
+from benchmark.core.replay import (
+    EpisodeArrays,
+    EpisodeReplayBuffer,
+    TransitionBatch,
+    env_reward_function,
+    sample_her_transitions,
+    sample_hindsight_indices,
+)
+
+T = 50
+
+
+def _tagged_episodes(n: int, horizon: int = T) -> EpisodeArrays:
+    """Achieved goal of episode e at step s is (e, s, 0); desired goals are (-1, -1, -1)
+    (never achieved), observations carry the same tags."""
+    episode = np.arange(n, dtype=np.float32)[:, None].repeat(horizon + 1, axis=1)
+    step = np.arange(horizon + 1, dtype=np.float32)[None, :].repeat(n, axis=0)
+    achieved = np.stack([episode, step, np.zeros_like(step)], axis=-1)
+    return EpisodeArrays(
+        observations=np.concatenate([achieved, achieved], axis=-1),
+        achieved_goals=achieved,
+        desired_goals=np.full((n, horizon, 3), -1.0, np.float32),
+        actions=np.zeros((n, horizon, 4), np.float32),
+    )
+
+
+def _line_episode(horizon: int = T) -> EpisodeArrays:
+    """One episode whose achieved goal moves 0.1 m along x per step (2x the threshold)."""
+    x = 0.1 * np.arange(horizon + 1, dtype=np.float32)
+    achieved = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=-1)[None]
+    return EpisodeArrays(
+        observations=np.zeros((1, horizon + 1, 10), np.float32),
+        achieved_goals=achieved,
+        desired_goals=np.full((1, horizon, 3), 10.0, np.float32),
+        actions=np.zeros((1, horizon, 4), np.float32),
+    )
+
+
+@pytest.fixture(scope="module")
+def reach_reward():
+    env = tasks.make("Reach")
+    yield env_reward_function(env)
+    env.close()
+
+
+def test_relabelled_rewards_equal_compute_reward_for_the_new_goals(reach_reward) -> None:
+    rng = np.random.default_rng(0)
+    batch = sample_her_transitions(_line_episode(), 4000, 0.8, reach_reward, rng)
+    # Against the env's own function, for the goals actually used ...
+    np.testing.assert_array_equal(batch.reward,
+                                  reach_reward(batch.next_achieved_goal, batch.goal))
+    # ... and by hand: the next achieved goal is at x = 0.1 (t + 1); a hindsight goal at
+    # step j is at x = 0.1 j, so the reward is 0 exactly when j == t + 1, and the original
+    # goal (10, 10, 10) is never reached.
+    hit = batch.relabelled & np.isclose(batch.goal[:, 0], 0.1 * (batch.step + 1))
+    np.testing.assert_array_equal(batch.reward, np.where(hit, 0.0, -1.0))
+    assert 0 < hit.sum() < batch.relabelled.sum()  # both outcomes occur
+    np.testing.assert_array_equal(batch.goal[~batch.relabelled], 10.0)
+
+
+def test_future_goals_come_from_the_same_episode_at_or_after_t_plus_1() -> None:
+    rng = np.random.default_rng(1)
+    episodes = _tagged_episodes(7)
+    batch = sample_her_transitions(episodes, 20000, 0.8, lambda a, g: np.zeros(len(a)), rng)
+    relabelled = batch.relabelled
+    goal_episode, goal_step = batch.goal[relabelled, 0], batch.goal[relabelled, 1]
+    np.testing.assert_array_equal(goal_episode, batch.episode_index[relabelled])
+    assert np.all(goal_step >= batch.step[relabelled] + 1)
+    assert np.all(goal_step <= T)
+    # Observations and next observations are those of step t and t + 1.
+    np.testing.assert_array_equal(batch.obs[:, 1], batch.step)
+    np.testing.assert_array_equal(batch.next_obs[:, 1], batch.step + 1)
+    # Not relabelled: the episode's own desired goal.
+    np.testing.assert_array_equal(batch.goal[~relabelled], -1.0)
+
+
+def test_future_offset_is_uniform_over_the_remaining_steps() -> None:
+    # Baselines: goal step = t + 1 + floor(U * (T - t)), uniform on {t+1, ..., T}.
+    rng = np.random.default_rng(2)
+    indices = sample_hindsight_indices(1, 4, 40000, 1.0, rng)
+    for step in range(4):
+        goal_steps = indices.goal_step[indices.step == step]
+        values, counts = np.unique(goal_steps, return_counts=True)
+        np.testing.assert_array_equal(values, np.arange(step + 1, 5))
+        np.testing.assert_allclose(counts / counts.sum(), 1.0 / (4 - step), atol=0.02)
+
+
+@pytest.mark.parametrize(("k", "expected"), [(4, 0.8), (0, 0.0), (1, 0.5)])
+def test_relabel_fraction_follows_k(k: int, expected: float) -> None:
+    assert future_probability(k) == pytest.approx(expected)
+    assert DDPGConfig(replay_k=k).relabel_probability == pytest.approx(expected)
+    rng = np.random.default_rng(3)
+    batch = sample_her_transitions(_tagged_episodes(3), 50000, future_probability(k),
+                                   lambda a, g: np.zeros(len(a)), rng)
+    assert batch.relabelled.mean() == pytest.approx(expected, abs=0.01)
+
+
+def test_no_her_strategy_never_relabels() -> None:
+    assert DDPGConfig(relabel_strategy="none").relabel_probability == 0.0
+
+
+def test_sampling_is_a_function_of_the_generator() -> None:
+    buffer = EpisodeReplayBuffer(10, T, 6, 3, 4, lambda a, g: np.zeros(len(a)), 0.8)
+    buffer.store(_tagged_episodes(5))
+    first = buffer.sample(64, np.random.default_rng(9))
+    second = buffer.sample(64, np.random.default_rng(9))
+    third = buffer.sample(64, np.random.default_rng(10))
+    np.testing.assert_array_equal(first.goal, second.goal)
+    np.testing.assert_array_equal(first.obs, second.obs)
+    assert not np.array_equal(first.obs, third.obs)
+
+
+def test_ring_buffer_overwrites_the_oldest_but_keeps_permanent_episodes() -> None:
+    buffer = EpisodeReplayBuffer(4, T, 6, 3, 4, lambda a, g: np.zeros(len(a)), 0.8)
+    tagged = _tagged_episodes(10)
+
+    def take(indices: list[int]) -> EpisodeArrays:
+        return EpisodeArrays(tagged.observations[indices], tagged.achieved_goals[indices],
+                             tagged.desired_goals[indices], tagged.actions[indices])
+
+    buffer.store(take([9]), is_demo=True, permanent=True)
+    buffer.store(take([0, 1]))
+    buffer.store(take([2, 3, 4]))  # 4 slots, 1 permanent: episodes 2, 3, 4 remain
+    held = sorted(buffer.episodes.achieved_goals[:, 0, 0].astype(int).tolist())
+    assert held == [2, 3, 4, 9]
+    assert buffer.is_demo.sum() == 1
+    assert buffer.is_demo[buffer.episodes.achieved_goals[:, 0, 0] == 9].all()
+    assert buffer.episodes_stored == 6
+    batch = buffer.sample(500, np.random.default_rng(0))
+    np.testing.assert_array_equal(batch.is_demo, batch.obs[:, 0] == 9)
+    with pytest.raises(ValueError, match="permanent"):
+        buffer.store(take([5]), permanent=True)
+
+
+def test_concatenate_keeps_row_order() -> None:
+    rng = np.random.default_rng(0)
+    reward = lambda a, g: np.zeros(len(a), np.float32)  # noqa: E731
+    a = sample_her_transitions(_tagged_episodes(2), 3, 0.8, reward, rng)
+    b = sample_her_transitions(_tagged_episodes(2), 2, 0.8, reward, rng,
+                               is_demo_episode=np.ones(2, bool))
+    both = TransitionBatch.concatenate([a, b])
+    assert len(both) == 5
+    np.testing.assert_array_equal(both.is_demo, [False] * 3 + [True] * 2)
+    np.testing.assert_array_equal(both.obs[3:], b.obs)
+
+
+def test_stacking_run_episode_dicts_drops_the_last_desired_goal() -> None:
+    from tasks.demonstrator import expert_policy, run_episode
+
+    env = tasks.make("Reach")
+    episodes = [run_episode(env, expert_policy("Reach"), seed=s) for s in (0, 1)]
+    env.close()
+    arrays = EpisodeArrays.from_episodes(episodes)
+    assert arrays.observations.shape == (2, T + 1, 10)
+    assert arrays.desired_goals.shape == (2, T, 3)
+    assert arrays.actions.dtype == np.float32
+    np.testing.assert_allclose(arrays.achieved_goals[1], episodes[1]["achieved_goals"],
+                               rtol=1e-6)
+    stacked = EpisodeArrays.from_stacked({k: np.stack([e[k] for e in episodes])
+                                          for k in ("observations", "achieved_goals",
+                                                    "desired_goals", "actions")})
+    np.testing.assert_array_equal(stacked.desired_goals, arrays.desired_goals)
