@@ -193,7 +193,8 @@ def render(summary: dict[str, Any], json_path: Path) -> str:
         per_rep = ", ".join(f"{v:.3f}" for v in r["per_rep"])
         lines.append(f"| {name} | {r['best']:.3f} | {per_rep} |")
     if summary["resets"]:
-        lines += ["", "## Reset", "", "| env | median (us) | mean (us) |", "|---|---|---|"]
+        lines += ["", "## Reset (each after a 50-step episode, through gymnasium.make)", "",
+                  "| env | median (us) | mean (us) |", "|---|---|---|"]
         for env, reset in summary["resets"].items():
             lines.append(f"| {env} | {reset['median_us']:.1f} | {reset['mean_us']:.1f} |")
     if not any(env.startswith("Fetch") for env, _ in rates):
@@ -208,6 +209,7 @@ def write_report(json_path: Path, out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=out.parent, delete=False, suffix=".tmp") as tmp:
         tmp.write(text)
+    os.chmod(tmp.name, 0o644)  # NamedTemporaryFile creates 0600; results are shared files
     os.replace(tmp.name, out)
     return out
 

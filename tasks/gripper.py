@@ -59,8 +59,10 @@ class Gripper(composer.Entity):
             finger = hand.add("body", name=f"{side}_finger", pos=[0, sign * 0.0159, 0], gravcomp=1)
             joint = finger.add("joint", name=f"{side}_finger_joint", dclass="finger",
                                axis=[0, sign, 0])
-            # The finger's bottom sits 1.5 cm below the grip site, its inner face
-            # ~1 mm from the centre line when closed: the Fetch finger geometry.
+            # The finger's bottom sits 1.5 cm below the grip site (Fetch's box ends
+            # 1.85 cm below; ours is raised so the spec's start height 0.416 leaves
+            # the fingertips 1 mm above the table), its inner face ~1 mm from the
+            # centre line when closed, as on Fetch.
             finger.add("geom", name=f"{side}_finger_geom", dclass="finger",
                        pos=[0, -sign * 0.008, 0.0235])
             self._finger_joints.append(joint)

@@ -81,6 +81,18 @@ GEOM_NAMES: dict[str, dict[str, str]] = {
 }
 """A finger geom and the cube geom in each model (for their contact parameters)."""
 
+FINGER_GEOMS: dict[str, tuple[str, str]] = {
+    "ours": ("gripper/left_finger_geom", "gripper/right_finger_geom"),
+    "fetch": ("robot0:l_gripper_finger_link", "robot0:r_gripper_finger_link"),
+}
+"""Both finger geoms of each model."""
+
+FINGER_JOINTS: dict[str, tuple[str, str]] = {
+    "ours": ("gripper/left_finger_joint", "gripper/right_finger_joint"),
+    "fetch": ("robot0:l_gripper_finger_joint", "robot0:r_gripper_finger_joint"),
+}
+"""Both finger joints of each model."""
+
 
 @dataclasses.dataclass(frozen=True)
 class ParityConfig:
@@ -128,10 +140,17 @@ def register_fetch() -> None:
     gym.register_envs(gymnasium_robotics)
 
 
+def make_env(task: str, kind: str) -> gym.Env:
+    """Our env (``kind='ours'``) or Fetch's for a task, through ``gymnasium.make``."""
+    if kind == "ours":
+        return tasks.make(task)
+    register_fetch()
+    return gym.make(FETCH_IDS[task])
+
+
 def make_pair(task: str) -> dict[str, gym.Env]:
     """Our env and Fetch's for a task, both through ``gymnasium.make`` (50-step limit)."""
-    register_fetch()
-    return {"ours": tasks.make(task), "fetch": gym.make(FETCH_IDS[task])}
+    return {kind: make_env(task, kind) for kind in ("ours", "fetch")}
 
 
 def episode_seeds(config: ParityConfig, purpose: str, count: int) -> list[int]:
@@ -501,6 +520,34 @@ def contact_facts(env: gym.Env, kind: str) -> dict[str, dict[str, Any]]:
     return out
 
 
+def finger_geometry(env: gym.Env, kind: str, seed: int) -> dict[str, float]:
+    """Where the closed fingers' boxes are relative to the grip site, just after a reset.
+
+    ``below_grip_m``: how far the fingertips reach below the grip site (m);
+    ``inner_gap_m``: the gap between the two fingers' inner faces (m);
+    ``hand_tilt_deg``: tilt of the grip frame from its nominal downward pose.
+    """
+    model, data = throughput.raw_model_data(env)
+    env.reset(seed=seed)
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, SITE_NAMES[kind][0])
+    lows, faces = [], []
+    for name in FINGER_GEOMS[kind]:
+        geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        half = np.abs(data.geom_xmat[geom].reshape(3, 3)) @ model.geom_size[geom]
+        low = data.geom_xpos[geom] - half - data.site_xpos[site]
+        high = data.geom_xpos[geom] + half - data.site_xpos[site]
+        lows.append(float(low[2]))
+        faces.append((float(low[1]), float(high[1])))
+    faces.sort()
+    # The finger box's long axis is the hand's vertical axis (site frames differ
+    # between the models, the finger boxes do not).
+    geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, FINGER_GEOMS[kind][0])
+    long_axis = data.geom_xmat[geom].reshape(3, 3)[:, int(np.argmax(model.geom_size[geom]))]
+    tilt = math.degrees(math.acos(min(1.0, abs(float(long_axis[2])))))
+    return {"below_grip_m": -min(lows), "inner_gap_m": faces[1][0] - faces[0][1],
+            "hand_tilt_deg": tilt}
+
+
 def step_types(env: gym.Env, seed: int) -> dict[str, str]:
     """Python types of the reward and ``info['is_success']`` a step returns."""
     env.reset(seed=seed)
@@ -534,14 +581,78 @@ def layout_checks(env: gym.Env, seeds: Sequence[int], policy: Policy) -> dict[st
             "compute_reward_vs_step_reward": reward_error}
 
 
+# -- cause checks for the Push demonstrator gap ------------------------------
+def _set_finger_contacts(env: gym.Env, kind: str, solref: Sequence[float],
+                         solimp: Sequence[float]) -> None:
+    model, _ = throughput.raw_model_data(env)
+    for name in FINGER_GEOMS[kind]:
+        geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        model.geom_solref[geom] = solref
+        model.geom_solimp[geom][:3] = solimp
+
+
+def _hold_fingers_by_limit(env: gym.Env, kind: str) -> None:
+    model, _ = throughput.raw_model_data(env)
+    for name in FINGER_JOINTS[kind]:
+        joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        model.jnt_range[joint] = [0.0, 1e-5]
+
+
+def _lower_fingers(env: gym.Env, kind: str, depth_m: float) -> None:
+    model, _ = throughput.raw_model_data(env)
+    for name in FINGER_GEOMS[kind]:
+        geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        model.geom_pos[geom][2] -= depth_m
+
+
+def tipping_checks(task: str, seeds: Sequence[int]) -> list[dict[str, Any]]:
+    """The demonstrator on variants of each model, each changing one suspected cause.
+
+    Each variant edits a freshly made env's compiled model in memory (nothing
+    is written back): Fetch's fingers given our contact softness; Fetch's
+    fingers held at 0 by their joint limit during the step (as our equality
+    does) instead of only being reset after it; our fingers lowered to reach as
+    far below the grip site as Fetch's do. Returns success and cube-tipped rates.
+    """
+    pair = make_pair(task)
+    ours_contact = contact_facts(pair["ours"], "ours")["finger"]
+    geometry = {kind: finger_geometry(env, kind, 0) for kind, env in pair.items()}
+    for env in pair.values():
+        env.close()
+    extra_depth = geometry["fetch"]["below_grip_m"] - geometry["ours"]["below_grip_m"]
+    variants: list[tuple[str, str, Callable[[gym.Env], None]]] = [
+        ("Fetch, fingers with our contact solref/solimp", "fetch",
+         lambda env: _set_finger_contacts(env, "fetch", ours_contact["solref"],
+                                          ours_contact["solimp"])),
+        ("Fetch, fingers held at 0 by their joint limit", "fetch",
+         lambda env: _hold_fingers_by_limit(env, "fetch")),
+        (f"ours, fingers lowered {extra_depth * 1e3:.1f} mm (Fetch's fingertip depth)", "ours",
+         lambda env: _lower_fingers(env, "ours", extra_depth)),
+    ]
+    out = []
+    for label, kind, edit in variants:
+        env = make_env(task, kind)
+        edit(env)
+        outcome = rollouts(env, kind, expert_factory(task), seeds, max_failures_listed=0)
+        env.close()
+        out.append({"variant": label, "env": kind,
+                    "success_rate": outcome["success_rate"],
+                    "cube_tipped_fraction": outcome["cube_tipped_fraction"],
+                    "cube_off_table_fraction": outcome["cube_off_table_fraction"]})
+    return out
+
+
 # -- step rate --------------------------------------------------------------
 def step_rates(pair: dict[str, gym.Env], config: ParityConfig) -> dict[str, Any]:
-    """Env and raw-physics steps/s of both envs, measured in interleaved repetitions.
+    """Env and raw-physics steps/s of both envs, measured side by side.
 
-    Every repetition times, for each env in alternating order, the same random
-    action episodes from the same reset seeds, through ``env.step`` and as a
-    bare ``mj_step`` replay of the controls that env wrote (``tasks.throughput``).
-    Ratios are taken within a repetition, then summarised by their median.
+    The same random-action episodes from the same reset seeds are timed
+    through ``env.step`` and as a bare ``mj_step`` replay of the controls that
+    env wrote (``tasks.throughput``). Timing is interleaved per episode (env
+    order alternating between repetitions), so the four timings of an episode
+    lie milliseconds apart. On a shared machine interference only adds time,
+    so the headline rate takes, per episode, the fastest repetition and sums
+    over episodes; per-repetition rates are kept to show the spread.
     """
     seeds = episode_seeds(config, "speed", config.speed_episodes)
     actions = throughput.random_actions(
@@ -550,35 +661,45 @@ def step_rates(pair: dict[str, gym.Env], config: ParityConfig) -> dict[str, Any]
     )
     traces = {kind: [throughput.record_controls(env, actions[i], seed)
                      for i, seed in enumerate(seeds)] for kind, env in pair.items()}
-    steps = actions.shape[0] * actions.shape[1]
-    per_rep: list[dict[str, float]] = []
     kinds = list(pair)
+    shape = (config.speed_repetitions, len(seeds))
+    timings = {f"{kind}_{mode}": np.zeros(shape) for kind in kinds
+               for mode in ("env", "raw", "reset")}
     for rep in range(config.speed_repetitions):
         order = kinds if rep % 2 == 0 else kinds[::-1]
-        row: dict[str, float] = {}
-        for kind in order:
-            env = pair[kind]
-            reset_s = step_s = raw_s = 0.0
-            for i, seed in enumerate(seeds):
-                r, s = throughput.time_env_episode(env, actions[i], seed)
-                reset_s += r
-                step_s += s
-            substeps = throughput.n_substeps(env)
-            for trace in traces[kind]:
-                raw_s += throughput.replay_raw(env, trace, substeps)
-            row[f"{kind}_env_steps_per_s"] = steps / step_s
-            row[f"{kind}_raw_steps_per_s"] = steps / raw_s
-            row[f"{kind}_reset_ms"] = 1e3 * reset_s / len(seeds)
-        row["ours_env_over_fetch_env"] = row["ours_env_steps_per_s"] / row["fetch_env_steps_per_s"]
-        row["ours_env_over_raw"] = row["ours_env_steps_per_s"] / row["ours_raw_steps_per_s"]
-        row["fetch_env_over_raw"] = row["fetch_env_steps_per_s"] / row["fetch_raw_steps_per_s"]
-        row["ours_raw_over_fetch_raw"] = row["ours_raw_steps_per_s"] / row["fetch_raw_steps_per_s"]
-        per_rep.append(row)
-    medians = {key: throughput.median([row[key] for row in per_rep]) for key in per_rep[0]}
-    spread = {key: [min(row[key] for row in per_rep), max(row[key] for row in per_rep)]
-              for key in per_rep[0]}
-    return {"steps_per_repetition_per_env": steps, "repetitions": per_rep,
-            "median": medians, "range": spread}
+        for i, seed in enumerate(seeds):
+            for kind in order:
+                env = pair[kind]
+                reset_s, step_s = throughput.time_env_episode(env, actions[i], seed)
+                raw_s = throughput.replay_raw(env, traces[kind][i], throughput.n_substeps(env))
+                timings[f"{kind}_env"][rep, i] = step_s
+                timings[f"{kind}_raw"][rep, i] = raw_s
+                timings[f"{kind}_reset"][rep, i] = reset_s
+    steps = actions.shape[1] * len(seeds)
+
+    def rates(per_rep_episode_s: np.ndarray) -> dict[str, Any]:
+        return {"best": steps / float(per_rep_episode_s.min(axis=0).sum()),
+                "per_rep": (steps / per_rep_episode_s.sum(axis=1)).tolist()}
+
+    out: dict[str, Any] = {"steps_per_repetition_per_env": steps,
+                           "repetitions": config.speed_repetitions}
+    for kind in kinds:
+        out[f"{kind}_env_steps_per_s"] = rates(timings[f"{kind}_env"])
+        out[f"{kind}_raw_steps_per_s"] = rates(timings[f"{kind}_raw"])
+        out[f"{kind}_reset_ms"] = {
+            "best": 1e3 * float(timings[f"{kind}_reset"].min(axis=0).mean()),
+            "per_rep": (1e3 * timings[f"{kind}_reset"].mean(axis=1)).tolist()}
+
+    def ratio(num: str, den: str) -> dict[str, Any]:
+        return {"best": out[num]["best"] / out[den]["best"],
+                "per_rep": [a / b for a, b in zip(out[num]["per_rep"], out[den]["per_rep"],
+                                                  strict=True)]}
+
+    out["ours_env_over_fetch_env"] = ratio("ours_env_steps_per_s", "fetch_env_steps_per_s")
+    out["ours_env_over_raw"] = ratio("ours_env_steps_per_s", "ours_raw_steps_per_s")
+    out["fetch_env_over_raw"] = ratio("fetch_env_steps_per_s", "fetch_raw_steps_per_s")
+    out["ours_raw_over_fetch_raw"] = ratio("ours_raw_steps_per_s", "fetch_raw_steps_per_s")
+    return out
 
 
 # -- the whole comparison ---------------------------------------------------
@@ -589,6 +710,9 @@ def compare_task(task: str, config: ParityConfig,
     result: dict[str, Any] = {"task": task, "fetch_id": FETCH_IDS[task]}
     result["model"] = {kind: model_facts(env) for kind, env in pair.items()}
     result["contact"] = {kind: contact_facts(env, kind) for kind, env in pair.items()}
+    result["finger_geometry"] = {
+        kind: finger_geometry(env, kind, config.seed) for kind, env in pair.items()
+    }
     result["step_types"] = {kind: step_types(env, config.seed) for kind, env in pair.items()}
     demo_seeds = episode_seeds(config, "demo", config.demo_episodes)
     expert = expert_policy(task)
@@ -621,6 +745,9 @@ def compare_task(task: str, config: ParityConfig,
     result["action_response"] = {
         kind: action_response(env, config.seed, grasping) for kind, env in pair.items()
     }
+    if task_spec.get_spec(task).gripper_blocked:
+        log(f"{task}: cube-tipping cause checks")
+        result["tipping_checks"] = tipping_checks(task, demo_seeds)
     log(f"{task}: step rates, {config.speed_repetitions} interleaved repetitions")
     result["step_rate"] = step_rates(pair, config)
     for env in pair.values():
@@ -679,7 +806,8 @@ def differences(results: dict[str, Any]) -> list[dict[str, str]]:
         "no rotational DoF: always pointing down", "mocap quaternion fixed to (1, 0, 1, 0) "
         "each step, held by the weld", "yes", "same downward orientation; ours cannot tilt")
     for task, r in by_task.items():
-        rate = r["step_rate"]["median"]
+        rate = {key: value["best"] for key, value in r["step_rate"].items()
+                if isinstance(value, dict)}
         add(f"{task}: physics cost per env step",
             f"raw {rate['ours_raw_steps_per_s']:.0f} env steps/s, "
             f"{r['demonstrator']['ours']['contacts_per_step']:.1f} contacts, "
@@ -789,6 +917,17 @@ def differences(results: dict[str, Any]) -> list[dict[str, str]]:
             cells, "(ours std vs Fetch std)", "; ".join(intended) or "to check",
             "; ".join(why) or "see the per-dimension table")
     for task, r in by_task.items():
+        go, gf = r["finger_geometry"]["ours"], r["finger_geometry"]["fetch"]
+        add(f"{task}: finger geometry at reset (closed, relative to the grip site)",
+            f"fingertips {go['below_grip_m'] * 1e3:.1f} mm below the grip site, inner faces "
+            f"{go['inner_gap_m'] * 1e3:.1f} mm apart, hand tilt {go['hand_tilt_deg']:.1f} deg",
+            f"fingertips {gf['below_grip_m'] * 1e3:.1f} mm below, inner faces "
+            f"{gf['inner_gap_m'] * 1e3:.1f} mm apart, hand tilt {gf['hand_tilt_deg']:.1f} deg",
+            "no (not a spec fact; tasks/gripper.py approximates Fetch's finger)",
+            f"our fingertips end {(gf['below_grip_m'] - go['below_grip_m']) * 1e3:.1f} mm "
+            "higher than Fetch's (part of it Fetch's tilt, where there is one); Fetch's hand "
+            "can also tilt under load, ours cannot")
+    for task, r in by_task.items():
         do, df = r["demonstrator"]["ours"], r["demonstrator"]["fetch"]
         if abs(do["success_rate"] - df["success_rate"]) > 0.01 or abs(
                 do["cube_tipped_fraction"] - df["cube_tipped_fraction"]) > 0.01:
@@ -799,7 +938,7 @@ def differences(results: dict[str, Any]) -> list[dict[str, str]]:
                 f"success {_pct(df['success_rate'])}, cube tipped in "
                 f"{_pct(df['cube_tipped_fraction'])}, off the table in "
                 f"{_pct(df['cube_off_table_fraction'])}",
-                "no (a consequence of the contact difference)",
+                "no (follows from the hand/finger differences)",
                 f"{df['failed_with_cube_tipped']} of Fetch's {df['failed_episodes']} failed "
                 "episodes tip the cube; the script was tuned on ours")
     add("invalid actions", "wrong shape, NaN or inf raise ValueError; values clipped to [-1, 1]",
@@ -812,6 +951,10 @@ def differences(results: dict[str, Any]) -> list[dict[str, str]]:
 def _stats_cell(stats: dict[str, list[float]], i: int) -> str:
     return (f"{stats['min'][i]:.4g} / {stats['max'][i]:.4g} / {stats['mean'][i]:.4g} / "
             f"{stats['std'][i]:.3g}")
+
+
+def _span(values: Sequence[float], digits: int = 2) -> str:
+    return f"{min(values):.{digits}f}-{max(values):.{digits}f}"
 
 
 def _num(value: float | None) -> str:
@@ -856,23 +999,23 @@ def render_report(results: dict[str, Any]) -> str:
             lambda r, k: _pct(r["demonstrator"][k]["success_rate"])),
         row("random-action success", lambda r, k: _pct(r["random"][k]["success_rate"])),
         row("zero-action success", lambda r, k: _pct(r["zero_action"][k]["success_rate"])),
-        row("env steps/s (median)",
-            lambda r, k: f"{r['step_rate']['median'][f'{k}_env_steps_per_s']:.0f}"),
+        row("env steps/s (best of repetitions)",
+            lambda r, k: f"{r['step_rate'][f'{k}_env_steps_per_s']['best']:.0f}"),
         row("raw mj_step rate (env steps/s)",
-            lambda r, k: f"{r['step_rate']['median'][f'{k}_raw_steps_per_s']:.0f}"),
-        row("env / raw", lambda r, k: f"{r['step_rate']['median'][f'{k}_env_over_raw']:.2f}"),
-        row("reset (ms)", lambda r, k: f"{r['step_rate']['median'][f'{k}_reset_ms']:.3f}"),
+            lambda r, k: f"{r['step_rate'][f'{k}_raw_steps_per_s']['best']:.0f}"),
+        row("env / raw", lambda r, k: f"{r['step_rate'][f'{k}_env_over_raw']['best']:.3f}"),
+        row("reset (ms)", lambda r, k: f"{r['step_rate'][f'{k}_reset_ms']['best']:.3f}"),
         "",
     ]
     for task, r in task_results.items():
         rate = r["step_rate"]
         lines.append(
-            f"- {task}: ours runs at {rate['median']['ours_env_over_fetch_env']:.2f}x the env "
-            f"steps/s of {r['fetch_id']} (per-repetition range "
-            f"{rate['range']['ours_env_over_fetch_env'][0]:.2f}-"
-            f"{rate['range']['ours_env_over_fetch_env'][1]:.2f}); our env reaches "
-            f"{100 * rate['median']['ours_env_over_raw']:.0f}% of its own raw physics rate "
-            f"(Fetch: {100 * rate['median']['fetch_env_over_raw']:.0f}%)."
+            f"- {task}: ours runs at {rate['ours_env_over_fetch_env']['best']:.2f}x the env "
+            f"steps/s of {r['fetch_id']} (per repetition "
+            f"{_span(rate['ours_env_over_fetch_env']['per_rep'])}); our env reaches "
+            f"{100 * rate['ours_env_over_raw']['best']:.1f}% of its own raw physics rate "
+            f"(per repetition {_span(rate['ours_env_over_raw']['per_rep'], 3)}; Fetch: "
+            f"{100 * rate['fetch_env_over_raw']['best']:.0f}%)."
         )
     lines += ["", "## Differences found", "",
               "| what | ours | Fetch | intended | why / effect |", "|---|---|---|---|---|"]
@@ -932,7 +1075,8 @@ def _task_section(task: str, r: dict[str, Any]) -> list[str]:
         failures = r["demonstrator"][kind]["failures"]
         if not failures:
             continue
-        lines += [f"Failed demonstrator episodes on {label}:", "",
+        lines += [f"Failed demonstrator episodes on {label} (contacts counted at the end of "
+                  "each step):", "",
                   "| seed | final distance (m) | max cube tilt (rad) | min cube z (m) | "
                   "what touched the cube (contact-steps) |", "|---|---|---|---|---|"]
         for f in failures:
@@ -948,9 +1092,28 @@ def _task_section(task: str, r: dict[str, Any]) -> list[str]:
             f"{r['fetch_id']}: {tipped} of its {demo_f['failed_episodes']} failures tip the "
             f"cube over ({demo_f['failed_with_cube_off_table']} then off the table), against "
             f"{_pct(demo_o['cube_tipped_fraction'])} of our episodes with a tipped cube. The "
-            "cube's own parameters agree; the fingers' contacts differ (see 'finger contact "
-            "parameters' above), the likely reason the same finger touch topples Fetch's "
-            "cube more often.", ""]
+            "cube's own parameters agree; at the ends of steps only the fingers, the table and "
+            "the floor touch it. Checks, one suspected cause at a time (same seeds, models "
+            "edited in memory):", ""]
+    if r.get("tipping_checks"):
+        lines += ["| variant | success | cube tipped | cube off the table |", "|---|---|---|---|",
+                  f"| ours as is | {_pct(demo_o['success_rate'])} | "
+                  f"{_pct(demo_o['cube_tipped_fraction'])} | "
+                  f"{_pct(demo_o['cube_off_table_fraction'])} |",
+                  f"| Fetch as is | {_pct(demo_f['success_rate'])} | "
+                  f"{_pct(demo_f['cube_tipped_fraction'])} | "
+                  f"{_pct(demo_f['cube_off_table_fraction'])} |"]
+        for check in r["tipping_checks"]:
+            lines.append(f"| {check['variant']} | {_pct(check['success_rate'])} | "
+                         f"{_pct(check['cube_tipped_fraction'])} | "
+                         f"{_pct(check['cube_off_table_fraction'])} |")
+        closing = [c["variant"] for c in r["tipping_checks"] if c["env"] == "fetch"
+                   and c["success_rate"] >= demo_o["success_rate"] - 0.01]
+        lines += ["", ("The gap closes with: " + "; ".join(closing) + ".") if closing else (
+            "No single change closes the gap: neither the finger contact softness nor the "
+            "blocked-finger mechanism explains it alone. Untested candidates: the arm's "
+            "dynamics (passive links dragged by the weld, a hand that can tilt under load) and "
+            "the finger shape together. The cause is not isolated; the gap is small."), ""]
     lines += [
         f"Per-dimension ranges over every observation of those episodes "
         f"({demo_o['observation_count']} per env): min / max / mean / std. 'agrees' when the "
@@ -1012,26 +1175,24 @@ def _task_section(task: str, r: dict[str, Any]) -> list[str]:
     rate = r["step_rate"]
     lines += [
         "", "### Step rate (interleaved, same actions and seeds)", "",
-        f"{len(rate['repetitions'])} repetitions x {rate['steps_per_repetition_per_env']} "
-        "random-action steps per env, env order alternating; 'raw' replays the controls the "
-        "env wrote with bare `mj_step(nstep=20)`.", "",
-        "| rep | ours env | ours raw | Fetch env | Fetch raw | ours/Fetch | ours env/raw | "
+        f"{rate['repetitions']} repetitions x {rate['steps_per_repetition_per_env']} "
+        "random-action steps per env, interleaved episode by episode (env order alternating "
+        "between repetitions); 'raw' replays the controls the env wrote with bare "
+        "`mj_step(nstep=20)`. 'best': per episode the fastest repetition, summed "
+        "(interference on a shared machine only adds time).", "",
+        "| | ours env | ours raw | Fetch env | Fetch raw | ours/Fetch | ours env/raw | "
         "Fetch env/raw |", "|---|---|---|---|---|---|---|---|",
     ]
-    for i, rep in enumerate(rate["repetitions"]):
-        lines.append(
-            f"| {i} | {rep['ours_env_steps_per_s']:.0f} | {rep['ours_raw_steps_per_s']:.0f} | "
-            f"{rep['fetch_env_steps_per_s']:.0f} | {rep['fetch_raw_steps_per_s']:.0f} | "
-            f"{rep['ours_env_over_fetch_env']:.2f} | {rep['ours_env_over_raw']:.2f} | "
-            f"{rep['fetch_env_over_raw']:.2f} |")
-    med = rate["median"]
-    lines += [
-        f"| median | {med['ours_env_steps_per_s']:.0f} | {med['ours_raw_steps_per_s']:.0f} | "
-        f"{med['fetch_env_steps_per_s']:.0f} | {med['fetch_raw_steps_per_s']:.0f} | "
-        f"{med['ours_env_over_fetch_env']:.2f} | {med['ours_env_over_raw']:.2f} | "
-        f"{med['fetch_env_over_raw']:.2f} |",
-        "",
-    ]
+    keys = ("ours_env_steps_per_s", "ours_raw_steps_per_s", "fetch_env_steps_per_s",
+            "fetch_raw_steps_per_s")
+    ratio_keys = ("ours_env_over_fetch_env", "ours_env_over_raw", "fetch_env_over_raw")
+    for i in range(rate["repetitions"]):
+        cells = [f"{rate[k]['per_rep'][i]:.0f}" for k in keys]
+        cells += [f"{rate[k]['per_rep'][i]:.3f}" for k in ratio_keys]
+        lines.append(f"| rep {i} | " + " | ".join(cells) + " |")
+    cells = [f"{rate[k]['best']:.0f}" for k in keys]
+    cells += [f"{rate[k]['best']:.3f}" for k in ratio_keys]
+    lines += ["| best | " + " | ".join(cells) + " |", ""]
     return lines
 
 
@@ -1051,6 +1212,7 @@ def _write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as tmp:
         tmp.write(text)
+    os.chmod(tmp.name, 0o644)  # NamedTemporaryFile creates 0600; results are shared files
     os.replace(tmp.name, path)
 
 

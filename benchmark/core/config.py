@@ -69,6 +69,10 @@ class DDPGConfig:
     """HER-relabelled transitions of the new episodes fed to the normalisers per cycle."""
     torch_threads: int = 1
     """Intra-op threads for torch in the training process (1: one core per run)."""
+    matmul_precision: Literal["ieee", "bf16"] = "ieee"
+    """float32 matrix products on CPU: 'ieee' (exact float32) or 'bf16' (oneDNN rounds the
+    inputs to bfloat16 and accumulates in float32: ~1.6-1.8x faster updates on CPUs with
+    AMX, ~0.25% relative error per product). Set process-wide at the start of a run."""
 
     def __post_init__(self) -> None:
         _require(len(self.hidden_sizes) > 0 and all(w > 0 for w in self.hidden_sizes),
@@ -86,6 +90,8 @@ class DDPGConfig:
         _require(self.noise_std >= 0, "noise_std", f"must be >= 0; got {self.noise_std}")
         _require(0.0 <= self.random_action_probability <= 1.0, "random_action_probability",
                  f"must be in [0, 1]; got {self.random_action_probability}")
+        _require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
+                 f"must be 'ieee' or 'bf16'; got {self.matmul_precision!r}")
         _require(self.relabel_strategy in ("future", "none"), "relabel_strategy",
                  f"must be 'future' or 'none'; got {self.relabel_strategy!r}")
 
@@ -137,6 +143,15 @@ def future_probability(replay_k: int) -> float:
 
 def _coerce(field: str, annotation: Any, value: Any) -> Any:
     origin = typing.get_origin(annotation)
+    if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
+        if isinstance(value, annotation):
+            return value
+        if not isinstance(value, Mapping):
+            raise ValueError(f"config field {field!r}: expected a table; got {value!r}")
+        try:
+            return config_from_mapping(annotation, value)
+        except ValueError as error:
+            raise ValueError(f"config field {field!r}: {error}") from error
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ValueError(f"config field {field!r}: expected a number; got {value!r}")
@@ -181,7 +196,9 @@ def _coerce(field: str, annotation: Any, value: Any) -> Any:
 
 def config_from_mapping(config_type: type[ConfigT], data: Mapping[str, Any]) -> ConfigT:
     """A frozen config dataclass from a (TOML) mapping; unknown or ill-typed fields raise
-    ``ValueError`` naming the field. Missing fields keep their defaults."""
+    ``ValueError`` naming the field. Missing fields keep their defaults; a field whose type
+    is itself a config dataclass (e.g. ``discriminator: DiscriminatorConfig``) takes a
+    nested table."""
     if not dataclasses.is_dataclass(config_type):
         raise TypeError(f"{config_type!r} is not a dataclass")
     hints = typing.get_type_hints(config_type)
@@ -194,7 +211,15 @@ def config_from_mapping(config_type: type[ConfigT], data: Mapping[str, Any]) -> 
     return config_type(**kwargs)
 
 
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {name: _plain(item) for name, item in value.items()}
+    if isinstance(value, tuple | list):
+        return [_plain(item) for item in value]
+    return value
+
+
 def config_to_dict(config: Any) -> dict[str, Any]:
-    """A config as a plain dict (tuples as lists), for run records and TOML."""
-    return {name: list(value) if isinstance(value, tuple) else value
-            for name, value in dataclasses.asdict(config).items()}
+    """A config as a plain dict (nested configs as dicts, tuples as lists), for run
+    records and TOML."""
+    return _plain(dataclasses.asdict(config))

@@ -70,6 +70,13 @@ def episode_horizon(env: gym.Env) -> int:
     return int(env.spec.max_episode_steps)
 
 
+def configure_torch(config: DDPGConfig) -> None:
+    """Process-wide torch settings of a training run: intra-op threads (one core per run by
+    default) and the float32 matmul precision; set at every run so none leaks into the next."""
+    torch.set_num_threads(config.torch_threads)
+    torch.backends.mkldnn.matmul.fp32_precision = config.matmul_precision
+
+
 class OffPolicyRun:
     """Envs, seeds, agent, replay, diagnostics and evaluation of one training run."""
 
@@ -78,7 +85,7 @@ class OffPolicyRun:
                  recorder: Recorder | None = None) -> None:
         if budget_env_steps < 0:
             raise ValueError(f"budget_env_steps must be >= 0; got {budget_env_steps}")
-        torch.set_num_threads(config.torch_threads)
+        configure_torch(config)
         self.start_time = time.perf_counter()
         self.config = config
         self.seed = seed

@@ -87,14 +87,23 @@ def test_step_rate(benchmark, bench_envs, repetition: int, name: str, mode: str)
 
 @pytest.mark.parametrize("name", ["Push", "PickAndPlace", FETCH_IDS["Push"]])
 def test_reset_rate(benchmark, bench_envs, name: str) -> None:
-    """Seconds per ``env.reset(seed=...)`` (through ``gymnasium.make``'s wrappers)."""
+    """Seconds per ``env.reset(seed=...)`` after an episode, as in training (through
+    ``gymnasium.make``'s wrappers). Back-to-back resets measure several times faster:
+    after an episode every part of the reset (seeding included) runs slower, its code
+    and data no longer in the CPU caches."""
     env = bench_envs(name)
+    rounds = itertools.count()
+
+    def setup() -> None:
+        throughput.run_actions(env, ACTIONS[next(rounds) % ROUNDS])
+
     seeds = itertools.count()
     benchmark.group = f"{name}-reset"
     benchmark.extra_info.update({"env": name, "mode": "reset", "repetition": 0,
                                  "steps_per_round": 0, "kind": "reset"})
-    benchmark.pedantic(lambda: env.reset(seed=next(seeds)), rounds=300, iterations=1,
-                       warmup_rounds=5)
+    env.reset(seed=0)
+    benchmark.pedantic(lambda: env.reset(seed=next(seeds)), setup=setup, rounds=60,
+                       iterations=1)
 
 
 @pytest.mark.parametrize("name", ["Push", "PickAndPlace"])

@@ -67,3 +67,21 @@ def test_discriminator_config_validation() -> None:
     assert DiscriminatorConfig(hidden_sizes=()).hidden_sizes == ()
     with pytest.raises(ValueError, match="gradient_penalty"):
         DiscriminatorConfig(gradient_penalty="l2")  # type: ignore[arg-type]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Nested(DDPGConfig):
+    """A method config holding a discriminator config, as RAIL's may."""
+
+    discriminator: DiscriminatorConfig = dataclasses.field(default_factory=DiscriminatorConfig)
+    """The discriminator."""
+
+
+def test_nested_config_tables() -> None:
+    config = config_from_mapping(_Nested, {"gamma": 0.9, "discriminator": {
+        "hidden_sizes": [8], "gradient_penalty": "r1"}})
+    assert config.discriminator == DiscriminatorConfig(hidden_sizes=(8,), gradient_penalty="r1")
+    assert config_to_dict(config)["discriminator"]["hidden_sizes"] == [8]
+    assert config_from_mapping(_Nested, config_to_dict(config)) == config
+    with pytest.raises(ValueError, match=r"discriminator.*lr"):
+        config_from_mapping(_Nested, {"discriminator": {"lr": "fast"}})

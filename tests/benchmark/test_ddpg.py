@@ -108,7 +108,7 @@ def test_actor_gradient_is_that_of_the_pre_update_critic() -> None:
 def test_reward_hook_replaces_the_task_reward() -> None:
     seen = {}
 
-    def hook(t):  # noqa: ANN001, ANN202
+    def hook(t):
         seen["relabelled"] = t.relabelled
         return torch.full_like(t.reward, 7.0)
 

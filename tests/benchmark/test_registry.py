@@ -25,7 +25,7 @@ class ToyMethod:
     config_type = ToyConfig
     uses_demos = False
 
-    def train(self, env_factory, demos, budget_env_steps, seed, config=None, *,  # noqa: ANN001, ANN201
+    def train(self, env_factory, demos, budget_env_steps, seed, config=None, *,
               evaluation=None, recorder=None):
         return []
 
@@ -46,7 +46,7 @@ def test_builtins_are_available_with_their_configs() -> None:
     assert isinstance(method, registry.Method)
 
 
-def test_decorator_registers_a_class(clean_registry) -> None:  # noqa: ANN001
+def test_decorator_registers_a_class(clean_registry) -> None:
     register_method("toy")(ToyMethod)
     assert isinstance(get_method("toy"), ToyMethod)
     assert get_method("toy").name == "toy"
@@ -59,7 +59,7 @@ def test_decorator_registers_a_class(clean_registry) -> None:  # noqa: ANN001
         register_method("toy")(Other)
 
 
-def test_invalid_methods_are_refused(clean_registry) -> None:  # noqa: ANN001
+def test_invalid_methods_are_refused(clean_registry) -> None:
     class NoConfig:
         uses_demos = False
 
@@ -70,13 +70,13 @@ def test_invalid_methods_are_refused(clean_registry) -> None:  # noqa: ANN001
         register_method("broken")(NoConfig)
 
 
-def test_entry_points_load_lazily(clean_registry, monkeypatch: pytest.MonkeyPatch) -> None:  # noqa: ANN001
+def test_entry_points_load_lazily(clean_registry, monkeypatch: pytest.MonkeyPatch) -> None:
     entry_point = importlib.metadata.EntryPoint(
         name="toy-plugin", value=f"{__name__}:ToyMethod", group=registry.ENTRY_POINT_GROUP)
     loads = []
     real_load = importlib.metadata.EntryPoint.load
 
-    def counting_load(self):  # noqa: ANN001, ANN202
+    def counting_load(self):
         loads.append(self.name)
         return real_load(self)
 

@@ -23,7 +23,7 @@ def reach() -> object:
     return tasks.make("Reach")
 
 
-def _numbers(records) -> list[dict]:  # noqa: ANN001
+def _numbers(records) -> list[dict]:
     return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in records]
 
 
@@ -47,7 +47,7 @@ def test_same_seed_gives_identical_training_numbers() -> None:
     assert _numbers(first) != _numbers(other)
 
 
-def test_bc_method_is_deterministic_and_reports_its_diagnostics(reach_demos) -> None:  # noqa: ANN001
+def test_bc_method_is_deterministic_and_reports_its_diagnostics(reach_demos) -> None:
     method = get_method("ddpg-her-bc")
     config = DDPGHERBCConfig(**SMALL, demo_batch_size=16)
     first = method.train(reach, reach_demos, 200, seed=1, config=config, evaluation=EVALUATION)
@@ -79,7 +79,7 @@ def test_run_collects_seeded_episodes_and_spends_its_budget() -> None:
     assert records[-1].env_steps == 300
 
 
-def test_demos_can_be_copied_into_the_policy_replay(reach_demos) -> None:  # noqa: ANN001
+def test_demos_can_be_copied_into_the_policy_replay(reach_demos) -> None:
     # The hook RAIL's hindsight copy needs: demo episodes, flagged, kept in the agent replay.
     run = OffPolicyRun(reach, 100, 0, DDPGConfig(**SMALL), EVALUATION)
     run.buffer.store(as_episode_arrays(reach_demos), is_demo=True, permanent=True)
