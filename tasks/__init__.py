@@ -6,9 +6,13 @@ and ``railbench/Reach-v0`` with Gymnasium.
 
 from __future__ import annotations
 
-import gymnasium as gym
+from tasks._gl import choose_gl_backend
 
-from tasks.spec import SPECS, TaskSpec, get_spec
+choose_gl_backend()
+
+import gymnasium as gym  # noqa: E402 - after the GL back-end is chosen
+
+from tasks.spec import SPECS, TaskSpec, get_spec  # noqa: E402
 
 TASK_NAMES: tuple[str, ...] = tuple(SPECS)
 """Names of all tasks."""

@@ -94,3 +94,27 @@ def test_budget_zero_evaluates_once() -> None:
                                            config=dataclasses.replace(DDPGConfig(), **SMALL),
                                            evaluation=EVALUATION)
     assert [r.env_steps for r in records] == [0]
+
+
+def test_demos_are_accepted_in_every_documented_form(reach_demos) -> None:
+    from_dicts = as_episode_arrays(reach_demos)
+    stacked = {name: np.stack([d[name] for d in reach_demos])
+               for name in ("observations", "achieved_goals", "desired_goals", "actions",
+                            "rewards")}
+
+    class Dataset:  # the shape of tasks.datasets.DemoDataset
+        arrays = stacked
+
+    for demos in (stacked, Dataset(), from_dicts):
+        arrays = as_episode_arrays(demos)
+        np.testing.assert_array_equal(arrays.observations, from_dicts.observations)
+        np.testing.assert_array_equal(arrays.desired_goals, from_dicts.desired_goals)
+
+
+def test_each_run_sets_its_matmul_precision() -> None:
+    import torch
+
+    OffPolicyRun(reach, 0, 0, DDPGConfig(**SMALL, matmul_precision="bf16"), EVALUATION)
+    assert torch.backends.mkldnn.matmul.fp32_precision == "bf16"
+    OffPolicyRun(reach, 0, 0, DDPGConfig(**SMALL), EVALUATION)
+    assert torch.backends.mkldnn.matmul.fp32_precision == "ieee"
