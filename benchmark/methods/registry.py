@@ -36,6 +36,7 @@ ENTRY_POINT_GROUP = "railbench.methods"
 BUILTIN_MODULES: tuple[str, ...] = (
     "benchmark.methods.ddpg_her",
     "benchmark.methods.ddpg_her_bc",
+    "benchmark.methods.rail",
 )
 """Modules whose import registers the built-in methods (a new built-in adds its module here)."""
 

@@ -1,0 +1,251 @@
+"""RAIL: robust adversarial imitation learning (Zuo et al. 2020) and its ablations.
+
+**Reconstruction.** The paper's full text is not available to us; this is our
+reading of its abstract (DESIGN.md section 4) on the shared DDPG + HER core.
+
+- *Off-policy AIL.* A discriminator D(s, a, g) learns to tell demonstration
+  transitions (label 1) from the agent's replayed transitions (label 0):
+  BCE plus a gradient penalty (``benchmark.core.discriminator``). The critic
+  is trained on the imitation reward ``r_D = -log(1 - D)`` of replayed
+  transitions, so the policy is pulled towards demonstrated behaviour.
+- *VR, variable reward in hindsight.* Every replayed transition, with its
+  hindsight goal g' where relabelled, gets ``r = r_task(ag', g') + w * r_D(s, a, g')``:
+  the sparse task reward keeps the agent's own objective in view, and the
+  weight ``w`` falls as the agent's own success rises
+  (:func:`variable_reward_weight`), so a sub-optimal demonstrator stops
+  binding the agent once it does better. Without VR: ``r = w_fixed * r_D``
+  (imitation reward only, fixed weight).
+- *HC, hindsight copy of demonstrations.* Each demonstration is used in two
+  forms: hindsight-relabelled copies (goals replaced by goals the demo itself
+  achieved later) train the discriminator, so a failed demo still shows how
+  to reach *some* goal; the original demos are copied into the policy's
+  replay (appended to every critic batch with their own goals) so the critic
+  learns from them directly. Without HC: the demos are used once, by the
+  discriminator only, with their original goals.
+
+The four registered names differ only in the two switches
+(``variable_reward``, ``hindsight_copy``): ``rail``, ``rail-no-vr``,
+``rail-no-hc``, ``rail-no-vr-no-hc``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar
+
+import numpy as np
+import torch
+
+from benchmark.core.config import DDPGConfig, DiscriminatorConfig, _require
+from benchmark.core.ddpg import TorchBatch
+from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
+from benchmark.core.replay import EpisodeReplayBuffer, TransitionBatch
+from benchmark.core.training import Demos, EnvFactory, OffPolicyRun, as_episode_arrays
+from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
+from benchmark.methods.registry import register_method
+
+
+# ----- config --------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class RAILConfig(DDPGConfig):
+    """DDPG + HER defaults plus RAIL's discriminator, VR and HC settings."""
+
+    variable_reward: bool = True
+    """VR switch: r = r_task + w * r_D with a success-driven w (False: r = w_fixed * r_D)."""
+    hindsight_copy: bool = True
+    """HC switch: relabelled demo copies train D, original demos join the critic's batches
+    (False: demos train D once, with their original goals, and never reach the critic)."""
+    discriminator: DiscriminatorConfig = dataclasses.field(default_factory=DiscriminatorConfig)
+    """The discriminator D(s, a, g) and its optimiser."""
+    discriminator_updates_per_cycle: int = 10
+    """Discriminator Adam steps per cycle (after the cycle's episodes, before the critic's)."""
+    imitation_weight_max: float = 1.0
+    """VR weight w while the agent never succeeds (reward units per unit of r_D)."""
+    imitation_weight_min: float = 0.1
+    """VR weight w once the agent always succeeds."""
+    fixed_imitation_weight: float = 1.0
+    """Weight of r_D when VR is off."""
+    success_smoothing: float = 0.9
+    """EMA factor per cycle of the agent's training success rate that drives w."""
+    max_imitation_reward: float = 4.0
+    """r_D is clipped to [0, this] (D -> 1 would make it unbounded)."""
+    demo_batch_size: int = 128
+    """HC: original demo transitions appended to each 256-row agent batch of the critic."""
+    discriminator_demo_relabel_probability: float = 1.0
+    """HC: fraction of D's demo rows given a hindsight goal achieved later in the demo."""
+    clip_positive_returns: bool = False
+    """r_D >= 0, so TD targets may be positive (only the -1/(1-gamma) floor is kept)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _require(self.discriminator_updates_per_cycle >= 0, "discriminator_updates_per_cycle",
+                 f"must be >= 0; got {self.discriminator_updates_per_cycle}")
+        _require(0.0 <= self.imitation_weight_min <= self.imitation_weight_max,
+                 "imitation_weight_min", "need 0 <= imitation_weight_min <= "
+                 f"imitation_weight_max; got {self.imitation_weight_min}, "
+                 f"{self.imitation_weight_max}")
+        _require(self.fixed_imitation_weight >= 0, "fixed_imitation_weight",
+                 f"must be >= 0; got {self.fixed_imitation_weight}")
+        _require(0.0 <= self.success_smoothing < 1.0, "success_smoothing",
+                 f"must be in [0, 1); got {self.success_smoothing}")
+        _require(self.max_imitation_reward > 0, "max_imitation_reward",
+                 f"must be > 0; got {self.max_imitation_reward}")
+        _require(self.demo_batch_size >= 1, "demo_batch_size",
+                 f"must be >= 1; got {self.demo_batch_size}")
+        _require(0.0 <= self.discriminator_demo_relabel_probability <= 1.0,
+                 "discriminator_demo_relabel_probability",
+                 f"must be in [0, 1]; got {self.discriminator_demo_relabel_probability}")
+
+
+# ----- pure pieces ---------------------------------------------------------------------------
+def variable_reward_weight(success_rate: float, weight_max: float, weight_min: float) -> float:
+    """VR weight: ``w_max`` at success 0, falling linearly to ``w_min`` at success 1."""
+    success = min(1.0, max(0.0, success_rate))
+    return weight_min + (weight_max - weight_min) * (1.0 - success)
+
+
+def smoothed_success(previous: float, latest: float, smoothing: float) -> float:
+    """One EMA step of the training success rate."""
+    return smoothing * previous + (1.0 - smoothing) * latest
+
+
+def combined_reward(task_reward: torch.Tensor, imitation_reward: torch.Tensor,
+                    weight: float, variable_reward: bool) -> torch.Tensor:
+    """VR on: ``r_task + w * r_D``; off: ``w * r_D`` (imitation only)."""
+    if variable_reward:
+        return task_reward + weight * imitation_reward
+    return weight * imitation_reward
+
+
+def discriminator_demo_relabel_probability(config: RAILConfig) -> float:
+    """Share of D's demo rows with hindsight goals: HC's copies, or 0 without HC."""
+    return config.discriminator_demo_relabel_probability if config.hindsight_copy else 0.0
+
+
+def discriminator_demo_batch(demo_buffer: EpisodeReplayBuffer, config: RAILConfig,
+                             rng: np.random.Generator) -> TransitionBatch:
+    """The demonstration side of a D update: hindsight copies with HC, originals without."""
+    return demo_buffer.sample(config.discriminator.batch_size, rng,
+                              relabel_probability=discriminator_demo_relabel_probability(config))
+
+
+def critic_batch(agent_batch: TransitionBatch, demo_buffer: EpisodeReplayBuffer,
+                 config: RAILConfig, rng: np.random.Generator) -> TransitionBatch:
+    """The critic's batch: the agent's HER batch, plus (HC) original demo transitions."""
+    if not config.hindsight_copy:
+        return agent_batch
+    originals = demo_buffer.sample(config.demo_batch_size, rng, relabel_probability=0.0)
+    return TransitionBatch.concatenate([agent_batch, originals])
+
+
+# ----- method --------------------------------------------------------------------------------
+class RAIL:
+    """Off-policy AIL with the VR and HC switches of :class:`RAILConfig`."""
+
+    config_type = RAILConfig
+    uses_demos = True
+    default_switches: ClassVar[dict[str, bool]] = {"variable_reward": True, "hindsight_copy": True}
+
+    def default_config(self) -> RAILConfig:
+        """The reference configuration with this registered name's switches."""
+        return self.config_type()
+
+    def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
+              seed: int, config: RAILConfig | None = None, *,
+              evaluation: EvaluationConfig | None = None,
+              recorder: Recorder | None = None) -> list[EvaluationRecord]:
+        """Train for ``budget_env_steps`` env steps (rounded up to whole cycles)."""
+        config = config or self.default_config()
+        for switch, value in self.default_switches.items():
+            if getattr(config, switch) != value:
+                raise ValueError(f"config field {switch!r} is {getattr(config, switch)} but "
+                                 f"method {getattr(self, 'name', 'rail')!r} fixes it to {value}")
+        if demos is None:
+            raise ValueError("RAIL needs demonstrations")
+        demo_episodes = as_episode_arrays(demos)
+        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder)
+        demo_buffer: EpisodeReplayBuffer = run.make_buffer(demo_episodes.n_episodes)
+        demo_buffer.store(demo_episodes, is_demo=True, permanent=True)
+        run.feed_normalizers(demo_episodes, demo_buffer.n_transitions)
+        trainer = DiscriminatorTrainer(
+            run.dims.obs_size + run.dims.goal_size + run.dims.action_size,
+            config.discriminator, run.method_torch_generator,
+        )
+        success = 0.0
+        weight = config.imitation_weight_max if config.variable_reward \
+            else config.fixed_imitation_weight
+
+        def to_inputs(batch: TransitionBatch) -> torch.Tensor:
+            obs_goal = run.agent.normalized_inputs_torch(torch.from_numpy(batch.obs),
+                                                         torch.from_numpy(batch.goal))
+            return discriminator_inputs(obs_goal, torch.from_numpy(batch.action),
+                                        run.dims.max_action)
+
+        def reward_hook(batch: TorchBatch) -> torch.Tensor:
+            inputs = discriminator_inputs(batch.obs_goal, batch.action, run.dims.max_action)
+            imitation = trainer.reward(inputs).clamp(max=config.max_imitation_reward)
+            run.log({"imitation_reward_mean": float(imitation.mean())})
+            return combined_reward(batch.reward, imitation, weight, config.variable_reward)
+
+        run.evaluate_if_due()
+        while not run.done:
+            run.collect_episodes()
+            if config.variable_reward:
+                success = smoothed_success(success, run.last_train_success_rate,
+                                           config.success_smoothing)
+                weight = variable_reward_weight(success, config.imitation_weight_max,
+                                                config.imitation_weight_min)
+            run.log({"imitation_weight": weight, "smoothed_train_success": success})
+            for _ in range(config.discriminator_updates_per_cycle):
+                expert = discriminator_demo_batch(demo_buffer, config, run.replay_rng)
+                agent = run.sample_batch(config.discriminator.batch_size)
+                run.log(trainer.train_step(to_inputs(expert), to_inputs(agent)))
+            for _ in range(config.updates_per_cycle):
+                batch = critic_batch(run.sample_batch(), demo_buffer, config, run.replay_rng)
+                run.log(run.agent.train_step(batch, reward_hook=reward_hook))
+            run.agent.update_targets()
+            run.evaluate_if_due()
+        return run.finish()
+
+
+@dataclasses.dataclass(frozen=True)
+class RAILNoVRConfig(RAILConfig):
+    """RAIL without VR: imitation reward only, fixed weight."""
+
+    variable_reward: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class RAILNoHCConfig(RAILConfig):
+    """RAIL without HC: demos train D once, with their original goals."""
+
+    hindsight_copy: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class RAILNoVRNoHCConfig(RAILConfig):
+    """Plain off-policy AIL: neither VR nor HC."""
+
+    variable_reward: bool = False
+    hindsight_copy: bool = False
+
+
+def _variant(name: str, config_type: type[RAILConfig]) -> type[RAIL]:
+    defaults = config_type()
+    switches = {"variable_reward": defaults.variable_reward,
+                "hindsight_copy": defaults.hindsight_copy}
+    cls = type(f"RAIL_{name.replace('-', '_')}", (RAIL,), {
+        "config_type": config_type, "default_switches": switches,
+        "__doc__": f"RAIL with VR {'on' if switches['variable_reward'] else 'off'} and HC "
+                   f"{'on' if switches['hindsight_copy'] else 'off'}.",
+    })
+    return register_method(name)(cls)
+
+
+RAILFull = _variant("rail", RAILConfig)
+RAILNoVR = _variant("rail-no-vr", RAILNoVRConfig)
+RAILNoHC = _variant("rail-no-hc", RAILNoHCConfig)
+RAILNoVRNoHC = _variant("rail-no-vr-no-hc", RAILNoVRNoHCConfig)
+
+__all__ = ["RAIL", "RAILConfig", "combined_reward", "smoothed_success",
+           "variable_reward_weight"]
