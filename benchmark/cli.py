@@ -98,6 +98,53 @@ def _add_demos(commands: argparse._SubParsersAction) -> None:
     report.set_defaults(handler=_demos_report)
 
 
+def _methods(args: argparse.Namespace) -> int:
+    from benchmark.methods.registry import method_names
+
+    print("\n".join(method_names()))
+    return 0
+
+
+def _parse_overrides(pairs: Sequence[str]) -> dict[str, object]:
+    """``field=value`` pairs; values parsed as TOML scalars (``0.5``, ``true``, ``"x"``)."""
+    import tomllib
+
+    overrides: dict[str, object] = {}
+    for pair in pairs:
+        field, sep, value = pair.partition("=")
+        if not sep or not field:
+            raise ValueError(f"--set expects FIELD=VALUE; got {pair!r}")
+        try:
+            overrides[field] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            overrides[field] = value
+    return overrides
+
+
+def _train(args: argparse.Namespace) -> int:
+    from benchmark.runs import RunSpec, default_run_directory, train_run
+
+    spec = RunSpec(method=args.method, task=args.task, seed=args.seed,
+                   budget_env_steps=args.steps, demo_level=args.demos,
+                   demo_episodes=args.demo_episodes, demo_seed=args.demo_seed,
+                   config_overrides=_parse_overrides(args.set),
+                   eval_every_env_steps=args.eval_every, eval_episodes=args.eval_episodes)
+    directory = args.out or default_run_directory(spec)
+    print(f"run {spec.run_id} -> {directory}")
+    result = train_run(spec, directory, progress=not args.quiet, command=sys.argv)
+    if result.already_done:
+        print(f"already done: {directory}")
+    elif result.resumed_from_env_steps is not None:
+        print(f"resumed after env step {result.resumed_from_env_steps}")
+    last = result.records[-1]
+    tail = result.records[-5:]
+    mean_tail = sum(r.success_rate for r in tail) / len(tail)
+    print(f"{spec.method} on {spec.task}: final success {last.success_rate:.2f} at "
+          f"{last.env_steps} env steps (mean of last {len(tail)} evaluations {mean_tail:.2f}), "
+          f"wall {last.wall_s:.0f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     import tasks
@@ -113,6 +160,28 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--quiet", action="store_true", help="no progress bar")
     play.set_defaults(handler=_demo_play)
     _add_demos(commands)
+    methods = commands.add_parser("methods", help="list the registered methods, one per line")
+    methods.set_defaults(handler=_methods)
+
+    train = commands.add_parser(
+        "train", help="train one method into a run directory (rerun to resume)")
+    train.add_argument("--method", required=True, help="a name from `railbench methods`")
+    train.add_argument("--task", required=True, choices=tasks.TASK_NAMES)
+    train.add_argument("--demos", default=None, metavar="LEVEL",
+                       help="demonstration quality level (expert, good, medium, poor)")
+    train.add_argument("--demo-episodes", type=int, default=100)
+    train.add_argument("--demo-seed", type=int, default=0)
+    train.add_argument("--steps", type=int, default=200_000, help="env-step budget")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--eval-every", type=int, default=5000, help="env steps between evals")
+    train.add_argument("--eval-episodes", type=int, default=20)
+    train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                       help="override a method config field (repeatable)")
+    train.add_argument("--out", type=Path, default=None,
+                       help="run directory (default: "
+                            "runs/<task>/<method>[-<level>]/seed<k>-<steps>)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(handler=_train)
     return parser
 
 

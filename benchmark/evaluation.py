@@ -110,6 +110,16 @@ class EvaluationRecord:
     diagnostics: Mapping[str, float] = dataclasses.field(default_factory=dict)
     """Method diagnostics averaged since the previous evaluation (losses, D outputs, ...)."""
 
+    @classmethod
+    def from_dict(cls, row: Mapping[str, Any]) -> EvaluationRecord:
+        """Inverse of :meth:`to_dict` (unknown keys are diagnostics)."""
+        names = {f.name for f in dataclasses.fields(cls)} - {"diagnostics"}
+        missing = names - set(row)
+        if missing:
+            raise ValueError(f"evaluation record lacks field(s) {sorted(missing)}")
+        return cls(**{name: row[name] for name in names},
+                   diagnostics={k: float(v) for k, v in row.items() if k not in names})
+
     def to_dict(self) -> dict[str, Any]:
         """Flat dict: the fields, then the diagnostics by name."""
         row = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
@@ -185,6 +195,18 @@ class Evaluator:
         self.records: list[EvaluationRecord] = []
         self.next_env_steps = 0 if config.at_start else config.every_env_steps
         self.stop_requested = False
+
+    def state_dict(self) -> dict[str, object]:
+        """Records, schedule and elapsed wall time (for checkpoints)."""
+        return {"records": [r.to_dict() for r in self.records],
+                "next_env_steps": self.next_env_steps,
+                "elapsed_s": time.perf_counter() - self.start_time}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict` output; wall time continues from the checkpoint."""
+        self.records = [EvaluationRecord.from_dict(r) for r in state["records"]]  # type: ignore[union-attr]
+        self.next_env_steps = int(state["next_env_steps"])  # type: ignore[arg-type]
+        self.start_time = time.perf_counter() - float(state["elapsed_s"])  # type: ignore[arg-type]
 
     def due(self, env_steps: int) -> bool:
         """Whether an evaluation is due at ``env_steps``."""

@@ -131,3 +131,13 @@ class DiscriminatorTrainer:
     def reward(self, inputs: torch.Tensor) -> torch.Tensor:
         """Imitation reward ``-log(1 - D)`` [B]."""
         return self.discriminator.reward(inputs)
+
+    def state_dict(self) -> dict[str, object]:
+        """Weights and optimiser state (the generator belongs to the run's checkpoint)."""
+        return {"discriminator": self.discriminator.state_dict(),
+                "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict` output."""
+        self.discriminator.load_state_dict(state["discriminator"])  # type: ignore[arg-type]
+        self.optimizer.load_state_dict(state["optimizer"])  # type: ignore[arg-type]

@@ -71,3 +71,38 @@ def running_mean_std(total: np.ndarray, total_sq: np.ndarray, count: int,
     mean = total / count
     var = total_sq / count - np.square(mean)
     return mean, np.sqrt(np.maximum(eps * eps, var))
+
+
+class ObsGoalNormalizer:
+    """Normalised ``[s, g]`` network inputs: one :class:`RunningNormalizer` for observations,
+    one for goals, raw values clipped to ``+-obs_clip`` first (as ``DDPGAgent``'s inputs)."""
+
+    def __init__(self, obs_size: int, goal_size: int, eps: float = 1e-2, clip: float = 5.0,
+                 obs_clip: float = 200.0) -> None:
+        self.obs = RunningNormalizer(obs_size, eps, clip)
+        self.goal = RunningNormalizer(goal_size, eps, clip)
+        self.obs_clip = obs_clip
+
+    def update(self, obs: np.ndarray, goal: np.ndarray) -> None:
+        """Add observations ``[..., O]`` and goals ``[..., G]`` to the statistics."""
+        self.obs.update(np.clip(obs, -self.obs_clip, self.obs_clip))
+        self.goal.update(np.clip(goal, -self.obs_clip, self.obs_clip))
+
+    def __call__(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Normalised ``[s, g]`` ``[..., O+G]`` (float32, numpy)."""
+        clip = self.obs_clip
+        return np.concatenate([self.obs.normalize(np.clip(obs, -clip, clip)),
+                               self.goal.normalize(np.clip(goal, -clip, clip))], axis=-1)
+
+    def torch(self, obs: np.ndarray, goal: np.ndarray) -> torch.Tensor:
+        """The same as a torch tensor."""
+        return torch.from_numpy(self(obs, goal))
+
+    def state_dict(self) -> dict[str, object]:
+        """Both normalisers' statistics."""
+        return {"obs": self.obs.state_dict(), "goal": self.goal.state_dict()}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict` output."""
+        self.obs.load_state_dict(state["obs"])  # type: ignore[arg-type]
+        self.goal.load_state_dict(state["goal"])  # type: ignore[arg-type]

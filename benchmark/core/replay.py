@@ -277,6 +277,34 @@ class EpisodeReplayBuffer:
         self._size = min(self.capacity_episodes, max(self._size, int(slots.max()) + 1))
         self.episodes_stored += n
 
+    def state_dict(self) -> dict[str, object]:
+        """The filled storage and ring counters (for checkpoints)."""
+        n = self._size
+        s = self._storage
+        return {
+            "observations": s.observations[:n].copy(),
+            "achieved_goals": s.achieved_goals[:n].copy(),
+            "desired_goals": s.desired_goals[:n].copy(),
+            "actions": s.actions[:n].copy(),
+            "is_demo": self._is_demo[:n].copy(), "size": n, "n_permanent": self._n_permanent,
+            "next": self._next, "episodes_stored": self.episodes_stored,
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict` output into a buffer of the same shape."""
+        n = int(state["size"])  # type: ignore[arg-type]
+        if n > self.capacity_episodes:
+            raise ValueError(f"checkpointed replay holds {n} episodes; capacity is "
+                             f"{self.capacity_episodes}")
+        s = self._storage
+        for name in ("observations", "achieved_goals", "desired_goals", "actions"):
+            getattr(s, name)[:n] = state[name]
+        self._is_demo[:n] = state["is_demo"]
+        self._size = n
+        self._n_permanent = int(state["n_permanent"])  # type: ignore[arg-type]
+        self._next = int(state["next"])  # type: ignore[arg-type]
+        self.episodes_stored = int(state["episodes_stored"])  # type: ignore[arg-type]
+
     def sample(self, batch_size: int, rng: np.random.Generator,
                relabel_probability: float | None = None) -> TransitionBatch:
         """A HER batch; ``relabel_probability`` overrides the buffer's (0: original goals)."""

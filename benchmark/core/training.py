@@ -3,22 +3,26 @@
 :class:`OffPolicyRun` owns one run's envs, seeds, DDPG agent, replay and
 evaluator; a method's ``train`` reads as the loop of baselines HER::
 
-    run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder)
-    run.evaluate_if_due()
+    run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder,
+                       checkpointer)
+    run.start()                                # resume from the checkpoint, if any; evaluate
     while not run.done:
         run.collect_episodes()                 # 2 exploratory episodes, stored, normalisers fed
         for _ in range(config.updates_per_cycle):
             run.log(run.agent.train_step(run.sample_batch()))
         run.agent.update_targets()             # polyak, once per cycle
-        run.evaluate_if_due()
+        run.evaluate_if_due()                  # and checkpoint after each evaluation
     return run.finish()
+
+A method with state of its own (a discriminator, a schedule) registers it with
+:meth:`OffPolicyRun.register_state` before ``run.start()`` so it is checkpointed too.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -52,6 +56,26 @@ such an ``arrays`` mapping (``tasks.datasets.DemoDataset``); or per-episode dict
 ``tasks.demonstrator.run_episode`` returns them."""
 
 
+class Checkpointer(Protocol):
+    """Where a run keeps its resumable state (e.g. ``benchmark.runs.FileCheckpointer``)."""
+
+    def load(self) -> dict[str, Any] | None:
+        """The last saved state, or None if there is none."""
+        ...
+
+    def save(self, state: dict[str, Any]) -> None:
+        """Replace the saved state (atomically)."""
+        ...
+
+
+class Stateful(Protocol):
+    """Anything with torch-style ``state_dict`` / ``load_state_dict``."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
 def as_episode_arrays(demos: Demos) -> EpisodeArrays:
     """Demonstrations in the stacked form the replay stores."""
     if isinstance(demos, EpisodeArrays):
@@ -82,7 +106,8 @@ class OffPolicyRun:
 
     def __init__(self, env_factory: EnvFactory, budget_env_steps: int, seed: int,
                  config: DDPGConfig, evaluation: EvaluationConfig | None = None,
-                 recorder: Recorder | None = None) -> None:
+                 recorder: Recorder | None = None,
+                 checkpointer: Checkpointer | None = None) -> None:
         if budget_env_steps < 0:
             raise ValueError(f"budget_env_steps must be >= 0; got {budget_env_steps}")
         configure_torch(config)
@@ -108,6 +133,62 @@ class OffPolicyRun:
         self.episodes = 0
         self.last_train_success_rate = 0.0
         """Success (at the last step) of the most recent cycle's exploratory episodes."""
+        self.checkpointer = checkpointer
+        self.resumed_from_env_steps: int | None = None
+        """Env steps of the checkpoint this run resumed from (None: started afresh)."""
+        self._extra_state: dict[str, Stateful] = {}
+
+    # ----- checkpoints ----------------------------------------------------------------------
+    def register_state(self, name: str, obj: Stateful) -> None:
+        """Checkpoint ``obj`` (a method's own state) with the run, under ``name``."""
+        if name in self._extra_state:
+            raise ValueError(f"state {name!r} is already registered")
+        self._extra_state[name] = obj
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue this run exactly where it is."""
+        return {
+            "schema_version": 1,
+            "env_steps": self.env_steps, "episodes": self.episodes,
+            "last_train_success_rate": self.last_train_success_rate,
+            "agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(),
+            "evaluator": self.evaluator.state_dict(),
+            "rngs": {name: getattr(self, name).bit_generator.state
+                     for name in ("exploration_rng", "replay_rng", "method_rng")},
+            "method_torch_generator": self.method_torch_generator.get_state(),
+            "extra": {name: obj.state_dict() for name, obj in self._extra_state.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` output (the same method, config and seed)."""
+        if set(state["extra"]) != set(self._extra_state):
+            raise ValueError(f"checkpoint holds method state {sorted(state['extra'])}, "
+                             f"this run registers {sorted(self._extra_state)}")
+        self.env_steps = int(state["env_steps"])
+        self.episodes = int(state["episodes"])
+        self.last_train_success_rate = float(state["last_train_success_rate"])
+        self.agent.load_state_dict(state["agent"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.evaluator.load_state_dict(state["evaluator"])
+        for name, rng_state in state["rngs"].items():
+            getattr(self, name).bit_generator.state = rng_state
+        self.method_torch_generator.set_state(state["method_torch_generator"])
+        for name, obj in self._extra_state.items():
+            obj.load_state_dict(state["extra"][name])
+
+    def start(self) -> None:
+        """Resume from the checkpointer's state if it has one; then evaluate if due."""
+        if self.checkpointer is not None:
+            state = self.checkpointer.load()
+            if state is not None:
+                self.load_state_dict(state)
+                self.resumed_from_env_steps = self.env_steps
+        self.evaluate_if_due()
+
+    def save_checkpoint(self) -> None:
+        """Hand the current state to the checkpointer (if any)."""
+        if self.checkpointer is not None:
+            self.checkpointer.save(self.state_dict())
 
     def make_buffer(self, capacity_episodes: int) -> EpisodeReplayBuffer:
         """An episode replay for this env with the config's hindsight setting."""
@@ -185,6 +266,9 @@ class OffPolicyRun:
         """Run the protocol's evaluation when due, with the diagnostics since the last."""
         if self.evaluator.due(self.env_steps):
             self._evaluate(extra)
+            # At a cycle boundary, just after the diagnostics were emptied: the state
+            # here is complete, so a resumed run continues exactly as this one would.
+            self.save_checkpoint()
 
     def _evaluate(self, extra: Mapping[str, float] | None) -> EvaluationRecord:
         diagnostics = self.diagnostics.pop_means()
@@ -198,6 +282,7 @@ class OffPolicyRun:
         records = self.evaluator.records
         if not records or records[-1].env_steps != self.env_steps:
             self._evaluate(extra)
+            self.save_checkpoint()
         for env in [*self.envs, self.eval_env]:
             env.close()
         return list(self.evaluator.records)

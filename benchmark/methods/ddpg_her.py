@@ -10,7 +10,7 @@ target networks once. All the pieces live in ``benchmark.core``.
 from __future__ import annotations
 
 from benchmark.core.config import DDPGConfig
-from benchmark.core.training import Demos, EnvFactory, OffPolicyRun
+from benchmark.core.training import Checkpointer, Demos, EnvFactory, OffPolicyRun
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
 
@@ -30,11 +30,13 @@ class DDPGHER:
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: DDPGHERConfig | None = None, *,
               evaluation: EvaluationConfig | None = None,
-              recorder: Recorder | None = None) -> list[EvaluationRecord]:
+              recorder: Recorder | None = None,
+              checkpointer: Checkpointer | None = None) -> list[EvaluationRecord]:
         """Train for ``budget_env_steps`` env steps (rounded up to whole cycles)."""
         config = config or DDPGHERConfig()
-        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder)
-        run.evaluate_if_due()
+        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder,
+                           checkpointer)
+        run.start()
         while not run.done:
             run.collect_episodes()
             for _ in range(config.updates_per_cycle):

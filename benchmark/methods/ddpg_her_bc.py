@@ -22,7 +22,13 @@ import torch
 from benchmark.core.config import DDPGConfig
 from benchmark.core.ddpg import ActorLoss, ActorLossInputs, deterministic_policy_loss
 from benchmark.core.replay import TransitionBatch
-from benchmark.core.training import Demos, EnvFactory, OffPolicyRun, as_episode_arrays
+from benchmark.core.training import (
+    Checkpointer,
+    Demos,
+    EnvFactory,
+    OffPolicyRun,
+    as_episode_arrays,
+)
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
 
@@ -99,13 +105,15 @@ class DDPGHERBC:
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: DDPGHERBCConfig | None = None, *,
               evaluation: EvaluationConfig | None = None,
-              recorder: Recorder | None = None) -> list[EvaluationRecord]:
+              recorder: Recorder | None = None,
+              checkpointer: Checkpointer | None = None) -> list[EvaluationRecord]:
         """Train for ``budget_env_steps`` env steps (rounded up to whole cycles)."""
         config = config or DDPGHERBCConfig()
         if demos is None:
             raise ValueError("ddpg-her-bc needs demonstrations")
         demo_episodes = as_episode_arrays(demos)
-        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder)
+        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder,
+                           checkpointer)
         demo_buffer = run.make_buffer(demo_episodes.n_episodes)
         demo_buffer.store(demo_episodes, is_demo=True, permanent=True)
         if not config.relabel_demos:
@@ -114,7 +122,7 @@ class DDPGHERBC:
             run.feed_normalizers(demo_episodes, demo_buffer.n_transitions)
         actor_loss = q_filtered_bc_actor_loss(config)
 
-        run.evaluate_if_due()
+        run.start()
         while not run.done:
             run.collect_episodes()
             for _ in range(config.updates_per_cycle):

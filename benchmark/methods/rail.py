@@ -40,7 +40,13 @@ from benchmark.core.config import DDPGConfig, DiscriminatorConfig, _require
 from benchmark.core.ddpg import TorchBatch
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
 from benchmark.core.replay import EpisodeReplayBuffer, TransitionBatch
-from benchmark.core.training import Demos, EnvFactory, OffPolicyRun, as_episode_arrays
+from benchmark.core.training import (
+    Checkpointer,
+    Demos,
+    EnvFactory,
+    OffPolicyRun,
+    as_episode_arrays,
+)
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
 
@@ -138,6 +144,33 @@ def critic_batch(agent_batch: TransitionBatch, demo_buffer: EpisodeReplayBuffer,
     return TransitionBatch.concatenate([agent_batch, originals])
 
 
+class VariableRewardSchedule:
+    """The weight w of r_D, driven by the smoothed success of the agent's own episodes."""
+
+    def __init__(self, config: RAILConfig) -> None:
+        self.config = config
+        self.smoothed_success = 0.0
+        self.weight = config.imitation_weight_max if config.variable_reward \
+            else config.fixed_imitation_weight
+
+    def update(self, train_success_rate: float) -> float:
+        """Fold in one cycle's success rate; the new weight (fixed without VR)."""
+        c = self.config
+        if c.variable_reward:
+            self.smoothed_success = smoothed_success(self.smoothed_success, train_success_rate,
+                                                     c.success_smoothing)
+            self.weight = variable_reward_weight(self.smoothed_success, c.imitation_weight_max,
+                                                 c.imitation_weight_min)
+        return self.weight
+
+    def state_dict(self) -> dict[str, float]:
+        return {"smoothed_success": self.smoothed_success, "weight": self.weight}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        self.smoothed_success = float(state["smoothed_success"])
+        self.weight = float(state["weight"])
+
+
 # ----- method --------------------------------------------------------------------------------
 class RAIL:
     """Off-policy AIL with the VR and HC switches of :class:`RAILConfig`."""
@@ -153,7 +186,8 @@ class RAIL:
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: RAILConfig | None = None, *,
               evaluation: EvaluationConfig | None = None,
-              recorder: Recorder | None = None) -> list[EvaluationRecord]:
+              recorder: Recorder | None = None,
+              checkpointer: Checkpointer | None = None) -> list[EvaluationRecord]:
         """Train for ``budget_env_steps`` env steps (rounded up to whole cycles)."""
         config = config or self.default_config()
         for switch, value in self.default_switches.items():
@@ -163,7 +197,8 @@ class RAIL:
         if demos is None:
             raise ValueError("RAIL needs demonstrations")
         demo_episodes = as_episode_arrays(demos)
-        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder)
+        run = OffPolicyRun(env_factory, budget_env_steps, seed, config, evaluation, recorder,
+                           checkpointer)
         demo_buffer: EpisodeReplayBuffer = run.make_buffer(demo_episodes.n_episodes)
         demo_buffer.store(demo_episodes, is_demo=True, permanent=True)
         run.feed_normalizers(demo_episodes, demo_buffer.n_transitions)
@@ -171,9 +206,9 @@ class RAIL:
             run.dims.obs_size + run.dims.goal_size + run.dims.action_size,
             config.discriminator, run.method_torch_generator,
         )
-        success = 0.0
-        weight = config.imitation_weight_max if config.variable_reward \
-            else config.fixed_imitation_weight
+        schedule = VariableRewardSchedule(config)
+        run.register_state("discriminator", trainer)
+        run.register_state("variable_reward_schedule", schedule)
 
         def to_inputs(batch: TransitionBatch) -> torch.Tensor:
             obs_goal = run.agent.normalized_inputs_torch(torch.from_numpy(batch.obs),
@@ -185,17 +220,15 @@ class RAIL:
             inputs = discriminator_inputs(batch.obs_goal, batch.action, run.dims.max_action)
             imitation = trainer.reward(inputs).clamp(max=config.max_imitation_reward)
             run.log({"imitation_reward_mean": float(imitation.mean())})
-            return combined_reward(batch.reward, imitation, weight, config.variable_reward)
+            return combined_reward(batch.reward, imitation, schedule.weight,
+                                   config.variable_reward)
 
-        run.evaluate_if_due()
+        run.start()
         while not run.done:
             run.collect_episodes()
-            if config.variable_reward:
-                success = smoothed_success(success, run.last_train_success_rate,
-                                           config.success_smoothing)
-                weight = variable_reward_weight(success, config.imitation_weight_max,
-                                                config.imitation_weight_min)
-            run.log({"imitation_weight": weight, "smoothed_train_success": success})
+            weight = schedule.update(run.last_train_success_rate)
+            run.log({"imitation_weight": weight,
+                     "smoothed_train_success": schedule.smoothed_success})
             for _ in range(config.discriminator_updates_per_cycle):
                 expert = discriminator_demo_batch(demo_buffer, config, run.replay_rng)
                 agent = run.sample_batch(config.discriminator.batch_size)

@@ -1,0 +1,271 @@
+"""A run directory: one training run's spec, provenance, curve, checkpoint and status.
+
+Layout (every file written atomically: temp file in the same folder, then rename)::
+
+    DIR/run.json         spec, resolved method config, provenance (schema_version 1)
+    DIR/curve.jsonl      one evaluation record per line (rewritten at each evaluation)
+    DIR/checkpoint.pt    resumable state, replaced after each evaluation
+    DIR/status.json      {"state": running|done|failed, "env_steps", "wall_s", "reason"}
+
+Running the same spec into the same directory again continues from the last
+checkpoint (or reports that the run is done); a different spec is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import inspect
+import json
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+import tasks
+from benchmark.core.config import config_from_mapping, config_to_dict
+from benchmark.evaluation import EvaluationConfig, EvaluationRecord
+from benchmark.methods.registry import get_method
+
+RUN_SCHEMA_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Everything that decides a run's numbers (and nothing that does not)."""
+
+    method: str
+    """Registered method name (``railbench methods``)."""
+    task: str
+    """Task name (Push, PickAndPlace, Reach)."""
+    seed: int
+    """Root seed of the run (training, evaluation and network seeds derive from it)."""
+    budget_env_steps: int
+    """Training env steps (rounded up to whole cycles by the method)."""
+    demo_level: str | None = None
+    """Quality level of the demonstrations (None for methods that use none)."""
+    demo_episodes: int = 100
+    """Demonstration episodes."""
+    demo_seed: int = 0
+    """Root seed of the demonstration dataset (shared by all training seeds)."""
+    config_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """Method config fields that differ from the method's defaults."""
+    eval_every_env_steps: int = 5000
+    """Env steps between evaluations."""
+    eval_episodes: int = 20
+    """Deterministic test episodes per evaluation."""
+
+    def __post_init__(self) -> None:
+        tasks.get_spec(self.task)
+        if self.budget_env_steps < 1:
+            raise ValueError(f"budget_env_steps must be >= 1; got {self.budget_env_steps}")
+        method = get_method(self.method)
+        if method.uses_demos and self.demo_level is None:
+            raise ValueError(f"method {self.method!r} needs demonstrations: give a demo level")
+        if not method.uses_demos and self.demo_level is not None:
+            raise ValueError(f"method {self.method!r} uses no demonstrations; "
+                             f"got demo level {self.demo_level!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["config_overrides"] = dict(self.config_overrides)
+        return data
+
+    @property
+    def run_id(self) -> str:
+        """Short hash of the canonical spec: the run's identity."""
+        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()[:12]
+
+    def method_config(self) -> Any:
+        """The method's config: its defaults with ``config_overrides`` applied (validated)."""
+        method = get_method(self.method)
+        defaults = (method.default_config() if hasattr(method, "default_config")
+                    else method.config_type())
+        merged = {**config_to_dict(defaults), **dict(self.config_overrides)}
+        return config_from_mapping(method.config_type, merged)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temp file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, data: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=True) + "\n").encode())
+
+
+class FileCheckpointer:
+    """Keeps a run's state in one file, replaced atomically (see ``OffPolicyRun``)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def load(self) -> dict[str, Any] | None:
+        if not self.path.exists():
+            return None
+        try:
+            # Our own file (numpy RNG states, arrays): not a weights-only payload.
+            return torch.load(self.path, weights_only=False)
+        except Exception as error:
+            raise ValueError(f"{self.path}: unreadable checkpoint ({error}); delete it to "
+                             "restart the run") from error
+
+    def save(self, state: dict[str, Any]) -> None:
+        import io
+
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
+        atomic_write_bytes(self.path, buffer.getvalue())
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """What a finished (or already finished) run left in its directory."""
+
+    directory: Path
+    records: list[EvaluationRecord]
+    resumed_from_env_steps: int | None
+    """Env steps of the last evaluation before this invocation resumed (None: fresh)."""
+    already_done: bool
+
+
+def read_curve(directory: Path) -> list[EvaluationRecord]:
+    """The evaluation records of a run directory."""
+    path = Path(directory) / "curve.jsonl"
+    if not path.exists():
+        return []
+    records = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        try:
+            records.append(EvaluationRecord.from_dict(json.loads(line)))
+        except (ValueError, TypeError) as error:
+            raise ValueError(f"{path}:{number}: bad evaluation record ({error})") from error
+    return records
+
+
+def read_status(directory: Path) -> dict[str, Any]:
+    """The run's status, or ``{"state": "pending"}`` if it never started."""
+    path = Path(directory) / "status.json"
+    return json.loads(path.read_text()) if path.exists() else {"state": "pending"}
+
+
+def _check_directory(directory: Path, spec: RunSpec) -> None:
+    run_file = directory / "run.json"
+    if not run_file.exists():
+        return
+    recorded = json.loads(run_file.read_text())
+    if recorded.get("run_id") != spec.run_id:
+        differing = sorted(k for k, v in spec.to_dict().items()
+                           if recorded.get("spec", {}).get(k) != v)
+        raise ValueError(f"{directory} holds another run (differs in {', '.join(differing)}); "
+                         "use another --out")
+
+
+def load_demos(spec: RunSpec, progress: bool = False) -> tuple[Any, dict[str, Any]]:
+    """The run's demonstration dataset (cached) and its measured quality."""
+    if spec.demo_level is None:
+        return None, {}
+    from tasks.datasets import get_or_generate
+
+    result = get_or_generate(spec.task, spec.demo_level, spec.demo_episodes, spec.demo_seed,
+                             progress=progress)
+    quality = dict(result.dataset.quality)
+    quality["path"] = str(result.path)
+    quality["checksum"] = result.dataset.metadata.get("checksum")
+    return result.dataset, quality
+
+
+def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
+              command: Sequence[str] | None = None) -> RunResult:
+    """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one."""
+    from tasks import provenance
+
+    directory = Path(directory)
+    _check_directory(directory, spec)
+    status = read_status(directory)
+    if status["state"] == "done":
+        return RunResult(directory, read_curve(directory), None, already_done=True)
+    method = get_method(spec.method)
+    config = spec.method_config()
+    demos, demo_quality = load_demos(spec, progress=progress)
+    atomic_write_json(directory / "run.json", {
+        "schema_version": RUN_SCHEMA_VERSION, "run_id": spec.run_id, "spec": spec.to_dict(),
+        "method_config": config_to_dict(config), "demonstrations": demo_quality,
+        "provenance": provenance.collect(command),
+    })
+    evaluation = EvaluationConfig(every_env_steps=spec.eval_every_env_steps,
+                                  episodes=spec.eval_episodes)
+    records: list[EvaluationRecord] = read_curve(directory)
+    bar = tqdm(total=spec.budget_env_steps, disable=not progress, unit="step",
+               desc=f"{spec.method} {spec.task} {spec.demo_level or ''} s{spec.seed}".strip())
+
+    def record(evaluation_record: EvaluationRecord) -> None:
+        # Records of a resumed run replace those after its checkpoint.
+        del records[sum(r.env_steps < evaluation_record.env_steps for r in records):]
+        records.append(evaluation_record)
+        atomic_write_bytes(directory / "curve.jsonl", "".join(
+            json.dumps(r.to_dict(), sort_keys=True) + "\n" for r in records).encode())
+        atomic_write_json(directory / "status.json", {
+            "state": "running", "env_steps": evaluation_record.env_steps,
+            "wall_s": evaluation_record.wall_s, "success_rate": evaluation_record.success_rate})
+        bar.n = min(evaluation_record.env_steps, spec.budget_env_steps)
+        bar.set_postfix(success=f"{evaluation_record.success_rate:.2f}")
+        bar.refresh()
+
+    kwargs: dict[str, Any] = {"evaluation": evaluation, "recorder": record}
+    resumable = "checkpointer" in inspect.signature(method.train).parameters
+    if resumable:
+        kwargs["checkpointer"] = FileCheckpointer(directory / "checkpoint.pt")
+    resumed_from = status.get("env_steps") if resumable and status["state"] != "pending" \
+        and (directory / "checkpoint.pt").exists() else None
+    env_id = tasks.gym_id(spec.task)
+    torch.set_num_threads(1)
+    try:
+        final = method.train(_EnvFactory(env_id), demos, spec.budget_env_steps, spec.seed,
+                             config, **kwargs)
+    except BaseException as error:
+        atomic_write_json(directory / "status.json", {
+            "state": "failed", "reason": f"{type(error).__name__}: {error}",
+            "env_steps": records[-1].env_steps if records else 0})
+        raise
+    finally:
+        bar.close()
+    atomic_write_json(directory / "status.json", {
+        "state": "done", "env_steps": final[-1].env_steps if final else 0,
+        "wall_s": final[-1].wall_s if final else 0.0,
+        "success_rate": final[-1].success_rate if final else None, "resumable": resumable})
+    return RunResult(directory, read_curve(directory), resumed_from, already_done=False)
+
+
+class _EnvFactory:
+    """A picklable ``gymnasium.make`` of one id (for process-pool executors)."""
+
+    def __init__(self, env_id: str) -> None:
+        self.env_id = env_id
+
+    def __call__(self) -> Any:
+        import gymnasium as gym
+
+        return gym.make(self.env_id)
+
+
+def default_run_directory(spec: RunSpec, root: Path | str = "runs") -> Path:
+    """``runs/<task>/<method>[-<level>]/seed<k>-<budget>``."""
+    name = spec.method + (f"-{spec.demo_level}" if spec.demo_level else "")
+    return Path(root) / spec.task / name / f"seed{spec.seed}-{spec.budget_env_steps}"
+
