@@ -1,0 +1,102 @@
+"""Run directories: resume from a checkpoint reproduces the uninterrupted run exactly."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import tasks
+from benchmark import runs
+from benchmark.cli import main
+from benchmark.evaluation import EvaluationConfig
+from benchmark.methods.registry import get_method
+
+EVALUATION = EvaluationConfig(every_env_steps=1000, episodes=3)
+SMALL = {"hidden_sizes": (32, 32), "batch_size": 32, "updates_per_cycle": 5}
+
+
+class Interrupted(Exception):
+    pass
+
+
+def _curve(records) -> list[dict]:
+    return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in records]
+
+
+def _train(method: str, checkpointer, recorder=None):
+    config = runs.RunSpec(method=method, task="Reach", seed=3, budget_env_steps=3000,
+                          demo_level=None, config_overrides=SMALL).method_config()
+    return get_method(method).train(lambda: tasks.make("Reach"), None, 3000, 3, config,
+                                    evaluation=EVALUATION, recorder=recorder,
+                                    checkpointer=checkpointer)
+
+
+def test_resumed_run_equals_the_uninterrupted_run(tmp_path: Path) -> None:
+    reference = _train("ddpg-her", runs.FileCheckpointer(tmp_path / "a.pt"))
+
+    def stop_at_2000(record) -> None:
+        if record.env_steps == 2000:  # killed after the 1000-step checkpoint, before 2000's
+            raise Interrupted
+
+    checkpointer = runs.FileCheckpointer(tmp_path / "b.pt")
+    with pytest.raises(Interrupted):
+        _train("ddpg-her", checkpointer, stop_at_2000)
+    assert checkpointer.load()["env_steps"] == 1000
+    resumed = _train("ddpg-her", checkpointer)
+    assert [r.env_steps for r in resumed] == [0, 1000, 2000, 3000]
+    assert _curve(resumed) == _curve(reference)
+
+
+def test_train_run_writes_a_run_directory_and_refuses_another_spec(tmp_path: Path) -> None:
+    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=1000,
+                        config_overrides=SMALL, eval_every_env_steps=500, eval_episodes=2)
+    result = runs.train_run(spec, tmp_path, progress=False)
+    assert not result.already_done
+    assert [r.env_steps for r in result.records] == [0, 500, 1000]
+    recorded = json.loads((tmp_path / "run.json").read_text())
+    assert recorded["run_id"] == spec.run_id
+    assert recorded["method_config"]["hidden_sizes"] == [32, 32]
+    assert "git" in json.dumps(recorded["provenance"])
+    assert runs.read_status(tmp_path)["state"] == "done"
+    again = runs.train_run(spec, tmp_path, progress=False)
+    assert again.already_done and _curve(again.records) == _curve(result.records)
+    other = runs.RunSpec(method="ddpg-her", task="Reach", seed=1, budget_env_steps=1000)
+    with pytest.raises(ValueError, match="holds another run.*seed"):
+        runs.train_run(other, tmp_path, progress=False)
+    assert not list(tmp_path.glob(".*"))  # no temp files left behind
+
+
+def test_bad_specs_and_checkpoints_are_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="needs demonstrations"):
+        runs.RunSpec(method="rail", task="Push", seed=0, budget_env_steps=10)
+    with pytest.raises(ValueError, match="uses no demonstrations"):
+        runs.RunSpec(method="ddpg-her", task="Push", seed=0, budget_env_steps=10,
+                     demo_level="poor")
+    with pytest.raises(ValueError, match="unknown method"):
+        runs.RunSpec(method="nope", task="Push", seed=0, budget_env_steps=10)
+    with pytest.raises(ValueError, match="not_a_field"):
+        runs.RunSpec(method="ddpg-her", task="Push", seed=0, budget_env_steps=10,
+                     config_overrides={"not_a_field": 1}).method_config()
+    broken = tmp_path / "checkpoint.pt"
+    broken.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="unreadable checkpoint"):
+        runs.FileCheckpointer(broken).load()
+
+
+def test_cli_lists_methods_and_trains(tmp_path: Path, capsys) -> None:
+    assert main(["methods"]) == 0
+    names = capsys.readouterr().out.split()
+    assert {"rail", "rail-no-vr", "rail-no-hc", "rail-no-vr-no-hc", "ddpg-her",
+            "ddpg-her-bc"} <= set(names)
+    out = tmp_path / "run"
+    argv = ["train", "--method", "ddpg-her", "--task", "Reach", "--steps", "500",
+            "--eval-every", "500", "--eval-episodes", "2", "--set", "hidden_sizes=[16]",
+            "--set", "batch_size=16", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    assert "final success" in capsys.readouterr().out
+    assert main(argv) == 0
+    assert "already done" in capsys.readouterr().out
+    assert main(["train", "--method", "ddpg-her", "--task", "Reach", "--set", "oops",
+                 "--out", str(tmp_path / "x"), "--quiet"]) == 2
