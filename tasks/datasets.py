@@ -33,7 +33,6 @@ import json
 import math
 import os
 import platform
-import subprocess
 import tempfile
 import zipfile
 import zlib
@@ -45,7 +44,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import tasks
-from tasks import quality
+from tasks import provenance, quality
 from tasks import spec as task_spec
 from tasks.demonstrator import run_episode
 
@@ -160,13 +159,9 @@ class DemoDataset:
 
 def package_versions() -> dict[str, str]:
     """Versions of Python and of the packages that shape the data."""
-    versions = {"python": platform.python_version()}
-    for name in PACKAGES:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
+    found = provenance.package_versions(PACKAGES)
+    return {"python": platform.python_version(),
+            **{name: version or "not installed" for name, version in found.items()}}
 
 
 def generator_sha256() -> str:
@@ -182,19 +177,8 @@ def generator_sha256() -> str:
 def git_state() -> dict[str, Any]:
     """The git commit of the source tree and whether tracked files differ from it
     (None where it is not a git checkout)."""
-    root = Path(__file__).resolve().parents[1]
-
-    def git(*args: str) -> str:
-        # --no-optional-locks: read only, never refresh the index.
-        return subprocess.run(["git", "--no-optional-locks", "-C", str(root), *args],
-                              check=True, capture_output=True, text=True, timeout=10).stdout
-
-    try:
-        commit = git("rev-parse", "HEAD").strip()
-        status = git("status", "--porcelain", "--untracked-files=no")
-    except (OSError, subprocess.SubprocessError):
-        return {"git_commit": None, "git_dirty": None}
-    return {"git_commit": commit, "git_dirty": bool(status.strip())}
+    state = provenance.git_state()
+    return {"git_commit": state["commit"], "git_dirty": state["dirty"]}
 
 
 def code_version() -> dict[str, Any]:

@@ -18,9 +18,9 @@ from pathlib import Path
 
 PACKAGES: tuple[str, ...] = (
     "railbench", "mujoco", "dm_control", "gymnasium", "gymnasium-robotics", "numpy",
-    "pytest-benchmark",
+    "torch", "pytest-benchmark",
 )
-"""Distributions whose versions decide the numbers of a task measurement."""
+"""Distributions whose versions decide the numbers of a measurement or a run."""
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 """The checkout this module belongs to (where ``git`` is asked for the commit)."""
