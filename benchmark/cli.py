@@ -145,6 +145,14 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _runs_summary(args: argparse.Namespace) -> int:
+    from benchmark.report.curves import write_summary
+
+    for path in write_summary(args.root):
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     import tasks
@@ -182,6 +190,13 @@ def build_parser() -> argparse.ArgumentParser:
                             "runs/<task>/<method>[-<level>]/seed<k>-<steps>)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(handler=_train)
+
+    runs_parser = commands.add_parser("runs", help="reports rebuilt from run directories")
+    runs_actions = runs_parser.add_subparsers(dest="runs_command", required=True)
+    summary = runs_actions.add_parser(
+        "summary", help="ROOT/summary.md (a row per run) and ROOT/curves.png")
+    summary.add_argument("root", type=Path, help="folder holding run directories")
+    summary.set_defaults(handler=_runs_summary)
     return parser
 
 

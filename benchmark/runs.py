@@ -186,7 +186,7 @@ def load_demos(spec: RunSpec, progress: bool = False) -> tuple[Any, dict[str, An
                              progress=progress)
     quality = dict(result.dataset.quality)
     quality["path"] = str(result.path)
-    quality["checksum"] = result.dataset.metadata.get("checksum")
+    quality["checksum_sha256"] = result.dataset.checksum
     return result.dataset, quality
 
 

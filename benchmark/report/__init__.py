@@ -1,0 +1,1 @@
+"""Reports rebuilt from run directories: curves, tables (more to come: stats, claims)."""

@@ -1,0 +1,132 @@
+"""Learning curves and a per-run table, rebuilt from run directories (never typed in)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmark.evaluation import EvaluationRecord
+from benchmark.runs import read_curve, read_status
+
+LAST_EVALUATIONS = 5
+"""Evaluations averaged for the 'last-k mean' (single evaluations are noisy)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """One run directory, read back."""
+
+    directory: Path
+    spec: dict[str, Any]
+    state: str
+    records: list[EvaluationRecord]
+    demonstrator_success: float | None
+
+    @property
+    def label(self) -> str:
+        level = self.spec.get("demo_level")
+        return self.spec["method"] + (f" ({level} demos)" if level else "")
+
+    @property
+    def final_success(self) -> float:
+        return self.records[-1].success_rate
+
+    @property
+    def last_mean_success(self) -> float:
+        return float(np.mean([r.success_rate for r in self.records[-LAST_EVALUATIONS:]]))
+
+
+def load_runs(root: Path | str) -> list[RunRecord]:
+    """Every run directory (a folder with run.json) under ``root``, sorted by path."""
+    runs = []
+    for run_file in sorted(Path(root).rglob("run.json")):
+        directory = run_file.parent
+        data = json.loads(run_file.read_text())
+        records = read_curve(directory)
+        if not records:
+            continue
+        demos = data.get("demonstrations") or {}
+        runs.append(RunRecord(directory, data["spec"], read_status(directory)["state"], records,
+                              demos.get("success_rate")))
+    return runs
+
+
+def summary_markdown(runs: list[RunRecord], root: Path) -> str:
+    """A table of every run: state, budget reached, final and last-k success, wall time."""
+    lines = [
+        "| task | method | demos (demonstrator success) | seed | state | env steps | final success "
+        f"| mean of last {LAST_EVALUATIONS} | wall (min) | directory |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for run in runs:
+        level = run.spec.get("demo_level")
+        demos = "none" if level is None else (
+            f"{level} ({run.demonstrator_success:.2f})" if run.demonstrator_success is not None
+            else level)
+        last = run.records[-1]
+        lines.append(
+            f"| {run.spec['task']} | {run.spec['method']} | {demos} | {run.spec['seed']} "
+            f"| {run.state} | {last.env_steps} / {run.spec['budget_env_steps']} "
+            f"| {run.final_success:.2f} | {run.last_mean_success:.2f} | {last.wall_s / 60:.1f} "
+            f"| `{run.directory.relative_to(root)}` |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(runs: list[RunRecord], path: Path) -> Path:
+    """Success vs env steps, one panel per task: mean over seeds with the min-max band;
+    dashed lines mark the demonstrators' own success."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by_task: dict[str, dict[str, list[RunRecord]]] = defaultdict(lambda: defaultdict(list))
+    for run in runs:
+        by_task[run.spec["task"]][run.label].append(run)
+    fig, axes = plt.subplots(1, max(1, len(by_task)), figsize=(7 * max(1, len(by_task)), 4.5),
+                             squeeze=False)
+    for axis, (task, groups) in zip(axes[0], sorted(by_task.items()), strict=False):
+        for index, (label, group) in enumerate(sorted(groups.items())):
+            color = f"C{index}"
+            steps = min(len(r.records) for r in group)
+            x = np.array([r.env_steps for r in group[0].records[:steps]])
+            y = np.array([[rec.success_rate for rec in r.records[:steps]] for r in group])
+            axis.plot(x, y.mean(axis=0), color=color, label=f"{label}, {len(group)} seed(s)")
+            if len(group) > 1:
+                axis.fill_between(x, y.min(axis=0), y.max(axis=0), color=color, alpha=0.2)
+            demo = group[0].demonstrator_success
+            if demo is not None:
+                axis.axhline(demo, color=color, linestyle="--", linewidth=1)
+        axis.set(title=f"{task} (dashed: demonstrator's success)", xlabel="env steps",
+                 ylabel="success rate", ylim=(-0.02, 1.02))
+        axis.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def write_summary(root: Path | str) -> tuple[Path, Path]:
+    """``ROOT/summary.md`` and ``ROOT/curves.png`` from the run directories under ``root``."""
+    from benchmark.runs import atomic_write_bytes
+
+    root = Path(root)
+    runs = load_runs(root)
+    if not runs:
+        raise ValueError(f"{root}: no run directories with evaluation records")
+    text = ("# Training runs\n\nRebuilt from the run directories below by "
+            f"`railbench runs summary {root}`; each directory's run.json holds the spec, "
+            "the method config, the demonstrations' measured quality and the provenance "
+            "(command, commit, versions, host).\n\n" + summary_markdown(runs, root)
+            + "\n![curves](curves.png)\n")
+    summary = root / "summary.md"
+    atomic_write_bytes(summary, text.encode())
+    return summary, plot_curves(runs, root / "curves.png")

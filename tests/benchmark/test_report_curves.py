@@ -1,0 +1,47 @@
+"""The runs summary is rebuilt from run directories: numbers checked by hand."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from benchmark.report.curves import load_runs, summary_markdown, write_summary
+
+
+def _fake_run(directory: Path, method: str, level: str | None, successes: list[float],
+              demonstrator: float | None) -> None:
+    directory.mkdir(parents=True)
+    spec = {"method": method, "task": "Push", "seed": 0, "budget_env_steps": 1000 * (
+        len(successes) - 1), "demo_level": level}
+    demos = {} if demonstrator is None else {"success_rate": demonstrator}
+    (directory / "run.json").write_text(json.dumps({"spec": spec, "demonstrations": demos}))
+    rows = [{"env_steps": 1000 * i, "success_rate": s, "mean_return": -50.0,
+             "mean_final_distance": 0.1, "wall_s": 60.0 * i, "episodes": 20, "critic_loss": 0.1}
+            for i, s in enumerate(successes)]
+    (directory / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (directory / "status.json").write_text(json.dumps({"state": "done"}))
+
+
+def test_summary_numbers_come_from_the_curves(tmp_path: Path) -> None:
+    _fake_run(tmp_path / "a", "rail", "poor", [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 0.9], 0.24)
+    _fake_run(tmp_path / "b", "ddpg-her", None, [0.1, 0.1], None)
+    runs = load_runs(tmp_path)
+    assert [r.spec["method"] for r in runs] == ["rail", "ddpg-her"]
+    assert runs[0].final_success == pytest.approx(0.9)
+    # mean of the last five: (0.4 + 0.6 + 0.8 + 1.0 + 0.9) / 5
+    assert runs[0].last_mean_success == pytest.approx(0.74)
+    table = summary_markdown(runs, tmp_path)
+    assert "| Push | rail | poor (0.24) | 0 | done | 6000 / 6000 | 0.90 | 0.74 | 6.0 | `a` |" \
+        in table
+    assert "| Push | ddpg-her | none | 0 | done | 1000 / 1000 | 0.10 | 0.10 | 1.0 | `b` |" \
+        in table
+    summary, figure = write_summary(tmp_path)
+    assert summary.read_text().count("| Push |") == 2
+    assert figure.stat().st_size > 0
+
+
+def test_no_runs_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="no run directories"):
+        write_summary(tmp_path)
