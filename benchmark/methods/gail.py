@@ -74,7 +74,7 @@ class GAILConfig:
     """Widths of the hidden ReLU layers of the policy mean and of the value function (units)."""
     num_envs: int = 10
     """Envs stepped in lock-step in the training process."""
-    episodes_per_env: int = 4
+    episodes_per_env: int = 2
     """Whole episodes per env per rollout (rollout = num_envs * episodes_per_env * 50 steps)."""
     gamma: float = 0.99
     """Discount factor per env step."""
@@ -106,8 +106,11 @@ class GAILConfig:
     """Floor of the normaliser's std (input units)."""
     obs_clip: float = 200.0
     """Raw observations and goals are clipped to [-obs_clip, obs_clip] before normalising."""
-    discriminator: DiscriminatorConfig = dataclasses.field(default_factory=DiscriminatorConfig)
-    """The discriminator D(s, a, g) and its optimiser (shared module with RAIL)."""
+    discriminator: DiscriminatorConfig = dataclasses.field(
+        default_factory=lambda: DiscriminatorConfig(gradient_penalty_coef=1.0))
+    """The discriminator D(s, a, g) and its optimiser (the module RAIL uses). The WGAN-GP
+    coefficient is 1, not the shared default 10: on Reach (seeds 0-3, 60k env steps) the
+    softer penalty let D resolve the last centimetres to the goal, and GAIL learned faster."""
     discriminator_updates_per_rollout: int = 10
     """Discriminator Adam steps after each rollout, before its rewards are computed."""
     max_imitation_reward: float = 10.0
@@ -304,7 +307,8 @@ def ppo_update(policy: GaussianPolicy, value_function: ValueFunction,
             grad_norm = nn.utils.clip_grad_norm_(parameters, config.max_grad_norm)
             optimizer.step()
             epoch_kl.append(float(extra["approx_kl"]))
-            logs.append({"policy_loss": float(policy_loss.detach()), "value_loss": float(v_loss.detach()),
+            logs.append({"policy_loss": float(policy_loss.detach()),
+                         "value_loss": float(v_loss.detach()),
                          "entropy": float(entropy.detach()), "grad_norm": float(grad_norm),
                          **{name: float(value) for name, value in extra.items()}})
         if config.target_kl is not None and np.mean(epoch_kl) > config.target_kl:

@@ -37,6 +37,8 @@ BUILTIN_MODULES: tuple[str, ...] = (
     "benchmark.methods.ddpg_her",
     "benchmark.methods.ddpg_her_bc",
     "benchmark.methods.rail",
+    "benchmark.methods.gail",
+    "benchmark.methods.bc",
 )
 """Modules whose import registers the built-in methods (a new built-in adds its module here)."""
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from benchmark.core.normalizer import RunningNormalizer, running_mean_std
+from benchmark.core.normalizer import ObsGoalNormalizer, RunningNormalizer, running_mean_std
 
 
 def test_statistics_floor_and_clip_on_a_hand_case() -> None:
@@ -53,3 +53,18 @@ def test_state_dict_round_trip() -> None:
     restored.load_state_dict(source.state_dict())
     np.testing.assert_array_equal(restored.mean, source.mean)
     np.testing.assert_array_equal(restored.std, source.std)
+
+
+def test_obs_goal_normalizer_concatenates_the_two_normalised_parts() -> None:
+    normalizer = ObsGoalNormalizer(2, 1, eps=1e-2, clip=5.0, obs_clip=10.0)
+    normalizer.update(np.array([[0.0, 1.0], [2.0, 3.0]]), np.array([[1.0], [3.0]]))
+    # obs mean (1, 2), std (1, 1); goal mean 2, std 1; 50 is clipped to 10 first, then to 5.
+    out = normalizer(np.array([[1.0, 50.0]]), np.array([[1.0]]))
+    np.testing.assert_allclose(out, [[0.0, 5.0, -1.0]])
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(normalizer.torch(np.array([[2.0, 2.0]]), np.array([[2.0]])).numpy(),
+                               [[1.0, 0.0, 0.0]])
+    restored = ObsGoalNormalizer(2, 1, eps=1e-2, clip=5.0, obs_clip=10.0)
+    restored.load_state_dict(normalizer.state_dict())
+    np.testing.assert_allclose(restored(np.array([[3.0, 0.0]]), np.array([[0.0]])),
+                               normalizer(np.array([[3.0, 0.0]]), np.array([[0.0]])))

@@ -17,7 +17,7 @@ EVALUATION = EvaluationConfig(every_env_steps=1000, episodes=3)
 SMALL = {"hidden_sizes": (32, 32), "batch_size": 32, "updates_per_cycle": 5}
 
 
-class Interrupted(Exception):
+class SimulatedKillError(Exception):
     pass
 
 
@@ -38,10 +38,10 @@ def test_resumed_run_equals_the_uninterrupted_run(tmp_path: Path) -> None:
 
     def stop_at_2000(record) -> None:
         if record.env_steps == 2000:  # killed after the 1000-step checkpoint, before 2000's
-            raise Interrupted
+            raise SimulatedKillError
 
     checkpointer = runs.FileCheckpointer(tmp_path / "b.pt")
-    with pytest.raises(Interrupted):
+    with pytest.raises(SimulatedKillError):
         _train("ddpg-her", checkpointer, stop_at_2000)
     assert checkpointer.load()["env_steps"] == 1000
     resumed = _train("ddpg-her", checkpointer)
@@ -63,7 +63,7 @@ def test_train_run_writes_a_run_directory_and_refuses_another_spec(tmp_path: Pat
     again = runs.train_run(spec, tmp_path, progress=False)
     assert again.already_done and _curve(again.records) == _curve(result.records)
     other = runs.RunSpec(method="ddpg-her", task="Reach", seed=1, budget_env_steps=1000)
-    with pytest.raises(ValueError, match="holds another run.*seed"):
+    with pytest.raises(ValueError, match=r"holds another run.*seed"):
         runs.train_run(other, tmp_path, progress=False)
     assert not list(tmp_path.glob(".*"))  # no temp files left behind
 

@@ -1,0 +1,121 @@
+"""BC: the loss and early stopping by hand, the split, the record, and a learning check."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+import torch
+
+import tasks
+from benchmark.core.config import config_from_mapping
+from benchmark.core.replay import EpisodeArrays
+from benchmark.evaluation import EvaluationConfig
+from benchmark.methods import bc
+from benchmark.methods.registry import get_method
+from tasks.demonstrator import expert_policy, run_episode
+
+
+def test_bc_loss_by_hand() -> None:
+    predicted = torch.tensor([[0.0, 1.0], [0.5, -0.5]])
+    target = torch.tensor([[1.0, 1.0], [0.0, 0.5]])
+    # squared errors 1, 0, .25, 1 -> mean over rows and components 2.25 / 4
+    assert float(bc.bc_loss(predicted, target)) == pytest.approx(0.5625)
+    assert float(bc.bc_loss(target, target)) == 0.0
+
+
+def test_early_stopping_by_hand() -> None:
+    stopping = bc.EarlyStopping(patience=2)
+    improved = [stopping.update(loss) for loss in (1.0, 0.8, 0.9)]
+    assert improved == [True, True, False] and not stopping.should_stop
+    assert not stopping.update(0.8)  # equal to the best is no improvement
+    assert stopping.should_stop
+    assert (stopping.best_epoch, stopping.best_loss, stopping.epochs) == (1, 0.8, 4)
+
+
+def test_early_stopping_min_delta_and_reset() -> None:
+    stopping = bc.EarlyStopping(patience=2, min_delta=0.05)
+    stopping.update(1.0)
+    assert not stopping.update(0.96)  # better, but by less than min_delta
+    assert stopping.update(0.9)  # an improvement resets the count
+    assert stopping.epochs_without_improvement == 0 and stopping.best_epoch == 2
+
+
+def test_split_is_by_whole_episodes() -> None:
+    train, validation = bc.split_episodes(10, 0.2, np.random.default_rng(0))
+    assert len(validation) == 2 and len(train) == 8
+    assert sorted([*train, *validation]) == list(range(10))
+    train, validation = bc.split_episodes(2, 0.01, np.random.default_rng(0))
+    assert len(train) == len(validation) == 1  # at least one episode on each side
+    with pytest.raises(ValueError, match="at least 2"):
+        bc.split_episodes(1, 0.2, np.random.default_rng(0))
+
+
+def test_transitions_pair_each_step_with_its_goal_and_action() -> None:
+    n, horizon = 3, 4
+    observations = np.arange(n * (horizon + 1), dtype=np.float32).reshape(n, horizon + 1, 1)
+    episodes = EpisodeArrays(observations, observations.copy(), observations[:, :-1] + 100,
+                             observations[:, :-1] + 1000)
+    obs, goal, action = bc.transitions(episodes, np.array([2, 0]))
+    assert obs.shape == (2 * horizon, 1)
+    np.testing.assert_array_equal(obs[:, 0], [10, 11, 12, 13, 0, 1, 2, 3])  # no final states
+    np.testing.assert_array_equal(goal[:, 0], obs[:, 0] + 100)
+    np.testing.assert_array_equal(action[:, 0], obs[:, 0] + 1000)
+
+
+def test_config_validation_names_the_field() -> None:
+    with pytest.raises(ValueError, match="validation_fraction"):
+        bc.BCConfig(validation_fraction=1.0)
+    with pytest.raises(ValueError, match="patience"):
+        config_from_mapping(bc.BCConfig, {"patience": 0})
+
+
+def _reach_demos(n: int) -> list[dict[str, np.ndarray]]:
+    env = tasks.make("Reach")
+    return [run_episode(env, expert_policy("Reach"), seed=1000 + i) for i in range(n)]
+
+
+def test_bc_record_is_at_env_step_zero_and_deterministic() -> None:
+    method = get_method("bc")
+    assert method.name == "bc" and method.uses_demos and method.config_type is bc.BCConfig
+    demos = _reach_demos(4)
+    config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(32,), max_epochs=5, patience=2)
+    seen = []
+    evaluation = EvaluationConfig(every_env_steps=100, episodes=2)
+    records = method.train(lambda: tasks.make("Reach"), demos, 10_000, 3, config,
+                           evaluation=evaluation, recorder=seen.append)
+    assert len(records) == 1 and seen == records
+    record = records[0]
+    assert record.env_steps == 0 and record.episodes == 2
+    diagnostics = record.diagnostics
+    assert {"train_loss", "validation_loss", "best_epoch", "epochs"} <= set(diagnostics)
+    assert diagnostics["train_episodes"] == 3 and diagnostics["validation_episodes"] == 1
+    # Early stopping keeps the best epoch's weights and stops patience epochs after it.
+    assert diagnostics["epochs"] == min(5, diagnostics["best_epoch"] + 1 + 2)
+    again = method.train(lambda: tasks.make("Reach"), demos, 0, 3, config,
+                         evaluation=evaluation)
+    strip = {"fit_wall_s"}
+    assert again[0].success_rate == record.success_rate
+    assert {k: v for k, v in again[0].diagnostics.items() if k not in strip} == \
+        {k: v for k, v in diagnostics.items() if k not in strip}
+
+
+def test_bc_needs_demos() -> None:
+    with pytest.raises(ValueError, match="demonstrations"):
+        bc.BC().train(lambda: tasks.make("Reach"), None, 0, 0)
+
+
+@pytest.mark.slow
+def test_bc_learns_reach_from_fifty_expert_demos() -> None:
+    """Learning check: measured 1.0 success (50 test episodes), ~40 epochs, 5-15 s."""
+    start = time.perf_counter()
+    records = get_method("bc").train(lambda: tasks.make("Reach"), _reach_demos(50), 0, 0,
+                                     evaluation=EvaluationConfig(episodes=50))
+    wall_s = time.perf_counter() - start
+    record = records[0]
+    print(f"\nReach bc seed 0: success {record.success_rate}; {record.diagnostics}; "
+          f"{wall_s:.1f} s wall")
+    assert record.success_rate >= 0.8
+    assert record.diagnostics["validation_loss"] < 0.01

@@ -1,0 +1,186 @@
+"""GAIL's pieces: the Gaussian policy, rollouts with truncation bootstrapping, the reward
+sign, the registered names, determinism, and a learning check on Reach."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+import tasks
+from benchmark.core.config import DiscriminatorConfig, config_from_mapping
+from benchmark.core.ddpg import EnvDims
+from benchmark.core.discriminator import DiscriminatorTrainer, imitation_reward_from_logits
+from benchmark.core.normalizer import ObsGoalNormalizer
+from benchmark.core.onpolicy import gae_advantages
+from benchmark.evaluation import EvaluationConfig, training_episode_seed
+from benchmark.methods import gail
+from benchmark.methods.registry import get_method, method_names
+from tasks.demonstrator import expert_policy, run_episode
+
+
+def _reach_demos(n: int) -> list[dict[str, np.ndarray]]:
+    env = tasks.make("Reach")
+    return [run_episode(env, expert_policy("Reach"), seed=1000 + i) for i in range(n)]
+
+
+def test_gaussian_policy_log_prob_and_entropy_match_torch() -> None:
+    policy = gail.GaussianPolicy(5, 3, (8,), initial_log_std=-0.7,
+                                 generator=torch.Generator().manual_seed(0))
+    inputs = torch.randn(4, 5, generator=torch.Generator().manual_seed(1))
+    actions = torch.randn(4, 3, generator=torch.Generator().manual_seed(2))
+    reference = torch.distributions.Normal(policy.mean(inputs), policy.log_std.exp())
+    torch.testing.assert_close(policy.log_prob(inputs, actions),
+                               reference.log_prob(actions).sum(-1))
+    expected_entropy = float(reference.entropy()[0].sum().detach())
+    assert float(policy.entropy().detach()) == pytest.approx(expected_entropy, rel=1e-6)
+    # The log-std is state-independent and starts at the configured value.
+    np.testing.assert_allclose(policy.log_std.detach().numpy(), [-0.7] * 3)
+
+
+def test_rollout_advantages_bootstrap_the_time_limit() -> None:
+    rewards = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, 0.0]])
+    values = np.array([[0.5, 0.2, 0.1, 3.0], [1.0, 1.0, 1.0, -2.0]])  # V(s_T) last
+    advantages, returns = gail.rollout_advantages(rewards, values, gamma=0.9, lam=0.8)
+    for e in range(2):
+        ends = np.array([False, False, True])
+        expected, expected_returns = gae_advantages(
+            rewards[e], values[e, :-1], values[e, 1:], np.zeros(3, dtype=bool), ends, 0.9, 0.8)
+        np.testing.assert_allclose(advantages[e], expected)
+        np.testing.assert_allclose(returns[e], expected_returns)
+    # The last step: r + gamma * V(s_T) - V(s_{T-1}), i.e. truncation, not termination.
+    assert advantages[0, 2] == pytest.approx(2.0 + 0.9 * 3.0 - 0.1)
+
+
+def test_collect_rollout_in_lock_step() -> None:
+    envs = [tasks.make("Reach") for _ in range(2)]
+    dims = EnvDims.from_env(envs[0])
+    normalizer = ObsGoalNormalizer(dims.obs_size, dims.goal_size)
+    policy = gail.GaussianPolicy(dims.obs_size + dims.goal_size, dims.action_size, (16,),
+                                 initial_log_std=0.5, generator=torch.Generator().manual_seed(0))
+    rollout = gail.collect_rollout(envs, policy, normalizer, episodes_per_env=2, horizon=50,
+                                   dims=dims, run_seed=7, first_episode=4,
+                                   generator=torch.Generator().manual_seed(0))
+    episodes = rollout.episodes
+    assert episodes.observations.shape == (4, 51, dims.obs_size)
+    assert rollout.inputs.shape == (4, 51, dims.obs_size + dims.goal_size)
+    # Executed actions are the clipped samples (std e^0.5 makes clipping frequent).
+    np.testing.assert_array_equal(episodes.actions, np.clip(rollout.samples, -1.0, 1.0))
+    assert np.abs(rollout.samples).max() > 1.0
+    # Episode k is reset with the run's training seed first_episode + k.
+    obs, _ = tasks.make("Reach").reset(seed=training_episode_seed(7, 4 + 3))
+    np.testing.assert_allclose(episodes.observations[3, 0], obs["observation"], rtol=1e-6)
+    np.testing.assert_allclose(episodes.desired_goals[3], np.repeat(obs["desired_goal"][None],
+                                                                    50, 0), rtol=1e-6)
+    np.testing.assert_allclose(rollout.inputs, normalizer(episodes.observations,
+                                                          np.concatenate([
+                                                              episodes.desired_goals,
+                                                              episodes.desired_goals[:, -1:]],
+                                                              axis=1)), rtol=1e-6)
+
+
+def test_discriminator_reward_is_higher_for_expert_like_transitions() -> None:
+    # -log(1 - D) = softplus(logit): rises with D, log 2 at D = 1/2, never negative.
+    logits = torch.tensor([-3.0, 0.0, 3.0])
+    rewards = imitation_reward_from_logits(logits)
+    assert float(rewards[1]) == pytest.approx(math.log(2.0))
+    assert float(rewards[2]) == pytest.approx(-math.log(1.0 - 1.0 / (1.0 + math.exp(-3.0))))
+    assert torch.all(rewards[1:] > rewards[:-1]) and torch.all(rewards > 0)
+    # A trained D gives expert-like rows more reward than agent-like rows.
+    generator = torch.Generator().manual_seed(0)
+    trainer = DiscriminatorTrainer(4, DiscriminatorConfig(hidden_sizes=(16,), batch_size=64),
+                                   generator)
+    expert = torch.randn(64, 4, generator=generator) * 0.3 + 1.0
+    agent = torch.randn(64, 4, generator=generator) * 0.3 - 1.0
+    for _ in range(300):
+        diagnostics = trainer.train_step(expert, agent)
+    assert diagnostics["d_expert"] > 0.5 > diagnostics["d_agent"]
+    assert float(trainer.reward(expert).mean()) > float(trainer.reward(agent).mean()) + 1.0
+
+
+def test_registered_names_and_configs() -> None:
+    assert {"gail", "gail-her", "bc"} <= set(method_names())
+    plain, her = get_method("gail"), get_method("gail-her")
+    assert plain.config_type is gail.GAILConfig and her.config_type is gail.GAILHERConfig
+    assert plain.uses_demos and her.uses_demos
+    assert plain.name == "gail" and her.name == "gail-her"
+    assert gail.GAILConfig().demo_relabel_probability == 0.0
+    assert gail.GAILHERConfig().demo_relabel_probability == pytest.approx(0.8)
+    config = config_from_mapping(gail.GAILConfig, {"num_envs": 3,
+                                                   "discriminator": {"hidden_sizes": [64]}})
+    assert config.num_envs == 3 and config.discriminator.hidden_sizes == (64,)
+    with pytest.raises(ValueError, match="clip_coef"):
+        gail.GAILConfig(clip_coef=0.0)
+    with pytest.raises(ValueError, match="gae_lambda"):
+        config_from_mapping(gail.GAILConfig, {"gae_lambda": 1.5})
+
+
+TINY = gail.GAILConfig(hidden_sizes=(16,), num_envs=2, episodes_per_env=1, update_epochs=2,
+                       minibatch_size=50, discriminator=DiscriminatorConfig(hidden_sizes=(16,),
+                                                                            batch_size=32),
+                       discriminator_updates_per_rollout=2)
+
+
+@pytest.mark.parametrize("name", ["gail", "gail-her"])
+def test_short_runs_are_deterministic_and_record_the_protocol(name: str) -> None:
+    config = dataclasses.replace(TINY, demo_relabel_probability=0.8 if name == "gail-her"
+                                 else 0.0)
+    demos = _reach_demos(3)
+    evaluation = EvaluationConfig(every_env_steps=100, episodes=2)
+
+    def run() -> list:
+        return get_method(name).train(lambda: tasks.make("Reach"), demos, 250, 5, config,
+                                      evaluation=evaluation)
+
+    records, again = run(), run()
+    # 250 steps round up to 3 rollouts of 2 x 50 steps; evaluations at 0, 100, 200, 300.
+    assert [r.env_steps for r in records] == [0, 100, 200, 300]
+    for a, b in zip(records, again, strict=True):
+        assert (a.success_rate, a.mean_final_distance) == (b.success_rate,
+                                                           b.mean_final_distance)
+        assert a.diagnostics == b.diagnostics
+    diagnostics = records[-1].diagnostics
+    for key in ("policy_loss", "value_loss", "approx_kl", "clip_fraction", "d_expert",
+                "d_agent", "imitation_reward_mean", "train_success_rate"):
+        assert key in diagnostics
+    assert diagnostics["updates"] == 3 * 2 * 2  # rollouts x epochs x minibatches
+    assert diagnostics["episodes"] == 6
+
+
+def test_recorder_can_stop_a_run() -> None:
+    records = gail.GAIL().train(lambda: tasks.make("Reach"), _reach_demos(2), 10_000, 0, TINY,
+                                evaluation=EvaluationConfig(every_env_steps=100, episodes=1),
+                                recorder=lambda record: record.env_steps >= 100)
+    assert [r.env_steps for r in records] == [0, 100]
+
+
+def test_gail_needs_demos() -> None:
+    with pytest.raises(ValueError, match="demonstrations"):
+        gail.GAIL().train(lambda: tasks.make("Reach"), None, 100, 0)
+
+
+@pytest.mark.slow
+def test_gail_improves_over_its_initial_policy_on_reach() -> None:
+    """Learning check. Measured on seed 0 (50 expert demos, 20 test episodes every 4000
+    env steps): 0.0 at the start, 0.45 at 32k, 0.75 at 48k, 0.5 at 60k env steps, ~60 s on
+    a loaded 2-core machine. Seeds 1-3 peak at 0.85, 0.65, 0.65 within 60k."""
+    start = time.perf_counter()
+    records = get_method("gail").train(
+        lambda: tasks.make("Reach"), _reach_demos(50), budget_env_steps=60_000, seed=0,
+        evaluation=EvaluationConfig(every_env_steps=4000, episodes=20),
+        recorder=lambda record: record.success_rate >= 0.8,  # stop once clearly better
+    )
+    wall_s = time.perf_counter() - start
+    curve = [(r.env_steps, r.success_rate) for r in records]
+    print(f"\nReach gail seed 0: {curve}; {wall_s:.1f} s wall")
+    initial = records[0].success_rate
+    assert initial <= 0.1
+    assert max(r.success_rate for r in records) >= initial + 0.5, curve
+    assert np.mean([r.success_rate for r in records[-3:]]) >= initial + 0.3, curve
+    assert records[-1].mean_final_distance < records[0].mean_final_distance
+    diagnostics = records[-1].diagnostics
+    assert diagnostics["d_expert"] > diagnostics["d_agent"]
