@@ -45,7 +45,7 @@ class RunSpec:
     seed: int
     """Root seed of the run (training, evaluation and network seeds derive from it)."""
     budget_env_steps: int
-    """Training env steps (rounded up to whole cycles by the method)."""
+    """Training env steps (rounded up to whole cycles by the method; 0 for ``bc``)."""
     demo_level: str | None = None
     """Quality level of the demonstrations (None for methods that use none)."""
     demo_episodes: int = 100
@@ -61,8 +61,8 @@ class RunSpec:
 
     def __post_init__(self) -> None:
         tasks.get_spec(self.task)
-        if self.budget_env_steps < 1:
-            raise ValueError(f"budget_env_steps must be >= 1; got {self.budget_env_steps}")
+        if self.budget_env_steps < 0:
+            raise ValueError(f"budget_env_steps must be >= 0; got {self.budget_env_steps}")
         method = get_method(self.method)
         if method.uses_demos and self.demo_level is None:
             raise ValueError(f"method {self.method!r} needs demonstrations: give a demo level")

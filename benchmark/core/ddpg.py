@@ -174,10 +174,16 @@ class DDPGAgent:
 
     def normalized_inputs_torch(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Normalised ``[s, g]`` in torch."""
-        clip = self.config.obs_clip
-        return torch.cat([self.obs_normalizer.normalize_torch(obs.clamp(-clip, clip)),
-                          self.goal_normalizer.normalize_torch(goal.clamp(-clip, clip))],
+        return torch.cat([self._normalized_obs_torch(obs), self._normalized_goal_torch(goal)],
                          dim=-1)
+
+    def _normalized_obs_torch(self, obs: torch.Tensor) -> torch.Tensor:
+        clip = self.config.obs_clip
+        return self.obs_normalizer.normalize_torch(obs.clamp(-clip, clip))
+
+    def _normalized_goal_torch(self, goal: torch.Tensor) -> torch.Tensor:
+        clip = self.config.obs_clip
+        return self.goal_normalizer.normalize_torch(goal.clamp(-clip, clip))
 
     def update_normalizers(self, batch: TransitionBatch) -> None:
         """Add a batch's observations and (training) goals to the statistics (baselines
@@ -191,13 +197,15 @@ class DDPGAgent:
         obs = torch.from_numpy(batch.obs)
         next_obs = torch.from_numpy(batch.next_obs)
         goal = torch.from_numpy(batch.goal)
+        goal_normalized = self._normalized_goal_torch(goal)  # shared by s and s'
         return TorchBatch(
             obs=obs, action=torch.from_numpy(batch.action), next_obs=next_obs, goal=goal,
             reward=torch.from_numpy(batch.reward),
             relabelled=torch.from_numpy(batch.relabelled),
             is_demo=torch.from_numpy(batch.is_demo),
-            obs_goal=self.normalized_inputs_torch(obs, goal),
-            next_obs_goal=self.normalized_inputs_torch(next_obs, goal),
+            obs_goal=torch.cat([self._normalized_obs_torch(obs), goal_normalized], dim=-1),
+            next_obs_goal=torch.cat([self._normalized_obs_torch(next_obs), goal_normalized],
+                                    dim=-1),
             source=batch,
         )
 

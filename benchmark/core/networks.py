@@ -47,7 +47,10 @@ class MLP(nn.Module):
                 (layer.weight, layer.bias)
             x = F.linear(x, weight, bias)
             if i < last:
-                x = F.relu(x)
+                # In place: the linear layer's backward needs its input, not its output, so
+                # overwriting the output is safe, and it saves a fresh [B, width] tensor per
+                # layer (measured 5-15% of a DDPG update on one CPU core).
+                x = F.relu(x, inplace=True)
         return x
 
 

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from benchmark.core.config import DDPGConfig, DiscriminatorConfig, _require
-from benchmark.core.ddpg import TorchBatch
+from benchmark.core.ddpg import DDPGAgent, TorchBatch
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
 from benchmark.core.replay import EpisodeReplayBuffer, TransitionBatch
 from benchmark.core.training import (
@@ -171,6 +171,56 @@ class VariableRewardSchedule:
         self.weight = float(state["weight"])
 
 
+# ----- update step ---------------------------------------------------------------------------
+def discriminator_batch_inputs(agent: DDPGAgent, batch: TransitionBatch) -> torch.Tensor:
+    """D's input rows ``[s_norm, g_norm, a / max_action]`` of a sampled batch, normalised
+    with the agent's input statistics."""
+    obs_goal = agent.normalized_inputs_torch(torch.from_numpy(batch.obs),
+                                             torch.from_numpy(batch.goal))
+    return discriminator_inputs(obs_goal, torch.from_numpy(batch.action), agent.dims.max_action)
+
+
+class RAILLearner:
+    """RAIL's two updates on an agent, its replay and the demo replay: the discriminator
+    step, and the critic/actor step on the reward with the schedule's current weight. The
+    train loop calls them; the training benchmarks time them as they are."""
+
+    def __init__(self, agent: DDPGAgent, trainer: DiscriminatorTrainer,
+                 schedule: VariableRewardSchedule, agent_buffer: EpisodeReplayBuffer,
+                 demo_buffer: EpisodeReplayBuffer, config: RAILConfig,
+                 rng: np.random.Generator) -> None:
+        self.agent = agent
+        self.trainer = trainer
+        self.schedule = schedule
+        self.agent_buffer = agent_buffer
+        self.demo_buffer = demo_buffer
+        self.config = config
+        self.rng = rng
+
+    def reward_hook(self, batch: TorchBatch) -> torch.Tensor:
+        """The critic's reward of a batch (``DDPGAgent.train_step``'s ``reward_hook``)."""
+        inputs = discriminator_inputs(batch.obs_goal, batch.action, self.agent.dims.max_action)
+        imitation = self.trainer.reward(inputs).clamp(max=self.config.max_imitation_reward)
+        self._imitation_reward_mean = imitation.mean()
+        return combined_reward(batch.reward, imitation, self.schedule.weight,
+                               self.config.variable_reward)
+
+    def discriminator_step(self) -> dict[str, float]:
+        """One D update: demonstration rows (hindsight copies with HC) against agent rows."""
+        expert = discriminator_demo_batch(self.demo_buffer, self.config, self.rng)
+        agent = self.agent_buffer.sample(self.config.discriminator.batch_size, self.rng)
+        return self.trainer.train_step(discriminator_batch_inputs(self.agent, expert),
+                                       discriminator_batch_inputs(self.agent, agent))
+
+    def critic_step(self) -> dict[str, float]:
+        """One critic and actor update on the agent's batch (plus original demos with HC)."""
+        batch = critic_batch(self.agent_buffer.sample(self.config.batch_size, self.rng),
+                             self.demo_buffer, self.config, self.rng)
+        diagnostics = self.agent.train_step(batch, reward_hook=self.reward_hook)
+        diagnostics["imitation_reward_mean"] = float(self._imitation_reward_mean)
+        return diagnostics
+
+
 # ----- method --------------------------------------------------------------------------------
 class RAIL:
     """Off-policy AIL with the VR and HC switches of :class:`RAILConfig`."""
@@ -209,19 +259,8 @@ class RAIL:
         schedule = VariableRewardSchedule(config)
         run.register_state("discriminator", trainer)
         run.register_state("variable_reward_schedule", schedule)
-
-        def to_inputs(batch: TransitionBatch) -> torch.Tensor:
-            obs_goal = run.agent.normalized_inputs_torch(torch.from_numpy(batch.obs),
-                                                         torch.from_numpy(batch.goal))
-            return discriminator_inputs(obs_goal, torch.from_numpy(batch.action),
-                                        run.dims.max_action)
-
-        def reward_hook(batch: TorchBatch) -> torch.Tensor:
-            inputs = discriminator_inputs(batch.obs_goal, batch.action, run.dims.max_action)
-            imitation = trainer.reward(inputs).clamp(max=config.max_imitation_reward)
-            run.log({"imitation_reward_mean": float(imitation.mean())})
-            return combined_reward(batch.reward, imitation, schedule.weight,
-                                   config.variable_reward)
+        learner = RAILLearner(run.agent, trainer, schedule, run.buffer, demo_buffer, config,
+                              run.replay_rng)
 
         run.start()
         while not run.done:
@@ -230,12 +269,9 @@ class RAIL:
             run.log({"imitation_weight": weight,
                      "smoothed_train_success": schedule.smoothed_success})
             for _ in range(config.discriminator_updates_per_cycle):
-                expert = discriminator_demo_batch(demo_buffer, config, run.replay_rng)
-                agent = run.sample_batch(config.discriminator.batch_size)
-                run.log(trainer.train_step(to_inputs(expert), to_inputs(agent)))
+                run.log(learner.discriminator_step())
             for _ in range(config.updates_per_cycle):
-                batch = critic_batch(run.sample_batch(), demo_buffer, config, run.replay_rng)
-                run.log(run.agent.train_step(batch, reward_hook=reward_hook))
+                run.log(learner.critic_step())
             run.agent.update_targets()
             run.evaluate_if_due()
         return run.finish()
@@ -280,5 +316,5 @@ RAILNoVR = _variant("rail-no-vr", RAILNoVRConfig)
 RAILNoHC = _variant("rail-no-hc", RAILNoHCConfig)
 RAILNoVRNoHC = _variant("rail-no-vr-no-hc", RAILNoVRNoHCConfig)
 
-__all__ = ["RAIL", "RAILConfig", "combined_reward", "smoothed_success",
+__all__ = ["RAIL", "RAILConfig", "RAILLearner", "combined_reward", "smoothed_success",
            "variable_reward_weight"]

@@ -93,6 +93,12 @@ def plot_curves(runs: list[RunRecord], path: Path) -> Path:
     for axis, (task, groups) in zip(axes[0], sorted(by_task.items()), strict=False):
         for index, (label, group) in enumerate(sorted(groups.items())):
             color = f"C{index}"
+            if all(rec.env_steps == 0 for r in group for rec in r.records):
+                # No env interaction (bc): its success is a horizontal line.
+                mean = float(np.mean([r.final_success for r in group]))
+                axis.axhline(mean, color=color, linestyle=":", linewidth=2,
+                             label=f"{label}, {len(group)} seed(s), no env steps")
+                continue
             steps = min(len(r.records) for r in group)
             x = np.array([r.env_steps for r in group[0].records[:steps]])
             y = np.array([[rec.success_rate for rec in r.records[:steps]] for r in group])

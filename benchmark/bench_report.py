@@ -1,0 +1,281 @@
+"""Turn the training benchmarks' pytest-benchmark JSON into ``results/bench/training_bench.md``.
+
+The benchmarks (``tests/bench/test_training_bench.py``) time, on railbench Push and at both
+float32 matmul precisions, (a) one cycle's worth of gradient updates per round of each
+update case (ours and Stable-Baselines3's) and (b) whole short training runs, all in
+interleaved repetitions. The machine is shared and interference only adds time, so the
+headline of each case is its best repetition (per repetition: the median round); ratios
+ours/SB3 are given from the best values and per repetition (neighbours in time).
+
+Run ``python -m benchmark.bench_report results/bench/training_bench.json --out
+results/bench/training_bench.md`` (``nox -s bench`` does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tasks import provenance
+
+GOAL_RATIO = 3.0
+"""Whole-training env steps/s of ours over SB3 DDPG + HER at the same settings, at least."""
+
+OURS: tuple[str, ...] = ("ddpg-her", "rail")
+"""Our whole-training cases, each compared with the SB3 case."""
+PRECISIONS: tuple[str, ...] = ("ieee", "bf16")
+"""Matmul precisions in the order they are reported (the default first)."""
+
+
+def _order(key: tuple[str, ...]) -> tuple[Any, ...]:
+    """Sort key of (case, precision[, precision]) tuples: cases by name, ieee before bf16."""
+    return tuple(PRECISIONS.index(part) if part in PRECISIONS else part for part in key)
+
+
+def load_cases(path: Path) -> tuple[dict[tuple[str, str], dict[int, float]],
+                                    dict[tuple[str, str], dict[int, dict[str, Any]]],
+                                    float, dict[str, Any]]:
+    """Update cases ``{(case, precision): {repetition: seconds per update}}`` (median round),
+    training cases ``{(case, precision): {repetition: facts}}``, RAIL's discriminator
+    updates per critic update, and the whole document (for its provenance fields)."""
+    document = json.loads(Path(path).read_text())
+    updates: dict[tuple[str, str], dict[int, float]] = {}
+    training: dict[tuple[str, str], dict[int, dict[str, Any]]] = {}
+    discriminator_share = 10 / 40
+    for bench in document["benchmarks"]:
+        info = bench.get("extra_info", {})
+        data = bench["stats"].get("data")
+        if info.get("kind") not in ("update", "training"):
+            continue
+        if not data:
+            raise ValueError(f"{path}: benchmark {bench['name']} has no per-round data")
+        key, rep = (info["case"], info["precision"]), int(info["repetition"])
+        if info["kind"] == "update":
+            updates.setdefault(key, {})[rep] = float(np.median(data)) / info["updates_per_round"]
+            if info["case"] == "rail-critic":
+                discriminator_share = (info["discriminator_updates_per_cycle"]
+                                       / info["updates_per_cycle"])
+        else:
+            wall_s = float(data[0])
+            training.setdefault(key, {})[rep] = {
+                "wall_s": wall_s, "env_steps": float(info["env_steps"]),
+                "updates": float(info["updates"]), "cpu_s": float(info["cpu_s"]),
+                "construction_s": info.get("construction_s"),
+            }
+    return updates, training, discriminator_share, document
+
+
+def _ratio(ours: dict[int, float], theirs: dict[int, float]) -> dict[str, Any]:
+    """ours/theirs of a higher-is-better rate: from the bests and per repetition."""
+    per_rep = [ours[rep] / theirs[rep] for rep in sorted(ours) if rep in theirs]
+    return {"best": max(ours.values()) / max(theirs.values()), "per_rep": per_rep}
+
+
+def summarise(path: Path) -> dict[str, Any]:
+    """Rates, ratios and goal verdicts from a pytest-benchmark JSON file."""
+    updates, training, d_share, document = load_cases(path)
+    # Updates per second of each case and repetition; a RAIL iteration is one critic update
+    # plus its share (discriminator updates per cycle / critic updates per cycle) of a D update.
+    update_rates: dict[tuple[str, str], dict[int, float]] = {
+        key: {rep: 1.0 / seconds for rep, seconds in reps.items()}
+        for key, reps in updates.items()
+    }
+    for precision in {p for _, p in updates}:
+        critic = updates.get(("rail-critic", precision))
+        disc = updates.get(("rail-discriminator", precision))
+        if critic and disc:
+            update_rates[("rail-iteration", precision)] = {
+                rep: 1.0 / (critic[rep] + d_share * disc[rep]) for rep in critic if rep in disc}
+    update_ratios = {}
+    for (case, precision), rates in update_rates.items():
+        sb3 = update_rates.get(("sb3", precision))
+        if case in ("ddpg-her", "rail-iteration") and sb3:
+            update_ratios[(case, precision)] = _ratio(rates, sb3)
+
+    training_rates: dict[tuple[str, str], dict[str, Any]] = {}
+    for key, reps in training.items():
+        training_rates[key] = {
+            "env_steps_per_s": {rep: f["env_steps"] / f["wall_s"] for rep, f in reps.items()},
+            "updates_per_s": {rep: f["updates"] / f["wall_s"] for rep, f in reps.items()},
+            "env_steps_per_cpu_s": {rep: f["env_steps"] / f["cpu_s"] for rep, f in reps.items()},
+            "env_steps": max(f["env_steps"] for f in reps.values()),
+            "updates": max(f["updates"] for f in reps.values()),
+            "construction_s": [f["construction_s"] for f in reps.values()
+                               if f["construction_s"] is not None],
+        }
+    training_ratios = {}
+    for (case, precision), rates in training_rates.items():
+        if case not in OURS:
+            continue
+        # The same precision on both sides; and ours at bf16 against SB3 as it comes (ieee).
+        for sb3_precision in {precision, "ieee"}:
+            sb3 = training_rates.get(("sb3", sb3_precision))
+            if sb3 is None:
+                continue
+            training_ratios[(case, precision, sb3_precision)] = {
+                "wall": _ratio(rates["env_steps_per_s"], sb3["env_steps_per_s"]),
+                "cpu": _ratio(rates["env_steps_per_cpu_s"], sb3["env_steps_per_cpu_s"]),
+            }
+    targets = []
+    for (case, precision, sb3_precision), ratio in sorted(training_ratios.items(),
+                                                          key=lambda kv: _order(kv[0])):
+        if precision != sb3_precision:
+            continue
+        best = ratio["wall"]["best"]
+        targets.append({
+            "target": f"{case} ({precision}): whole-training env steps/s >= {GOAL_RATIO:g}x "
+                      f"SB3 DDPG+HER ({precision})",
+            "measured": f"{best:.2f}x (per repetition {_range(ratio['wall']['per_rep'])}; "
+                        f"per CPU-second {ratio['cpu']['best']:.2f}x)",
+            "met": best >= GOAL_RATIO,
+        })
+    return {"update_rates": update_rates, "update_ratios": update_ratios,
+            "training_rates": training_rates, "training_ratios": training_ratios,
+            "targets": targets, "discriminator_share": d_share, "document": document}
+
+
+def _range(values: Sequence[float]) -> str:
+    if not values:
+        return "-"
+    return f"{min(values):.2f}-{max(values):.2f}"
+
+
+def _per_rep(values: dict[int, float], fmt: str) -> str:
+    return ", ".join(format(values[rep], fmt) for rep in sorted(values))
+
+
+UPDATE_LABELS: dict[str, str] = {
+    "ddpg-her": "ddpg-her: critic + actor step (256 HER rows)",
+    "rail-critic": "rail: critic + actor step with the imitation reward (256 + 128 demo rows)",
+    "rail-discriminator": "rail: discriminator step (256 + 256 rows, WGAN-GP)",
+    "rail-iteration": "rail iteration: critic step + {share} discriminator step",
+    "sb3": "SB3 DDPG+HER: gradient step (256 HER rows, critic, actor, polyak)",
+}
+
+
+def render(summary: dict[str, Any], json_path: Path) -> str:
+    """The Markdown report."""
+    share = summary["discriminator_share"]
+    lines = [
+        "# Training throughput benchmarks",
+        "",
+        "Generated by `benchmark/bench_report.py` from the pytest-benchmark JSON of "
+        "`tests/bench/test_training_bench.py` (`nox -s bench`).",
+        "",
+        "## Provenance",
+        "",
+        *provenance.benchmark_json_lines(summary["document"], json_path),
+        "",
+        "## Method",
+        "",
+        "railbench Push, one torch intra-op thread, float32 matmuls either exact (`ieee`, "
+        "the default of `DDPGConfig.matmul_precision`) or with bfloat16 inputs (`bf16`; SB3 "
+        "runs under the same process-wide setting). Reference settings of DESIGN.md "
+        "section 4 for all: 3 x 256 ReLU actor and critic, Adam 1e-3, batch 256, buffer 1e6, "
+        "gamma 0.98, HER 'future' k = 4, 40 updates per 100 env steps (two 50-step episodes). "
+        "SB3 is `DDPG` + `HerReplayBuffer` with tau 0.05 (polyak after every gradient step, "
+        "ours once per cycle with 0.95), Gaussian noise 0.2, `learning_starts` = one episode, "
+        "`train_freq` = 100 steps, `gradient_steps` = 40; its networks also see the achieved "
+        "goal (31 inputs, ours 28). RAIL trains on 10 scripted expert demos.",
+        "",
+        "*Updates*: a round is one cycle's worth of updates (40 critic/actor steps, or 10 "
+        "discriminator steps), batch sampling included, on replays of Push episodes; per "
+        "repetition the median round. *Whole training*: one short run per repetition "
+        "(no evaluation but the final one-episode one; env and SB3 model construction not "
+        "timed). Cases are interleaved across repetitions; `best` is the best repetition "
+        "(interference on a shared machine only adds time). Env steps per CPU-second "
+        "(process time) are less sensitive to other load than wall-clock rates.",
+        "",
+        "## Goal",
+        "",
+        "| target | measured | met |",
+        "|---|---|---|",
+    ]
+    for target in summary["targets"]:
+        lines.append(f"| {target['target']} | {target['measured']} | "
+                     f"{'yes' if target['met'] else 'NO'} |")
+    if not summary["targets"]:
+        lines.append("| (no SB3 cases: stable-baselines3 not installed) | - | - |")
+
+    lines += ["", "## Updates per second", "",
+              "| case | precision | best (updates/s) | ms per update | per repetition |",
+              "|---|---|---|---|---|"]
+    order = list(UPDATE_LABELS)
+    for (case, precision), rates in sorted(summary["update_rates"].items(),
+                                           key=lambda kv: (order.index(kv[0][0]),
+                                                           PRECISIONS.index(kv[0][1]))):
+        label = UPDATE_LABELS[case].format(share=f"{share:g} x")
+        best = max(rates.values())
+        lines.append(f"| {label} | {precision} | {best:.1f} | {1e3 / best:.2f} | "
+                     f"{_per_rep(rates, '.1f')} |")
+    if summary["update_ratios"]:
+        lines += ["", "| updates/s ratio | precision | best | per repetition |",
+                  "|---|---|---|---|"]
+        for (case, precision), ratio in sorted(summary["update_ratios"].items(),
+                                               key=lambda kv: _order(kv[0])):
+            lines.append(f"| {case} / SB3 | {precision} | {ratio['best']:.2f} | "
+                         f"{', '.join(f'{v:.2f}' for v in ratio['per_rep'])} |")
+
+    lines += ["", "## Whole training", "",
+              "| method | precision | env steps | updates | best env steps/s | per repetition "
+              "| best updates/s | env steps per CPU-s |", "|---|---|---|---|---|---|---|---|"]
+    for (case, precision), rates in sorted(summary["training_rates"].items(),
+                                           key=lambda kv: _order(kv[0])):
+        name = "SB3 DDPG+HER" if case == "sb3" else case
+        lines.append(
+            f"| {name} | {precision} | {rates['env_steps']:.0f} | {rates['updates']:.0f} | "
+            f"{max(rates['env_steps_per_s'].values()):.1f} | "
+            f"{_per_rep(rates['env_steps_per_s'], '.1f')} | "
+            f"{max(rates['updates_per_s'].values()):.1f} | "
+            f"{max(rates['env_steps_per_cpu_s'].values()):.1f} |")
+    construction = [s for (case, _), r in summary["training_rates"].items() if case == "sb3"
+                    for s in r["construction_s"]]
+    if construction:
+        lines += ["", f"SB3 model construction (not timed): {min(construction):.1f}-"
+                  f"{max(construction):.1f} s per run, most of it `HerReplayBuffer` "
+                  "building per-transition lists for its 1e6 buffer."]
+    if summary["training_ratios"]:
+        lines += ["", "| env steps/s ratio | best | per repetition | per CPU-second (best) |",
+                  "|---|---|---|---|"]
+        for (case, precision, sb3_precision), ratio in sorted(
+                summary["training_ratios"].items(), key=lambda kv: _order(kv[0])):
+            lines.append(f"| {case} ({precision}) / SB3 ({sb3_precision}) | "
+                         f"{ratio['wall']['best']:.2f} | "
+                         f"{', '.join(f'{v:.2f}' for v in ratio['wall']['per_rep'])} | "
+                         f"{ratio['cpu']['best']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(json_path: Path, out: Path) -> Path:
+    """Read the JSON, write the Markdown report atomically; the report's path."""
+    text = render(summarise(json_path), json_path)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=out.parent, delete=False, suffix=".tmp") as tmp:
+        tmp.write(text)
+    os.chmod(tmp.name, 0o644)  # NamedTemporaryFile creates 0600; results are shared files
+    os.replace(tmp.name, out)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m benchmark.bench_report JSON --out MD``."""
+    parser = argparse.ArgumentParser(prog="python -m benchmark.bench_report",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("json", type=Path, help="pytest-benchmark --benchmark-json output")
+    parser.add_argument("--out", type=Path, default=Path("results/bench/training_bench.md"))
+    args = parser.parse_args(argv)
+    out = write_report(args.json, args.out)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
