@@ -48,13 +48,18 @@ def parity(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
-    """Env step/reset rates (pytest-benchmark, tests/bench) beside raw mj_step and
-    FetchPush-v4; writes results/bench/env_bench.json and env_bench.md."""
-    install_project(session, "dev", "fetch")
-    json_path = "results/bench/env_bench.json"
-    os.makedirs(os.path.dirname(json_path), exist_ok=True)
+    """Env step/reset rates beside raw mj_step and FetchPush-v4 (tests/bench/test_env_steps.py),
+    and training throughput beside Stable-Baselines3 DDPG+HER (test_training_bench.py), with
+    pytest-benchmark; writes results/bench/{env,training}_bench.json and .md (~5 minutes on
+    2 cores). Extra arguments go to both pytest runs."""
+    install_project(session, "dev", "fetch", "sb3")
+    env = {"MUJOCO_GL": "disable"}
+    os.makedirs("results/bench", exist_ok=True)
     # pyproject's addopts skip benchmarks (--benchmark-skip); --benchmark-only overrides it.
-    session.run("pytest", "tests/bench", "--benchmark-only", f"--benchmark-json={json_path}",
-                *session.posargs, env={"MUJOCO_GL": "disable"})
-    session.run("python", "-m", "tasks.bench_report", json_path,
-                "--out", "results/bench/env_bench.md")
+    runs = (("env_bench", "tests/bench/test_env_steps.py", "tasks.bench_report"),
+            ("training_bench", "tests/bench/test_training_bench.py", "benchmark.bench_report"))
+    for name, tests, report in runs:
+        json_path = f"results/bench/{name}.json"
+        session.run("pytest", tests, "--benchmark-only", f"--benchmark-json={json_path}",
+                    *session.posargs, env=env)
+        session.run("python", "-m", report, json_path, "--out", f"results/bench/{name}.md")

@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from tasks import provenance
+
 ENV_OVER_RAW_TARGET = 0.90
 """Our env's step rate must be at least this fraction of its own raw physics rate."""
 
@@ -129,26 +131,6 @@ def _range(values: Sequence[float]) -> str:
     return f"{min(values):.3f}-{max(values):.3f}"
 
 
-def _provenance_lines(document: dict[str, Any], json_path: Path) -> list[str]:
-    machine = document.get("machine_info", {})
-    ours = machine.get("railbench", {})
-    commit = document.get("commit_info", {})
-    packages = ours.get("packages", {})
-    versions = ", ".join(f"{name} {version}" for name, version in packages.items() if version)
-    host = ours.get("host", {})
-    dirty = " (with uncommitted changes)" if commit.get("dirty") else ""
-    return [
-        f"- command: `{ours.get('command', 'unknown')}` (via `nox -s bench`), JSON: `{json_path}`",
-        f"- date (UTC): {document.get('datetime')}",
-        f"- git commit: `{commit.get('id')}`{dirty}",
-        f"- packages: {versions}; pytest-benchmark JSON version {document.get('version')}",
-        f"- host: {machine.get('node')}, {machine.get('system')} {machine.get('release')}, "
-        f"Python {machine.get('python_version')}",
-        f"- CPU: {ours.get('cpu', machine.get('processor'))}; {host.get('logical_cpus')} logical "
-        f"CPUs, {host.get('usable_cpus')} usable; single-threaded benchmarks",
-    ]
-
-
 def render(summary: dict[str, Any], json_path: Path) -> str:
     """The Markdown report."""
     rates, ratios = summary["rates"], summary["ratios"]
@@ -161,7 +143,7 @@ def render(summary: dict[str, Any], json_path: Path) -> str:
         "",
         "## Provenance",
         "",
-        *_provenance_lines(summary["document"], json_path),
+        *provenance.benchmark_json_lines(summary["document"], json_path),
         "",
         "## Method",
         "",

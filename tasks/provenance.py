@@ -15,6 +15,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 PACKAGES: tuple[str, ...] = (
     "railbench", "mujoco", "dm_control", "gymnasium", "gymnasium-robotics", "numpy",
@@ -116,3 +117,26 @@ def to_markdown(facts: dict[str, object]) -> str:
     if env:
         lines.append("- environment: " + ", ".join(f"{k}={v}" for k, v in env.items()))
     return "\n".join(lines)
+
+
+def benchmark_json_lines(document: dict[str, Any], json_path: Path | str) -> list[str]:
+    """Markdown bullet lines of a pytest-benchmark JSON's provenance: pytest-benchmark's own
+    machine and commit facts plus what ``tests/bench/conftest.py`` adds under
+    ``machine_info["railbench"]`` (the command, package versions, CPU, usable CPUs)."""
+    machine = document.get("machine_info", {})
+    ours = machine.get("railbench", {})
+    commit = document.get("commit_info", {})
+    packages = ours.get("packages", {})
+    versions = ", ".join(f"{name} {version}" for name, version in packages.items() if version)
+    host = ours.get("host", {})
+    dirty = " (with uncommitted changes)" if commit.get("dirty") else ""
+    return [
+        f"- command: `{ours.get('command', 'unknown')}` (via `nox -s bench`), JSON: `{json_path}`",
+        f"- date (UTC): {document.get('datetime')}",
+        f"- git commit: `{commit.get('id')}`{dirty}",
+        f"- packages: {versions}; pytest-benchmark JSON version {document.get('version')}",
+        f"- host: {machine.get('node')}, {machine.get('system')} {machine.get('release')}, "
+        f"Python {machine.get('python_version')}",
+        f"- CPU: {ours.get('cpu', machine.get('processor'))}; {host.get('logical_cpus')} logical "
+        f"CPUs, {host.get('usable_cpus')} usable; single-threaded benchmarks",
+    ]

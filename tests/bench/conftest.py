@@ -1,7 +1,8 @@
-"""Fixtures of the step-rate benchmarks: envs built once per session, shared actions.
+"""Fixtures of the benchmarks: envs built once per session, shared actions.
 
 Provenance (package versions, the command line, git state) is added to the
-pytest-benchmark JSON's ``machine_info`` so ``tasks.bench_report`` can cite it.
+pytest-benchmark JSON's ``machine_info`` so ``tasks.bench_report`` and
+``benchmark.bench_report`` can cite it.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ import pytest
 import tasks
 from tasks import provenance
 
+BENCH_PACKAGES: tuple[str, ...] = ("stable-baselines3",)
+"""Distributions the benchmarks compare with, beyond ``provenance.PACKAGES``."""
+
 FETCH_IDS: dict[str, str] = {"Push": "FetchPush-v4", "PickAndPlace": "FetchPickAndPlace-v4"}
 """The Gymnasium-Robotics counterpart of each of our tasks."""
 
@@ -24,7 +28,7 @@ def pytest_benchmark_update_machine_info(config: pytest.Config, machine_info: di
     """Record what decides the numbers beside pytest-benchmark's own machine facts."""
     machine_info["railbench"] = {
         "command": shlex.join(["pytest", *sys.argv[1:]]),
-        "packages": provenance.package_versions(),
+        "packages": provenance.package_versions((*provenance.PACKAGES, *BENCH_PACKAGES)),
         "git": provenance.git_state(),
         "cpu": provenance.cpu_model(),
         "host": provenance.host_info(),
