@@ -24,8 +24,9 @@ def install_project(session: nox.Session, *extras: str) -> None:
 
 @nox.session(python=PYTHON)
 def tests(session: nox.Session) -> None:
-    """The pytest suite (what CI runs)."""
-    install_project(session, "dev")
+    """The pytest suite (what CI runs); with Gymnasium-Robotics, so the tests that compare
+    with FetchPush-v4 and train on it run too."""
+    install_project(session, "dev", "fetch")
     session.run("pytest", *session.posargs, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
 
 
