@@ -89,7 +89,7 @@ def _add_demos(commands: argparse._SubParsersAction) -> None:
         "report", help="write the quality report (quality.md, .png, .json) of the ladder")
     report.add_argument("--tasks", nargs="+", default=list(demo_report.REPORT_TASKS),
                         choices=demo_report.REPORT_TASKS)
-    report.add_argument("--episodes", type=int, default=200, help="episodes per level")
+    report.add_argument("--episodes", type=int, default=500, help="episodes per level")
     report.add_argument("--seed", type=int, default=0, help="root seed of every dataset")
     report.add_argument("--out-dir", type=Path, default=demo_report.DEFAULT_OUT_DIR)
     report.add_argument("--levels", type=Path, default=None,
