@@ -17,8 +17,6 @@ import dataclasses
 import hashlib
 import inspect
 import json
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,6 +28,7 @@ import tasks
 from benchmark.core.config import config_from_mapping, config_to_dict
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord
 from benchmark.methods.registry import get_method
+from tasks.fileio import atomic_write_bytes
 
 RUN_SCHEMA_VERSION = 1
 
@@ -88,21 +87,6 @@ class RunSpec:
                     else method.config_type())
         merged = {**config_to_dict(defaults), **dict(self.config_overrides)}
         return config_from_mapping(method.config_type, merged)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def atomic_write_json(path: Path, data: Any) -> None:

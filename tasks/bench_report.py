@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from tasks import provenance
+from tasks.fileio import atomic_write_text
 
 ENV_OVER_RAW_TARGET = 0.90
 """Our env's step rate must be at least this fraction of its own raw physics rate."""
@@ -186,14 +185,7 @@ def render(summary: dict[str, Any], json_path: Path) -> str:
 
 def write_report(json_path: Path, out: Path) -> Path:
     """Read the JSON, write the Markdown report atomically; the report's path."""
-    text = render(summarise(json_path), json_path)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=out.parent, delete=False, suffix=".tmp") as tmp:
-        tmp.write(text)
-    os.chmod(tmp.name, 0o644)  # NamedTemporaryFile creates 0600; results are shared files
-    os.replace(tmp.name, out)
-    return out
+    return atomic_write_text(out, render(summarise(json_path), json_path))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -12,6 +12,7 @@ import numpy as np
 
 from benchmark.evaluation import EvaluationRecord
 from benchmark.runs import read_curve, read_status
+from tasks.fileio import atomic_write_bytes
 
 LAST_EVALUATIONS = 5
 """Evaluations averaged for the 'last-k mean' (single evaluations are noisy)."""
@@ -122,8 +123,6 @@ def plot_curves(runs: list[RunRecord], path: Path) -> Path:
 
 def write_summary(root: Path | str) -> tuple[Path, Path]:
     """``ROOT/summary.md`` and ``ROOT/curves.png`` from the run directories under ``root``."""
-    from benchmark.runs import atomic_write_bytes
-
     root = Path(root)
     runs = load_runs(root)
     if not runs:
