@@ -153,6 +153,67 @@ def _runs_summary(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study_run(args: argparse.Namespace) -> int:
+    from benchmark.study import run_study
+
+    report = run_study(args.spec, args.out, executor=args.executor, workers=args.workers,
+                       address=args.address, max_hours=args.max_hours,
+                       retry_failed=args.retry_failed, progress=not args.quiet,
+                       command=sys.argv)
+    _print_status(report.out_dir, report.status)
+    if report.stopped_by_time:
+        print("stopped at the time budget (--max-hours); rerun the same command to continue")
+    return 1 if report.status.counts["failed"] else 0
+
+
+def _print_status(out_dir: Path, status) -> None:
+    counts = ", ".join(f"{count} {state}" for state, count in status.counts.items())
+    print(f"{out_dir}: {status.total} runs: {counts}")
+    for directory, reason in status.failed.items():
+        print(f"  failed {directory}: {reason}")
+
+
+def _study_status(args: argparse.Namespace) -> int:
+    from benchmark.study import study_status
+
+    _print_status(args.out, study_status(args.out))
+    return 0
+
+
+def _results_build(args: argparse.Namespace) -> int:
+    from benchmark.results import build_results_table, read_results_table
+
+    path = build_results_table(args.root, args.out, study=args.study)
+    table = read_results_table(path)
+    print(f"wrote {path}: {len(table)} rows from {table['run_id'].nunique()} runs")
+    return 0
+
+
+def _add_study(commands: argparse._SubParsersAction) -> None:
+    study = commands.add_parser("study", help="run a study spec (tasks x methods x levels x "
+                                              "seeds) resumably; see ablations/")
+    actions = study.add_subparsers(dest="study_command", required=True)
+    run = actions.add_parser("run", help="run every run of SPEC not yet done into --out "
+                                         "(rerun to resume)")
+    run.add_argument("spec", help="a spec file, or a profile name: smoke, reduced, paper")
+    run.add_argument("--out", type=Path, required=True, help="study directory")
+    run.add_argument("--executor", choices=("local", "ray"), default="local")
+    run.add_argument("--address", default=None,
+                     help="Ray cluster address (ray executor; default: start a local one)")
+    run.add_argument("--workers", type=int, default=None,
+                     help="runs at once (default: the usable CPUs, or the Ray cluster's)")
+    run.add_argument("--max-hours", type=float, default=None,
+                     help="start nothing after this long; running runs stop at their next "
+                          "evaluation, resumable")
+    run.add_argument("--retry-failed", action="store_true", help="run failed runs again")
+    run.add_argument("--quiet", action="store_true", help="no progress bars")
+    run.set_defaults(handler=_study_run)
+    status = actions.add_parser("status", help="runs done, running, interrupted, failed, "
+                                               "pending")
+    status.add_argument("out", type=Path, help="study directory")
+    status.set_defaults(handler=_study_status)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     import tasks
@@ -197,6 +258,17 @@ def build_parser() -> argparse.ArgumentParser:
         "summary", help="ROOT/summary.md (a row per run) and ROOT/curves.png")
     summary.add_argument("root", type=Path, help="folder holding run directories")
     summary.set_defaults(handler=_runs_summary)
+    _add_study(commands)
+
+    results = commands.add_parser("results", help="the results table")
+    results_actions = results.add_subparsers(dest="results_command", required=True)
+    build = results_actions.add_parser(
+        "build", help="ROOT/results.parquet: a row per evaluation of every run under ROOT")
+    build.add_argument("root", type=Path, help="a study directory or any folder of runs")
+    build.add_argument("--out", type=Path, default=None, help="default: ROOT/results.parquet")
+    build.add_argument("--study", default=None,
+                       help="study name of runs no study.json lists (default: ROOT's name)")
+    build.set_defaults(handler=_results_build)
     return parser
 
 
@@ -209,7 +281,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return handler(args)
     except (ValueError, FileNotFoundError) as error:
-        command = " ".join(filter(None, (args.command, getattr(args, "demos_command", None))))
+        sub = (getattr(args, name, None) for name in ("demos_command", "study_command",
+                                                       "results_command"))
+        command = " ".join(filter(None, (args.command, *sub)))
         message = " ".join(str(error).split())  # one line, whatever the message holds
         print(f"railbench {command}: error: {message}", file=sys.stderr)
         return 2

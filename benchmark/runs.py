@@ -17,7 +17,8 @@ import dataclasses
 import hashlib
 import inspect
 import json
-from collections.abc import Mapping, Sequence
+import math
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +127,21 @@ class RunResult:
     resumed_from_env_steps: int | None
     """Env steps of the last evaluation before this invocation resumed (None: fresh)."""
     already_done: bool
+    stopped_early: bool = False
+    """True when ``on_record`` asked to stop before the budget was spent."""
+
+
+class NonFiniteLossError(RuntimeError):
+    """A training loss became NaN or infinite: the run cannot recover and is failed."""
+
+
+def check_finite_losses(record: EvaluationRecord) -> None:
+    """Raise :class:`NonFiniteLossError` if a ``*loss*`` diagnostic of ``record`` is not
+    finite (the mean since the last evaluation, so one NaN update is enough)."""
+    bad = sorted(name for name, value in record.diagnostics.items()
+                 if "loss" in name and not math.isfinite(value))
+    if bad:
+        raise NonFiniteLossError(f"non-finite {', '.join(bad)} at env step {record.env_steps}")
 
 
 def read_curve(directory: Path) -> list[EvaluationRecord]:
@@ -175,8 +191,13 @@ def load_demos(spec: RunSpec, progress: bool = False) -> tuple[Any, dict[str, An
 
 
 def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
-              command: Sequence[str] | None = None) -> RunResult:
-    """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one."""
+              command: Sequence[str] | None = None,
+              on_record: Callable[[EvaluationRecord], bool] | None = None) -> RunResult:
+    """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one.
+
+    ``on_record`` sees each evaluation record once it is written; returning True stops the
+    training after that evaluation (its checkpoint is saved: rerunning continues). A run
+    stopped that way keeps the state "running" (it is not done)."""
     from tasks import provenance
 
     directory = Path(directory)
@@ -198,7 +219,10 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     bar = tqdm(total=spec.budget_env_steps, disable=not progress, unit="step",
                desc=f"{spec.method} {spec.task} {spec.demo_level or ''} s{spec.seed}".strip())
 
-    def record(evaluation_record: EvaluationRecord) -> None:
+    stopped: list[bool] = []
+
+    def record(evaluation_record: EvaluationRecord) -> bool:
+        check_finite_losses(evaluation_record)
         # Records of a resumed run replace those after its checkpoint.
         del records[sum(r.env_steps < evaluation_record.env_steps for r in records):]
         records.append(evaluation_record)
@@ -210,6 +234,9 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         bar.n = min(evaluation_record.env_steps, spec.budget_env_steps)
         bar.set_postfix(success=f"{evaluation_record.success_rate:.2f}")
         bar.refresh()
+        stop = bool(on_record(evaluation_record)) if on_record is not None else False
+        stopped.append(stop)
+        return stop
 
     kwargs: dict[str, Any] = {"evaluation": evaluation, "recorder": record}
     resumable = "checkpointer" in inspect.signature(method.train).parameters
@@ -222,13 +249,22 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     try:
         final = method.train(_EnvFactory(env_id), demos, spec.budget_env_steps, spec.seed,
                              config, **kwargs)
-    except BaseException as error:
+    except Exception as error:
         atomic_write_json(directory / "status.json", {
             "state": "failed", "reason": f"{type(error).__name__}: {error}",
             "env_steps": records[-1].env_steps if records else 0})
         raise
+    except BaseException:
+        # Ctrl-C or exit: not the run's fault; it stays resumable from its checkpoint.
+        atomic_write_json(directory / "status.json", {
+            "state": "interrupted", "env_steps": records[-1].env_steps if records else 0})
+        raise
     finally:
         bar.close()
+    if stopped and stopped[-1] and final and final[-1].env_steps < spec.budget_env_steps:
+        # Stopped early on request: the run stays resumable, not done.
+        return RunResult(directory, read_curve(directory), resumed_from, already_done=False,
+                         stopped_early=True)
     atomic_write_json(directory / "status.json", {
         "state": "done", "env_steps": final[-1].env_steps if final else 0,
         "wall_s": final[-1].wall_s if final else 0.0,

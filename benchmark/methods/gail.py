@@ -26,6 +26,11 @@ config, networks, update, train loop, top to bottom.
   hindsight-relabelled copies ("future" goals achieved later in the same demo,
   as goal-conditioned GAIL, Ding et al. 2019): a failed demo still shows how to
   reach *some* goal.
+- *Checkpoints.* With a ``checkpointer``, the whole state (networks, optimisers,
+  normaliser, discriminator, random generators, evaluator, counters) is saved
+  after each evaluation and loaded on start, so a resumed run's records equal an
+  uninterrupted run's. The envs need no saving: every episode is reset with its
+  own seed, and a reset restores the whole simulation.
 """
 
 from __future__ import annotations
@@ -33,7 +38,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -51,7 +57,14 @@ from benchmark.core.onpolicy import (
     value_loss,
 )
 from benchmark.core.replay import EpisodeArrays, env_reward_function, sample_her_transitions
-from benchmark.core.training import Demos, EnvFactory, as_episode_arrays, episode_horizon
+from benchmark.core.training import (
+    Checkpointer,
+    Demos,
+    EnvFactory,
+    Stateful,
+    as_episode_arrays,
+    episode_horizon,
+)
 from benchmark.evaluation import (
     EvaluationConfig,
     EvaluationRecord,
@@ -322,6 +335,44 @@ def explained_variance(predicted: np.ndarray, target: np.ndarray) -> float:
     return float("nan") if variance == 0 else 1.0 - float(np.var(target - predicted)) / variance
 
 
+# ----- checkpoints ---------------------------------------------------------------------------
+CHECKPOINT_SCHEMA_VERSION = 1
+
+
+def gather_state(counters: Mapping[str, int], modules: Mapping[str, Stateful],
+                 torch_generators: Mapping[str, torch.Generator],
+                 numpy_generators: Mapping[str, np.random.Generator]) -> dict[str, Any]:
+    """Everything a run needs to continue exactly where it is (the envs need nothing: every
+    episode is reset with its own seed, and a reset restores the whole simulation)."""
+    return {"schema_version": CHECKPOINT_SCHEMA_VERSION, "counters": dict(counters),
+            "modules": {name: module.state_dict() for name, module in modules.items()},
+            "torch_generators": {name: generator.get_state()
+                                 for name, generator in torch_generators.items()},
+            "numpy_generators": {name: generator.bit_generator.state
+                                 for name, generator in numpy_generators.items()}}
+
+
+def restore_state(state: Mapping[str, Any], modules: Mapping[str, Stateful],
+                  torch_generators: Mapping[str, torch.Generator],
+                  numpy_generators: Mapping[str, np.random.Generator]) -> dict[str, int]:
+    """Load :func:`gather_state` output into the run's objects; returns its counters."""
+    if state.get("schema_version") != CHECKPOINT_SCHEMA_VERSION:
+        raise ValueError(f"checkpoint schema_version {state.get('schema_version')!r}; this "
+                         f"GAIL reads {CHECKPOINT_SCHEMA_VERSION}")
+    for part, objects in (("modules", modules), ("torch_generators", torch_generators),
+                          ("numpy_generators", numpy_generators)):
+        if set(state[part]) != set(objects):
+            raise ValueError(f"checkpoint holds {part} {sorted(state[part])}, this run has "
+                             f"{sorted(objects)}")
+    for name, module in modules.items():
+        module.load_state_dict(state["modules"][name])
+    for name, generator in torch_generators.items():
+        generator.set_state(state["torch_generators"][name])
+    for name, generator in numpy_generators.items():
+        generator.bit_generator.state = state["numpy_generators"][name]
+    return {name: int(value) for name, value in state["counters"].items()}
+
+
 # ----- train loop ----------------------------------------------------------------------------
 @register_method("gail")
 class GAIL:
@@ -334,8 +385,10 @@ class GAIL:
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: GAILConfig | None = None, *,
               evaluation: EvaluationConfig | None = None,
-              recorder: Recorder | None = None) -> list[EvaluationRecord]:
-        """Train for ``budget_env_steps`` env steps (rounded up to whole rollouts)."""
+              recorder: Recorder | None = None,
+              checkpointer: Checkpointer | None = None) -> list[EvaluationRecord]:
+        """Train for ``budget_env_steps`` env steps (rounded up to whole rollouts); resume
+        from ``checkpointer``'s state if it has one, and save there after each evaluation."""
         config = config or self.config_type()
         if demos is None:
             raise ValueError("GAIL needs demonstrations")
@@ -381,11 +434,27 @@ class GAIL:
                               start_time)
         diagnostics = MeanAccumulator()
         env_steps = episodes = updates = 0
+        modules = {"policy": policy, "value_function": value_function, "optimizer": optimizer,
+                   "normalizer": normalizer, "discriminator": trainer, "evaluator": evaluator}
+        torch_generators = {"exploration": sampling_generator, "network_init": init_generator,
+                            "method": trainer.generator}
+        numpy_generators = {"replay": replay_rng}
+        state = checkpointer.load() if checkpointer is not None else None
+        if state is not None:
+            counters = restore_state(state, modules, torch_generators, numpy_generators)
+            env_steps, episodes, updates = (counters["env_steps"], counters["episodes"],
+                                            counters["updates"])
 
         def evaluate() -> None:
             means = diagnostics.pop_means()
             means.update({"updates": float(updates), "episodes": float(episodes)})
             evaluator.evaluate(env_steps, test_policy, means)
+            # Between rollouts, with the diagnostics just emptied: nothing else is in flight,
+            # so a run resumed from here continues exactly as this one does.
+            if checkpointer is not None:
+                checkpointer.save(gather_state(
+                    {"env_steps": env_steps, "episodes": episodes, "updates": updates},
+                    modules, torch_generators, numpy_generators))
 
         if evaluator.due(env_steps):
             evaluate()

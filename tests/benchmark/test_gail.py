@@ -1,17 +1,22 @@
 """GAIL's pieces: the Gaussian policy, rollouts with truncation bootstrapping, the reward
-sign, the registered names, determinism, and a learning check on Reach."""
+sign, the registered names, determinism, resuming from a checkpoint, and a learning check
+on Reach."""
 
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 import tasks
+from benchmark import runs
 from benchmark.core.config import DiscriminatorConfig, config_from_mapping
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer, imitation_reward_from_logits
@@ -156,6 +161,75 @@ def test_recorder_can_stop_a_run() -> None:
                                 evaluation=EvaluationConfig(every_env_steps=100, episodes=1),
                                 recorder=lambda record: record.env_steps >= 100)
     assert [r.env_steps for r in records] == [0, 100]
+
+
+class MemoryCheckpointer:
+    """Keeps the state as ``torch.save`` bytes, as a file would (a copy, not live tensors)."""
+
+    def __init__(self) -> None:
+        self.saved: bytes | None = None
+        self.saves = 0
+
+    def load(self) -> dict | None:
+        if self.saved is None:
+            return None
+        return torch.load(io.BytesIO(self.saved), weights_only=False)
+
+    def save(self, state: dict) -> None:
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
+        self.saved = buffer.getvalue()
+        self.saves += 1
+
+
+def _curve(records) -> list[dict]:
+    return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in records]
+
+
+@pytest.mark.parametrize("name", ["gail", "gail-her"])
+def test_resumed_run_equals_the_uninterrupted_run(name: str) -> None:
+    config = dataclasses.replace(TINY, demo_relabel_probability=0.8 if name == "gail-her"
+                                 else 0.0)
+    demos = _reach_demos(3)
+    evaluation = EvaluationConfig(every_env_steps=100, episodes=2)
+
+    def train(checkpointer, recorder=None) -> list:
+        return get_method(name).train(lambda: tasks.make("Reach"), demos, 300, 5, config,
+                                      evaluation=evaluation, recorder=recorder,
+                                      checkpointer=checkpointer)
+
+    reference = train(None)
+    checkpointer = MemoryCheckpointer()
+    stopped = train(checkpointer, recorder=lambda record: record.env_steps >= 100)
+    assert [r.env_steps for r in stopped] == [0, 100]
+    assert checkpointer.saves == 2 and checkpointer.load()["counters"]["env_steps"] == 100
+    # A fresh process would build fresh envs and objects; so does this second call.
+    resumed = train(checkpointer)
+    assert [r.env_steps for r in resumed] == [0, 100, 200, 300]
+    assert _curve(resumed) == _curve(reference)
+    assert checkpointer.load()["counters"] == {"env_steps": 300, "episodes": 6, "updates": 12}
+
+
+def test_train_run_checkpoints_a_gail_run(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
+    spec = runs.RunSpec(method="gail", task="Push", seed=0, budget_env_steps=100,
+                        demo_level="expert", demo_episodes=2,
+                        config_overrides={"hidden_sizes": (16,), "num_envs": 2,
+                                          "episodes_per_env": 1, "update_epochs": 1,
+                                          "minibatch_size": 100,
+                                          "discriminator_updates_per_rollout": 1,
+                                          "discriminator": {"hidden_sizes": (16,),
+                                                            "batch_size": 16}},
+                        eval_every_env_steps=100, eval_episodes=1)
+    run_dir = tmp_path / "run"
+    result = runs.train_run(spec, run_dir, progress=False)
+    assert [r.env_steps for r in result.records] == [0, 100]
+    status = runs.read_status(run_dir)
+    assert status["state"] == "done" and status["resumable"] is True
+    state = runs.FileCheckpointer(run_dir / "checkpoint.pt").load()
+    assert state["counters"]["env_steps"] == 100
+    assert [r["env_steps"] for r in state["modules"]["evaluator"]["records"]] == [0, 100]
+    assert json.loads((run_dir / "run.json").read_text())["spec"]["method"] == "gail"
 
 
 def test_gail_needs_demos() -> None:

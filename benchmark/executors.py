@@ -1,0 +1,182 @@
+"""Executors of the study runner: where :func:`benchmark.study.execute_run` runs.
+
+Both take jobs one at a time (``submit``) and hand back finished outcomes (``wait``);
+the runner decides what to submit. A job's numbers depend only on its spec (seeds
+derive from it, one torch thread per worker), so both executors give the same results.
+
+- ``local``: a process pool on this machine, one process per CPU by default. Workers
+  die with the runner (Linux: ``PR_SET_PDEATHSIG``), so killing the runner leaves no
+  orphan training a run; a worker that dies mid-run (killed, out of memory) has its
+  run resubmitted, up to ``max_attempts`` times in all.
+- ``ray``: Ray tasks with one CPU each, on a cluster (``address``) or a local Ray
+  instance; a task whose worker dies is retried by Ray (``max_retries``). The workers
+  must see the study directory (a shared file system).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import ctypes
+import multiprocessing
+import os
+import signal
+import sys
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Protocol
+
+from benchmark.study import RunJob, RunOutcome, execute_run
+
+DEFAULT_MAX_ATTEMPTS = 3
+"""Attempts at a run whose worker process dies, before it is marked failed."""
+
+
+class Executor(Protocol):
+    """What the study runner drives."""
+
+    workers: int
+    """Runs trained at the same time."""
+
+    def submit(self, job: RunJob) -> None:
+        """Start ``job`` (at most ``workers`` are submitted and unfinished at once)."""
+
+    def wait(self, timeout_s: float) -> list[RunOutcome]:
+        """Outcomes of jobs finished since the last call (waits up to ``timeout_s``)."""
+
+    def close(self) -> None:
+        """Stop the workers."""
+
+
+def usable_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
+        (os.cpu_count() or 1)
+
+
+def _init_local_worker() -> None:
+    """One BLAS/torch thread per worker; die with the runner (Linux)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    import torch
+
+    torch.set_num_threads(1)
+
+
+class LocalExecutor:
+    """A spawn-context process pool; rebuilt (and its runs resubmitted) if a worker dies."""
+
+    def __init__(self, workers: int | None = None,
+                 max_attempts: int = DEFAULT_MAX_ATTEMPTS) -> None:
+        self.workers = workers or usable_cpus()
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1; got {self.workers}")
+        self.max_attempts = max_attempts
+        self._pool = self._new_pool()
+        self._futures: dict[concurrent.futures.Future, RunJob] = {}
+        self._attempts: dict[str, int] = {}
+
+    def _new_pool(self) -> concurrent.futures.ProcessPoolExecutor:
+        return concurrent.futures.ProcessPoolExecutor(
+            self.workers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_local_worker)
+
+    def submit(self, job: RunJob) -> None:
+        self._attempts[job.spec.run_id] = self._attempts.get(job.spec.run_id, 0) + 1
+        self._futures[self._pool.submit(execute_run, job)] = job
+
+    def wait(self, timeout_s: float) -> list[RunOutcome]:
+        if not self._futures:
+            return []
+        done, _ = concurrent.futures.wait(self._futures, timeout=timeout_s,
+                                          return_when=concurrent.futures.FIRST_COMPLETED)
+        outcomes: list[RunOutcome] = []
+        broken: list[RunJob] = []
+        for future in done:
+            job = self._futures.pop(future)
+            try:
+                outcomes.append(future.result())
+            except BrokenProcessPool:
+                broken.append(job)
+            except Exception as error:  # a bug outside the run itself: report it, go on
+                outcomes.append(RunOutcome(job.spec.run_id, "failed",
+                                           f"{type(error).__name__}: {error}"))
+        if broken:
+            # Every unfinished future of a broken pool fails: rebuild it, resubmit them all.
+            broken.extend(self._futures.values())
+            self._futures.clear()
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = self._new_pool()
+            for job in broken:
+                if self._attempts[job.spec.run_id] >= self.max_attempts:
+                    outcomes.append(RunOutcome(
+                        job.spec.run_id, "failed",
+                        f"worker process died {self.max_attempts} times during this run"))
+                else:
+                    self.submit(job)
+        return outcomes
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayExecutor:
+    """Ray tasks of one CPU each; Ray retries a task whose worker process dies."""
+
+    def __init__(self, workers: int | None = None, address: str | None = None,
+                 max_retries: int = DEFAULT_MAX_ATTEMPTS - 1) -> None:
+        try:
+            import ray
+        except ImportError as error:
+            raise ValueError("the ray executor needs Ray: pip install -c constraints.txt "
+                             "-e '.[ray]'") from error
+        self._ray = ray
+        self._started_here = not ray.is_initialized()
+        if self._started_here:
+            # Workers import this checkout (and a study's plugin modules) like the driver.
+            paths = os.pathsep.join(path for path in sys.path if path and os.path.isdir(path))
+            ray.init(address=address, num_cpus=workers if address is None else None,
+                     include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     runtime_env={"env_vars": {"PYTHONPATH": paths, "OMP_NUM_THREADS": "1",
+                                               "MUJOCO_GL": os.environ.get("MUJOCO_GL",
+                                                                           "disable")}})
+        cluster_cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.workers = workers or cluster_cpus
+        self._remote = ray.remote(num_cpus=1, max_retries=max_retries)(execute_run)
+        self._refs: dict[Any, RunJob] = {}
+
+    def submit(self, job: RunJob) -> None:
+        self._refs[self._remote.remote(job)] = job
+
+    def wait(self, timeout_s: float) -> list[RunOutcome]:
+        if not self._refs:
+            return []
+        ready, _ = self._ray.wait(list(self._refs), num_returns=len(self._refs),
+                                  timeout=timeout_s)
+        outcomes = []
+        for ref in ready:
+            job = self._refs.pop(ref)
+            try:
+                outcomes.append(self._ray.get(ref))
+            except self._ray.exceptions.RayError as error:  # retries exhausted
+                outcomes.append(RunOutcome(job.spec.run_id, "failed",
+                                           f"{type(error).__name__}: {error}"))
+        return outcomes
+
+    def close(self) -> None:
+        for ref in self._refs:
+            self._ray.cancel(ref, force=True)
+        self._refs.clear()
+        if self._started_here:
+            self._ray.shutdown()
+
+
+def make_executor(name: str, workers: int | None = None,
+                  address: str | None = None) -> Executor:
+    """``local`` or ``ray`` (``address`` only for ray)."""
+    if name == "local":
+        if address is not None:
+            raise ValueError("--address is for the ray executor")
+        return LocalExecutor(workers)
+    if name == "ray":
+        return RayExecutor(workers, address)
+    raise ValueError(f"unknown executor {name!r}; expected 'local' or 'ray'")

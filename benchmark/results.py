@@ -1,0 +1,111 @@
+"""Run directories -> one tidy long table (a row per evaluation of each run), as Parquet.
+
+The table is derived, never edited: :func:`build_results_table` finds every run
+directory (a ``run.json``) under a root, joins each evaluation record of its curve
+with the run's spec, demonstrations and provenance, and writes ``results.parquet``
+atomically. Diagnostics become ``diag_<name>`` columns (missing where a method has
+no such diagnostic).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from benchmark.runs import read_curve, read_status
+from tasks.fileio import atomic_write_bytes
+
+RESULTS_SCHEMA_VERSION = 1
+KEY_COLUMNS = ["study", "task", "method", "demo_level", "seed", "env_steps"]
+"""A row's identity: sorted by these, the table does not depend on the file system's order."""
+
+
+def _study_names(root: Path) -> dict[Path, str]:
+    """Run directory -> study name, from every ``study.json`` under ``root``."""
+    names: dict[Path, str] = {}
+    for index_path in sorted(root.rglob("study.json")):
+        index = json.loads(index_path.read_text())
+        for run in index.get("runs", []):
+            names[(index_path.parent / run["directory"]).resolve()] = str(index.get("name"))
+    return names
+
+
+def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict[str, Any]]:
+    """The rows of one run directory (an empty list for a run with no evaluation yet);
+    ``run_directory`` is relative to ``root`` when given."""
+    run_file = directory / "run.json"
+    try:
+        run = json.loads(run_file.read_text())
+        spec = run["spec"]
+        provenance = run["provenance"]
+    except (json.JSONDecodeError, KeyError) as error:
+        raise ValueError(f"{run_file}: not a run record ({error})") from error
+    demonstrations = run.get("demonstrations") or {}
+    packages = provenance.get("packages", {})
+    state = read_status(directory)["state"]
+    base = {
+        "study": study, "task": spec["task"], "method": spec["method"],
+        "demo_level": spec.get("demo_level"),
+        "demo_success_rate": demonstrations.get("success_rate"),
+        "seed": spec["seed"], "budget_env_steps": spec["budget_env_steps"],
+        "run_id": run["run_id"], "run_state": state,
+        "run_directory": str(directory.relative_to(root) if root else directory),
+        "git_commit": provenance.get("git", {}).get("commit"),
+        "git_dirty": provenance.get("git", {}).get("dirty"),
+        "packages": json.dumps(packages, sort_keys=True),
+        "torch_version": packages.get("torch"), "mujoco_version": packages.get("mujoco"),
+        "host": provenance.get("host", {}).get("hostname"),
+        "cpu": provenance.get("host", {}).get("cpu"),
+    }
+    rows = []
+    for record in read_curve(directory):
+        row = {**base, "env_steps": record.env_steps, "success_rate": record.success_rate,
+               "mean_return": record.mean_return,
+               "mean_final_distance": record.mean_final_distance,
+               "wall_s": record.wall_s, "eval_episodes": record.episodes}
+        row.update({f"diag_{name}": value for name, value in record.diagnostics.items()})
+        rows.append(row)
+    return rows
+
+
+def collect_results(root: Path | str, study: str | None = None) -> pd.DataFrame:
+    """Every evaluation of every run under ``root`` as one DataFrame, sorted by
+    :data:`KEY_COLUMNS`. ``study`` names runs that no ``study.json`` lists (default:
+    the root folder's name)."""
+    root = Path(root)
+    if not root.exists():
+        raise FileNotFoundError(f"{root}: no such folder")
+    names = _study_names(root)
+    fallback = study or root.resolve().name
+    rows: list[dict[str, Any]] = []
+    for run_file in sorted(root.rglob("run.json")):
+        directory = run_file.parent
+        rows.extend(run_rows(directory, names.get(directory.resolve(), fallback), root))
+    if not rows:
+        raise ValueError(f"{root}: no run directories with evaluation records")
+    table = pd.DataFrame(rows)
+    diag = sorted(c for c in table.columns if c.startswith("diag_"))
+    table = table[[c for c in table.columns if not c.startswith("diag_")] + diag]
+    table["demo_level"] = table["demo_level"].astype("string")
+    return table.sort_values(KEY_COLUMNS, na_position="first", kind="stable",
+                             ignore_index=True)
+
+
+def build_results_table(root: Path | str, out: Path | str | None = None,
+                        study: str | None = None) -> Path:
+    """Write ``collect_results(root)`` to ``out`` (default ``ROOT/results.parquet``)."""
+    table = collect_results(root, study)
+    out = Path(out) if out is not None else Path(root) / "results.parquet"
+    buffer = io.BytesIO()
+    table.to_parquet(buffer, index=False)
+    atomic_write_bytes(out, buffer.getvalue())
+    return out
+
+
+def read_results_table(path: Path | str) -> pd.DataFrame:
+    """A table written by :func:`build_results_table`."""
+    return pd.read_parquet(path)

@@ -1,0 +1,358 @@
+"""The study runner: a spec's grid of runs, run once each, resumably, on an executor.
+
+A study directory holds::
+
+    OUT/study.json                 the spec (text and digest) and the run index
+    OUT/runs/<label>-<run_id>/     one run directory per grid cell (benchmark.runs)
+    OUT/runs/<...>/claim.lock      held (flock) by the process training that run
+
+Rerunning the same command skips runs that are done, resumes interrupted ones from
+their last checkpoint and leaves failed ones alone (``retry_failed`` runs them again).
+Each run is claimed with an exclusive ``flock`` on its ``claim.lock`` by the process
+that trains it; the operating system releases the lock when that process ends, however
+it ends (SIGKILL included), so two runners on one study directory never train the same
+run at the same time, and a run whose trainer died is simply taken up again.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import dataclasses
+import fcntl
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from benchmark.runs import RunSpec, atomic_write_json, read_status, train_run
+from benchmark.study_spec import (
+    STUDY_SCHEMA_VERSION,
+    PlannedRun,
+    StudySpec,
+    expand_runs,
+    import_plugins,
+    load_study_spec,
+    resolve_spec_path,
+    spec_digest,
+)
+
+CLAIM_FILE = "claim.lock"
+LOCKED_RETRY_S = 5.0
+"""Seconds before a run claimed by another process is looked at again."""
+
+
+# ----- one run, in a worker ---------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class RunJob:
+    """What a worker needs to train one run (picklable, executor-independent)."""
+
+    spec: RunSpec
+    directory: str
+    deadline_unix_s: float | None = None
+    """Stop (after a checkpointed evaluation) once the clock passes this (``--max-hours``)."""
+    retry_failed: bool = False
+    """Train a run that failed before, instead of reporting its failure."""
+    plugins: tuple[str, ...] = ()
+    """Modules to import first (third-party methods)."""
+    command: tuple[str, ...] = ()
+    """The study command line (recorded in the run's provenance)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOutcome:
+    """How one attempt at a run ended."""
+
+    run_id: str
+    state: str
+    """done | failed | stopped (time budget) | locked (another process trains it)."""
+    reason: str | None = None
+    host: str = ""
+    seconds: float = 0.0
+
+
+@contextlib.contextmanager
+def claim_run(directory: Path) -> Iterator[bool]:
+    """Hold the run's claim while the block runs; yields False if another process holds it."""
+    directory.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(directory / CLAIM_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, f"{platform.node()} pid {os.getpid()} since "
+                             f"{time.strftime('%Y-%m-%dT%H:%M:%S')}\n".encode())
+        try:
+            yield True
+        finally:
+            fcntl.flock(descriptor, fcntl.LOCK_UN)
+    finally:
+        os.close(descriptor)
+
+
+def is_claimed(directory: Path) -> bool:
+    """Whether some process holds the run's claim now."""
+    path = directory / CLAIM_FILE
+    if not path.exists():
+        return False
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(descriptor)
+    return False
+
+
+def execute_run(job: RunJob) -> RunOutcome:
+    """Claim, train (or resume) and release one run; never raises for a failing run."""
+    import_plugins(job.plugins)
+    directory = Path(job.directory)
+    start = time.perf_counter()
+    host = platform.node()
+    with claim_run(directory) as claimed:
+        if not claimed:
+            return RunOutcome(job.spec.run_id, "locked", host=host)
+        status = read_status(directory)
+        if status["state"] == "done":
+            return RunOutcome(job.spec.run_id, "done", host=host)
+        if status["state"] == "failed" and not job.retry_failed:
+            return RunOutcome(job.spec.run_id, "failed", status.get("reason"), host=host)
+
+        def past_deadline(_record: Any) -> bool:
+            return job.deadline_unix_s is not None and time.time() >= job.deadline_unix_s
+
+        try:
+            result = train_run(job.spec, directory, progress=False,
+                               command=list(job.command) or None, on_record=past_deadline)
+        except Exception as error:  # recorded in status.json by train_run
+            return RunOutcome(job.spec.run_id, "failed", f"{type(error).__name__}: {error}",
+                              host, time.perf_counter() - start)
+        state = "stopped" if result.stopped_early else "done"
+        return RunOutcome(job.spec.run_id, state, host=host,
+                          seconds=time.perf_counter() - start)
+
+
+# ----- the study directory ----------------------------------------------------------------
+def run_directory(out_dir: Path, planned: PlannedRun) -> Path:
+    return out_dir / "runs" / planned.directory_name
+
+
+def write_index(out_dir: Path, spec: StudySpec, spec_path: Path,
+                planned: Sequence[PlannedRun]) -> None:
+    """``OUT/study.json``; refuses a directory that holds a different study."""
+    index_path = out_dir / "study.json"
+    digest = spec_digest(spec)
+    if index_path.exists():
+        recorded = json.loads(index_path.read_text())
+        if recorded.get("digest") != digest:
+            raise ValueError(f"{out_dir} holds another study ({recorded.get('name')!r}, digest "
+                             f"{recorded.get('digest')}; this spec's is {digest}); "
+                             "use another --out")
+        return
+    atomic_write_json(index_path, {
+        "schema_version": STUDY_SCHEMA_VERSION, "name": spec.name, "digest": digest,
+        "spec_file": str(spec_path), "spec_text": spec_path.read_text(),
+        "runs": [{"run_id": p.run_id, "directory": f"runs/{p.directory_name}",
+                  "task": p.spec.task, "method": p.spec.method, "demo_level": p.spec.demo_level,
+                  "seed": p.spec.seed, "budget_env_steps": p.spec.budget_env_steps}
+                 for p in planned],
+    })
+
+
+def read_index(out_dir: Path | str) -> dict[str, Any]:
+    """The study index of ``out_dir`` (written by :func:`run_study`)."""
+    path = Path(out_dir) / "study.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no study index (run `railbench study run` first)")
+    index = json.loads(path.read_text())
+    if index.get("schema_version") != STUDY_SCHEMA_VERSION:
+        raise ValueError(f"{path}: schema_version {index.get('schema_version')!r}; "
+                         f"expected {STUDY_SCHEMA_VERSION}")
+    return index
+
+
+def run_state(directory: Path) -> str:
+    """done | failed | running (claimed now) | interrupted (started, unclaimed) | pending."""
+    if is_claimed(directory):
+        return "running"
+    state = read_status(directory)["state"]
+    if state in ("done", "failed", "pending"):
+        return state
+    return "interrupted"
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyStatus:
+    """Counts of the study's runs by state, and the reasons of failed runs."""
+
+    counts: dict[str, int]
+    failed: dict[str, str]
+    """Run directory -> failure reason."""
+    total: int
+
+
+def study_status(out_dir: Path | str) -> StudyStatus:
+    """Where the study in ``out_dir`` stands (from its run directories)."""
+    out_dir = Path(out_dir)
+    index = read_index(out_dir)
+    counts: collections.Counter[str] = collections.Counter()
+    failed = {}
+    for run in index["runs"]:
+        directory = out_dir / run["directory"]
+        state = run_state(directory)
+        counts[state] += 1
+        if state == "failed":
+            failed[run["directory"]] = str(read_status(directory).get("reason"))
+    states = ("done", "running", "interrupted", "failed", "pending")
+    return StudyStatus({state: counts.get(state, 0) for state in states}, failed,
+                       len(index["runs"]))
+
+
+def prepare_demos(planned: Sequence[PlannedRun], progress: bool) -> None:
+    """Generate the study's demonstration datasets once, before workers need them."""
+    from tasks.datasets import get_or_generate
+
+    needed = sorted({(p.spec.task, p.spec.demo_level, p.spec.demo_episodes, p.spec.demo_seed)
+                     for p in planned if p.spec.demo_level is not None})
+    for task, level, episodes, seed in needed:
+        get_or_generate(task, level, episodes, seed, progress=progress)
+
+
+# ----- the runner ---------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class StudyReport:
+    """What one invocation of :func:`run_study` did."""
+
+    out_dir: Path
+    outcomes: list[RunOutcome]
+    """One per run attempted in this invocation (skipped done runs are not attempted)."""
+    status: StudyStatus
+    stopped_by_time: bool
+
+
+class _RunBars:
+    """A progress bar per active run, fed from the runs' status files (works for any
+    executor whose workers share the study directory)."""
+
+    def __init__(self, slots: int, enabled: bool) -> None:
+        self.enabled = enabled
+        self.bars: dict[str, tqdm] = {}
+        self.free = list(range(1, slots + 1))
+
+    def start(self, job: RunJob) -> None:
+        if not self.enabled or not self.free:
+            return
+        spec = job.spec
+        label = " ".join(filter(None, (spec.method, spec.task, spec.demo_level, f"s{spec.seed}")))
+        self.bars[job.spec.run_id] = tqdm(total=spec.budget_env_steps, desc=label, unit="step",
+                                          position=self.free.pop(0), leave=False)
+        self.bars[job.spec.run_id].directory = Path(job.directory)  # type: ignore[attr-defined]
+
+    def refresh(self) -> None:
+        for bar in self.bars.values():
+            try:
+                status = read_status(bar.directory)  # type: ignore[attr-defined]
+            except (OSError, ValueError):
+                continue
+            bar.n = min(int(status.get("env_steps", 0)), bar.total)
+            if status.get("success_rate") is not None:
+                bar.set_postfix(success=f"{status['success_rate']:.2f}", refresh=False)
+            bar.refresh()
+
+    def finish(self, run_id: str) -> None:
+        bar = self.bars.pop(run_id, None)
+        if bar is not None:
+            self.free.append(bar.pos)
+            self.free.sort()
+            bar.close()
+
+    def close(self) -> None:
+        for run_id in list(self.bars):
+            self.finish(run_id)
+
+
+def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "local",
+              workers: int | None = None, address: str | None = None,
+              max_hours: float | None = None, retry_failed: bool = False,
+              progress: bool = True, command: Sequence[str] | None = None) -> StudyReport:
+    """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
+
+    ``executor``: "local" (a process pool of ``workers`` processes, default: the usable
+    CPUs) or "ray" (``address`` of a cluster; None starts a local one). ``max_hours``:
+    start no run after that time, and stop running ones at their next evaluation (their
+    checkpoint is kept: rerunning continues them)."""
+    from benchmark.executors import make_executor
+
+    spec_path = resolve_spec_path(spec_file)
+    spec = load_study_spec(spec_path)
+    out_dir = Path(out_dir)
+    planned = expand_runs(spec)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_index(out_dir, spec, spec_path, planned)
+    prepare_demos(planned, progress)
+    deadline = time.time() + max_hours * 3600.0 if max_hours is not None else None
+    command = tuple(sys.argv if command is None else command)
+    jobs = collections.deque(
+        RunJob(p.spec, str(run_directory(out_dir, p)), deadline, retry_failed, spec.plugins,
+               command)
+        for p in planned
+        if read_status(run_directory(out_dir, p))["state"] != "done")
+    outcomes: list[RunOutcome] = []
+    grid = tqdm(total=len(planned), initial=len(planned) - len(jobs), unit="run",
+                desc=f"study {spec.name}", disable=not progress, position=0)
+    pool = make_executor(executor, workers=workers, address=address)
+    bars = _RunBars(pool.workers, progress)
+    waiting: list[tuple[float, RunJob]] = []  # claimed elsewhere: look again later
+    active: dict[str, RunJob] = {}
+    stopped_by_time = False
+    try:
+        while jobs or active or waiting:
+            now = time.time()
+            if deadline is not None and now >= deadline and (jobs or waiting):
+                stopped_by_time = True
+                jobs.clear()
+                waiting.clear()
+            jobs.extend(job for retry_at, job in waiting if retry_at <= now)
+            waiting = [(retry_at, job) for retry_at, job in waiting if retry_at > now]
+            while jobs and len(active) < pool.workers:
+                job = jobs.popleft()
+                active[job.spec.run_id] = job
+                pool.submit(job)
+                bars.start(job)
+            for outcome in pool.wait(timeout_s=1.0):
+                job = active.pop(outcome.run_id)
+                bars.finish(outcome.run_id)
+                if outcome.state == "locked":
+                    waiting.append((time.time() + LOCKED_RETRY_S, job))
+                    continue
+                outcomes.append(outcome)
+                if outcome.state == "stopped":
+                    stopped_by_time = True
+                if outcome.state in ("done", "failed"):
+                    grid.update(1)
+                if outcome.state == "failed":
+                    grid.write(f"run {Path(job.directory).name} failed: {outcome.reason}")
+            bars.refresh()
+            if not active and waiting and not jobs:
+                time.sleep(min(1.0, max(0.0, min(t for t, _ in waiting) - time.time())))
+    finally:
+        bars.close()
+        grid.close()
+        pool.close()
+    return StudyReport(out_dir, outcomes, study_status(out_dir), stopped_by_time)
+
+
+__all__ = ["RunJob", "RunOutcome", "StudyReport", "StudyStatus", "claim_run",
+           "execute_run", "is_claimed", "read_index", "run_state", "run_study",
+           "study_status"]

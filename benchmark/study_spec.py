@@ -1,0 +1,287 @@
+"""Study specs: a TOML file in ``ablations/`` -> typed, validated data -> the grid of runs.
+
+A study is tasks x methods x demonstration levels x seeds. A spec names them, the
+env-step budget and the evaluation protocol, and per method its config overrides
+(and whether to use the tuned hyper-parameters of ``ablations/tuned/``)::
+
+    schema_version = 1
+    name = "smoke"
+    tasks = ["Push"]
+    demo_levels = ["expert", "poor"]
+    seeds = [0]
+    budget_env_steps = 1000          # or a table per task: {Push = 200000}
+    [evaluation]
+    every_env_steps = 500
+    episodes = 5
+    [methods.rail]
+    overrides = {updates_per_cycle = 10}
+    [methods.bc]
+    budget_env_steps = 0             # per-method settings replace the study's
+
+Methods that use no demonstrations get one run per task and seed (no level). Every
+error names the file and the field, e.g. ``ablations/x.toml: methods.rail.overrides:
+unknown config field(s) ['lr']``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import tasks
+from benchmark.core.config import config_from_mapping
+from benchmark.methods.registry import get_method
+from benchmark.runs import RunSpec
+
+STUDY_SCHEMA_VERSION = 1
+ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
+"""Where profiles (``<profile>.toml``) and tuned hyper-parameters (``tuned/``) live."""
+TUNING_SEED_START = 10_000
+"""Seeds at or above this are reserved for tuning (benchmark.tune); studies use lower ones."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationSpec:
+    """The evaluation protocol of every run of the study (DESIGN.md section 5)."""
+
+    every_env_steps: int = 5000
+    """Env steps between evaluations."""
+    episodes: int = 20
+    """Deterministic test episodes per evaluation (seeds disjoint from training)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodEntry:
+    """One method of the study; unset fields take the study-wide value."""
+
+    overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """Method config fields that differ from the method's defaults."""
+    tuned: bool = False
+    """Apply ``ablations/tuned/<task>/<method>[-<level>].toml`` (explicit overrides win)."""
+    demo_levels: tuple[str, ...] | None = None
+    """Demonstration levels for this method (default: the study's)."""
+    budget_env_steps: int | None = None
+    """Env-step budget for this method (default: the study's; 0 for ``bc``)."""
+    evaluation: EvaluationSpec | None = None
+    """Evaluation protocol for this method (default: the study's)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StudySpec:
+    """A whole study: what to run, how long, and how to evaluate."""
+
+    name: str
+    """Study name (the ``study`` column of the results table)."""
+    tasks: tuple[str, ...]
+    """Task names (Push, PickAndPlace, Reach)."""
+    methods: Mapping[str, MethodEntry]
+    """Registered method names (``railbench methods``) and their settings."""
+    seeds: tuple[int, ...]
+    """Root seeds of the runs (each method, task and level is run once per seed)."""
+    budget_env_steps: Mapping[str, int]
+    """Env-step budget per task."""
+    demo_levels: tuple[str, ...] = ()
+    """Demonstration quality levels (for methods that use demonstrations)."""
+    demo_episodes: int = 100
+    """Episodes per demonstration dataset."""
+    demo_seed: int = 0
+    """Root seed of every demonstration dataset (shared by all training seeds)."""
+    evaluation: EvaluationSpec = EvaluationSpec()
+    """Evaluation protocol."""
+    plugins: tuple[str, ...] = ()
+    """Modules imported before methods are looked up (third-party methods registering
+    themselves on import; entry points need no listing here)."""
+    description: str = ""
+    """What the study is for (free text)."""
+    schema_version: int = STUDY_SCHEMA_VERSION
+    """Version of this file format."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannedRun:
+    """One cell of the grid: the run's spec and its directory name in the study."""
+
+    spec: RunSpec
+    directory_name: str
+
+    @property
+    def run_id(self) -> str:
+        return self.spec.run_id
+
+
+class StudySpecError(ValueError):
+    """A study spec that cannot be run; the message names the file and field."""
+
+
+def _fail(source: str, field: str, message: str) -> StudySpecError:
+    return StudySpecError(f"{source}: {field}: {message}")
+
+
+def import_plugins(modules: tuple[str, ...]) -> None:
+    """Import the spec's plugin modules (each registers its methods)."""
+    import importlib
+
+    for module in modules:
+        importlib.import_module(module)
+
+
+def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySpec:
+    """A validated :class:`StudySpec` from a TOML mapping (errors name ``source``)."""
+    data = dict(data)
+    version = data.get("schema_version", STUDY_SCHEMA_VERSION)
+    if version != STUDY_SCHEMA_VERSION:
+        raise _fail(source, "schema_version", f"expected {STUDY_SCHEMA_VERSION}; got {version!r}")
+    for required in ("name", "tasks", "methods", "seeds", "budget_env_steps"):
+        if required not in data:
+            raise _fail(source, required, "missing (required)")
+    try:
+        import_plugins(tuple(data.get("plugins", ())))
+    except ImportError as error:
+        raise _fail(source, "plugins", str(error)) from error
+    methods_table = data.pop("methods")
+    if not isinstance(methods_table, Mapping) or not methods_table:
+        raise _fail(source, "methods", "expected a non-empty table of method names")
+    budget = data.pop("budget_env_steps")
+    task_names = data.get("tasks")
+    if not isinstance(task_names, list) or not task_names:
+        raise _fail(source, "tasks", f"expected a non-empty list of {list(tasks.TASK_NAMES)}")
+    for task in task_names:
+        if task not in tasks.TASK_NAMES:
+            raise _fail(source, "tasks", f"unknown task {task!r}; known: {list(tasks.TASK_NAMES)}")
+    if isinstance(budget, int) and not isinstance(budget, bool):
+        budget = {task: budget for task in task_names}
+    if not isinstance(budget, Mapping) or set(budget) != set(task_names):
+        raise _fail(source, "budget_env_steps",
+                    f"expected an integer or a table with one integer per task {task_names}")
+    for task, steps in budget.items():
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+            raise _fail(source, f"budget_env_steps.{task}", f"expected an integer >= 0; "
+                                                            f"got {steps!r}")
+    try:
+        spec = config_from_mapping(StudySpec, {**data, "methods": {},
+                                               "budget_env_steps": {}})
+    except (ValueError, TypeError) as error:
+        raise _fail(source, "(top level)", str(error)) from error
+    methods: dict[str, MethodEntry] = {}
+    for name, entry in methods_table.items():
+        try:
+            method = get_method(name)
+        except (KeyError, ValueError) as error:
+            raise _fail(source, f"methods.{name}", str(error)) from error
+        if not isinstance(entry, Mapping):
+            raise _fail(source, f"methods.{name}", "expected a table")
+        if not isinstance(entry.get("overrides", {}), Mapping):
+            raise _fail(source, f"methods.{name}.overrides", "expected a table of config fields")
+        try:
+            methods[name] = config_from_mapping(MethodEntry, entry)
+        except (ValueError, TypeError) as error:
+            raise _fail(source, f"methods.{name}", str(error)) from error
+        levels = methods[name].demo_levels
+        if method.uses_demos and not (levels if levels is not None else spec.demo_levels):
+            raise _fail(source, f"methods.{name}.demo_levels",
+                        "the method uses demonstrations: give demo levels here or for the study")
+    spec = dataclasses.replace(spec, methods=methods, budget_env_steps=dict(budget))
+    _check_values(spec, source)
+    return spec
+
+
+def _check_values(spec: StudySpec, source: str) -> None:
+    from tasks import quality
+
+    if not spec.seeds:
+        raise _fail(source, "seeds", "expected at least one seed")
+    if len(set(spec.seeds)) != len(spec.seeds):
+        raise _fail(source, "seeds", f"seeds repeat: {list(spec.seeds)}")
+    for seed in spec.seeds:
+        if not 0 <= seed < TUNING_SEED_START:
+            raise _fail(source, "seeds", f"seed {seed} outside [0, {TUNING_SEED_START}) "
+                        f"(seeds >= {TUNING_SEED_START} are reserved for tuning)")
+    levels = [*spec.demo_levels, *(level for entry in spec.methods.values()
+                                   for level in (entry.demo_levels or ()))]
+    for level in levels:
+        if level not in quality.LEVELS:
+            raise _fail(source, "demo_levels", f"unknown level {level!r}; "
+                                               f"known: {list(quality.LEVELS)}")
+    evaluations = [("evaluation", spec.evaluation)] + [
+        (f"methods.{name}.evaluation", entry.evaluation)
+        for name, entry in spec.methods.items() if entry.evaluation is not None]
+    for field, evaluation in evaluations:
+        if evaluation.every_env_steps <= 0 or evaluation.episodes <= 0:
+            raise _fail(source, field, "every_env_steps and episodes must be > 0")
+    if spec.demo_episodes <= 0:
+        raise _fail(source, "demo_episodes", f"expected > 0; got {spec.demo_episodes}")
+
+
+def load_study_spec(path: Path | str) -> StudySpec:
+    """Read and validate a spec file (errors name the file and field)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise
+    except tomllib.TOMLDecodeError as error:
+        raise StudySpecError(f"{path}: not valid TOML ({error})") from error
+    return parse_study_spec(data, str(path))
+
+
+def resolve_spec_path(spec: str | Path) -> Path:
+    """A spec file path, or a profile name (``smoke``, ``reduced``, ``paper``) of
+    ``ablations/<name>.toml``."""
+    path = Path(spec)
+    if path.suffix == ".toml" or path.is_file():
+        return path
+    profile = ABLATIONS_DIR / f"{spec}.toml"
+    if not profile.exists():
+        known = sorted(p.stem for p in ABLATIONS_DIR.glob("*.toml") if p.stem != "demo_levels")
+        raise FileNotFoundError(f"no spec file {spec!r} and no profile of that name; "
+                                f"profiles: {known}")
+    return profile
+
+
+def _tuned_overrides(task: str, method: str, level: str | None) -> dict[str, Any]:
+    from benchmark.tune import load_tuned_params
+
+    return dict(load_tuned_params(task, method, level, root=ABLATIONS_DIR / "tuned"))
+
+
+def expand_runs(spec: StudySpec) -> list[PlannedRun]:
+    """The study's runs in a fixed order (task, method, level, seed), one per grid cell."""
+    planned: list[PlannedRun] = []
+    for task in spec.tasks:
+        for name, entry in spec.methods.items():
+            method = get_method(name)
+            levels: tuple[str | None, ...] = (
+                (entry.demo_levels if entry.demo_levels is not None else spec.demo_levels)
+                if method.uses_demos else (None,))
+            evaluation = entry.evaluation or spec.evaluation
+            budget = (entry.budget_env_steps if entry.budget_env_steps is not None
+                      else spec.budget_env_steps[task])
+            for level in levels:
+                overrides = {**(_tuned_overrides(task, name, level) if entry.tuned else {}),
+                             **dict(entry.overrides)}
+                for seed in spec.seeds:
+                    run = RunSpec(method=name, task=task, seed=seed, budget_env_steps=budget,
+                                  demo_level=level, demo_episodes=spec.demo_episodes,
+                                  demo_seed=spec.demo_seed, config_overrides=overrides,
+                                  eval_every_env_steps=evaluation.every_env_steps,
+                                  eval_episodes=evaluation.episodes)
+                    try:
+                        run.method_config()
+                    except (ValueError, TypeError) as error:
+                        raise StudySpecError(f"{spec.name}: methods.{name}.overrides: "
+                                             f"{error}") from error
+                    label = "-".join(filter(None, (task, name, level)))
+                    planned.append(PlannedRun(run, f"{label}-s{seed}-{run.run_id}"))
+    return planned
+
+
+def spec_digest(spec: StudySpec) -> str:
+    """Hash of the expanded grid (run ids in order): two specs with equal digests run the
+    same runs."""
+    ids = [run.run_id for run in expand_runs(spec)]
+    return hashlib.sha256(json.dumps([spec.name, ids]).encode()).hexdigest()[:12]

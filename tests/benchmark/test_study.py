@@ -1,0 +1,334 @@
+"""The study harness: spec validation, grid expansion, the runner's bookkeeping (skip,
+resume, failures, time budget, claims), SIGKILL recovery, the results table."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from benchmark.results import build_results_table, collect_results, read_results_table
+from benchmark.runs import read_curve, read_status
+from benchmark.study import claim_run, is_claimed, read_index, run_study, study_status
+from benchmark.study_spec import (
+    ABLATIONS_DIR,
+    StudySpecError,
+    expand_runs,
+    load_study_spec,
+    parse_study_spec,
+    resolve_spec_path,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+PLUGIN = "tests.benchmark.study_plugins"
+
+
+def fake_spec(tmp_path: Path, name: str = "fake", seeds=(0, 1, 2), budget: int = 200,
+              **overrides: object) -> Path:
+    """A study of the ``fake-steps`` test double on Reach (no env is ever stepped)."""
+    table = ", ".join(f"{key} = {json.dumps(value)}" for key, value in overrides.items())
+    path = tmp_path / f"{name}.toml"
+    path.write_text(textwrap.dedent(f"""\
+        schema_version = 1
+        name = "{name}"
+        plugins = ["{PLUGIN}"]
+        tasks = ["Reach"]
+        seeds = {list(seeds)}
+        budget_env_steps = {budget}
+        [evaluation]
+        every_env_steps = 50
+        episodes = 2
+        [methods.fake-steps]
+        overrides = {{{table}}}
+        """))
+    return path
+
+
+def curves(out_dir: Path) -> dict[str, list[dict]]:
+    index = read_index(out_dir)
+    return {run["run_id"]: [{k: v for k, v in r.to_dict().items() if k != "wall_s"}
+                            for r in read_curve(out_dir / run["directory"])]
+            for run in index["runs"]}
+
+
+# ----- specs --------------------------------------------------------------------------------
+@pytest.mark.parametrize("profile", ["smoke", "reduced", "paper"])
+def test_committed_profiles_load_and_expand(profile: str) -> None:
+    spec = load_study_spec(resolve_spec_path(profile))
+    runs = expand_runs(spec)
+    assert spec.name == profile
+    assert len({run.run_id for run in runs}) == len(runs)  # every cell is its own run
+    methods = {run.spec.method for run in runs}
+    assert {"rail", "rail-no-vr", "rail-no-hc", "rail-no-vr-no-hc", "ddpg-her"} <= methods
+
+
+def test_grid_expansion_counts_levels_only_for_demo_methods(tmp_path: Path) -> None:
+    spec = parse_study_spec({
+        "name": "x", "tasks": ["Push"], "seeds": [0, 1], "budget_env_steps": 100,
+        "demo_levels": ["expert", "poor"],
+        "methods": {"ddpg-her": {}, "rail": {}, "bc": {"budget_env_steps": 0,
+                                                      "demo_levels": ["good"]}}})
+    runs = expand_runs(spec)
+    cells = sorted((r.spec.method, r.spec.demo_level or "-", r.spec.seed,
+                    r.spec.budget_env_steps) for r in runs)
+    assert cells == [("bc", "good", 0, 0), ("bc", "good", 1, 0),
+                     ("ddpg-her", "-", 0, 100), ("ddpg-her", "-", 1, 100),
+                     ("rail", "expert", 0, 100), ("rail", "expert", 1, 100),
+                     ("rail", "poor", 0, 100), ("rail", "poor", 1, 100)]
+
+
+def test_run_ids_change_only_with_the_run(tmp_path: Path) -> None:
+    base = {"name": "x", "tasks": ["Push"], "seeds": [0], "budget_env_steps": 100,
+            "methods": {"ddpg-her": {}, "ddpg-her-bc": {"demo_levels": ["expert"]}}}
+    first = {r.spec.method: r.run_id for r in expand_runs(parse_study_spec(base))}
+    changed = json.loads(json.dumps(base))
+    changed["methods"]["ddpg-her"] = {"overrides": {"noise_std": 0.1}}
+    second = {r.spec.method: r.run_id for r in expand_runs(parse_study_spec(changed))}
+    assert first["ddpg-her-bc"] == second["ddpg-her-bc"]
+    assert first["ddpg-her"] != second["ddpg-her"]
+    assert first == {r.spec.method: r.run_id for r in expand_runs(parse_study_spec(base))}
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"tasks": ["Pusk"]}, "tasks: unknown task 'Pusk'"),
+    ({"seeds": [0, 10_000]}, "seeds: seed 10000 outside [0, 10000)"),
+    ({"seeds": [1, 1]}, "seeds: seeds repeat"),
+    ({"budget_env_steps": -5}, "budget_env_steps.Push: expected an integer >= 0"),
+    ({"budget_env_steps": {"Reach": 5}}, "budget_env_steps: expected an integer or a table"),
+    ({"methods": {"no-such-method": {}}}, "methods.no-such-method"),
+    ({"methods": {"ddpg-her": {"overides": {}}}}, "methods.ddpg-her: unknown config field"),
+    ({"methods": {"ddpg-her": {"overrides": {"noise": 1}}}},
+     "methods.ddpg-her.overrides: unknown config field(s) ['noise']"),
+    ({"methods": {"rail": {}}}, "methods.rail.demo_levels: the method uses demonstrations"),
+    ({"demo_levels": ["awful"], "methods": {"rail": {}}}, "demo_levels: unknown level"),
+    ({"evaluation": {"episodes": 0}}, "evaluation: every_env_steps and episodes must be > 0"),
+    ({"schema_version": 2}, "schema_version: expected 1"),
+    ({"colour": "red"}, "unknown config field(s) ['colour']"),
+])
+def test_bad_specs_name_the_file_and_field(change: dict, message: str) -> None:
+    data = {"name": "x", "tasks": ["Push"], "seeds": [0], "budget_env_steps": 100,
+            "methods": {"ddpg-her": {}}, **change}
+    with pytest.raises(StudySpecError) as error:
+        expand_runs(parse_study_spec(data, "ablations/x.toml"))
+    assert str(error.value).startswith("ablations/x.toml: ") or "methods." in str(error.value)
+    assert message in str(error.value)
+
+
+def test_missing_field_and_bad_toml(tmp_path: Path) -> None:
+    with pytest.raises(StudySpecError, match=r"x\.toml: seeds: missing"):
+        parse_study_spec({"name": "x", "tasks": ["Push"], "methods": {"ddpg-her": {}},
+                          "budget_env_steps": 1}, "x.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(StudySpecError, match=r"bad\.toml: not valid TOML"):
+        load_study_spec(bad)
+    with pytest.raises(FileNotFoundError, match=r"profiles: .*smoke"):
+        resolve_spec_path("no-such-profile")
+    assert resolve_spec_path("smoke") == ABLATIONS_DIR / "smoke.toml"
+
+
+# ----- the runner ---------------------------------------------------------------------------
+def test_runs_once_then_skips_and_records_status(tmp_path: Path) -> None:
+    log = tmp_path / "trains.log"
+    spec = fake_spec(tmp_path, log_file=str(log))
+    out = tmp_path / "study"
+    report = run_study(spec, out, workers=2, progress=False)
+    assert [o.state for o in report.outcomes] == ["done"] * 3
+    assert report.status.counts["done"] == 3 and report.status.total == 3
+    assert sorted(line.split()[0] for line in log.read_text().splitlines()) == ["0", "1", "2"]
+    first = curves(out)
+    assert all([r["env_steps"] for r in c] == [0, 50, 100, 150, 200] for c in first.values())
+    again = run_study(spec, out, workers=2, progress=False)
+    assert again.outcomes == []  # nothing attempted: all done
+    assert len(log.read_text().splitlines()) == 3
+    assert curves(out) == first
+
+
+def test_a_failing_run_is_marked_and_the_rest_go_on(tmp_path: Path) -> None:
+    # Seed 1 fails (exception), seed 2 gets a NaN loss; seed 0 is fine.
+    out = tmp_path / "study"
+    fail = fake_spec(tmp_path, name="fail", seeds=(1,), fail_at_env_steps=100)
+    nan = fake_spec(tmp_path, name="nan", seeds=(2,), nan_at_env_steps=100)
+    ok = fake_spec(tmp_path, name="ok", seeds=(0,))
+    reports = {name: run_study(p, out / name, workers=1, progress=False)
+               for name, p in (("fail", fail), ("nan", nan), ("ok", ok))}
+    assert reports["ok"].status.counts["done"] == 1
+    fail_status = reports["fail"].status
+    assert fail_status.counts["failed"] == 1
+    assert "planned failure at env step 100" in next(iter(fail_status.failed.values()))
+    nan_reason = next(iter(reports["nan"].status.failed.values()))
+    assert "NonFiniteLossError: non-finite critic_loss at env step 100" in nan_reason
+    # Failed runs are left alone unless asked; asked, they run (and fail) again.
+    assert run_study(fail, out / "fail", workers=1, progress=False).outcomes[0].state == "failed"
+    log = tmp_path / "retry.log"
+    retry = fake_spec(tmp_path, name="retry", seeds=(1,), fail_at_env_steps=100,
+                      log_file=str(log))
+    run_study(retry, out / "retry", workers=1, progress=False)
+    run_study(retry, out / "retry", workers=1, progress=False, retry_failed=True)
+    assert len(log.read_text().splitlines()) == 2
+
+
+def test_max_hours_stops_cleanly_and_the_rerun_completes(tmp_path: Path) -> None:
+    slow = fake_spec(tmp_path, name="slow", seeds=(0, 1), budget=400, sleep_per_cycle_s=0.25)
+    reference = fake_spec(tmp_path, name="slow", seeds=(0, 1), budget=400,
+                          sleep_per_cycle_s=0.25)
+    out = tmp_path / "study"
+    report = run_study(slow, out, workers=1, max_hours=0.8 / 3600, progress=False)
+    assert report.stopped_by_time
+    status = report.status.counts
+    assert status["done"] == 0 and status["interrupted"] == 1 and status["pending"] == 1
+    stopped = [o for o in report.outcomes if o.state == "stopped"]
+    assert len(stopped) == 1
+    final = run_study(slow, out, workers=1, progress=False)
+    assert final.status.counts["done"] == 2
+    ref_out = tmp_path / "reference"
+    run_study(reference, ref_out, workers=1, progress=False)
+    assert curves(out) == curves(ref_out)
+
+
+def test_claims_exclude_a_second_holder(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    with claim_run(run_dir) as first:
+        assert first and is_claimed(run_dir)
+        with claim_run(run_dir) as second:
+            assert not second
+    assert not is_claimed(run_dir)
+
+
+def _study_command(spec: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "benchmark.cli", "study", "run", str(spec), "--out", str(out),
+            "--quiet", *extra]
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "disable"}
+
+
+def test_two_runners_on_one_study_train_each_run_once(tmp_path: Path) -> None:
+    log = tmp_path / "trains.log"
+    spec = fake_spec(tmp_path, seeds=(0, 1, 2, 3), sleep_per_cycle_s=0.1, log_file=str(log))
+    out = tmp_path / "study"
+    runners = [subprocess.Popen(_study_command(spec, out, "--workers", "1"), cwd=REPO,
+                                env=_env()) for _ in range(2)]
+    assert [runner.wait(timeout=120) for runner in runners] == [0, 0]
+    trained = sorted(line.split()[0] for line in log.read_text().splitlines())
+    assert trained == ["0", "1", "2", "3"]  # each seed trained exactly once, by one runner
+    assert len({line.split()[2] for line in log.read_text().splitlines()}) == 2  # both worked
+    assert study_status(out).counts["done"] == 4
+
+
+def test_sigkill_mid_run_then_rerun_finishes_every_run_once(tmp_path: Path) -> None:
+    """A real method (ddpg-her on Reach, tiny): kill -9 the study process during a run;
+    the rerun resumes it from its checkpoint and the curves equal an unkilled study's."""
+    spec = tmp_path / "kill.toml"
+    spec.write_text(textwrap.dedent("""\
+        name = "kill"
+        tasks = ["Reach"]
+        seeds = [0, 1]
+        budget_env_steps = 1200
+        [evaluation]
+        every_env_steps = 300
+        episodes = 2
+        [methods.ddpg-her]
+        overrides = {hidden_sizes = [32, 32], updates_per_cycle = 10, batch_size = 64}
+        """))
+    out = tmp_path / "killed"
+    runner = subprocess.Popen(_study_command(spec, out, "--workers", "1"), cwd=REPO, env=_env())
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        states = [read_status(d) for d in (out / "runs").glob("*")] if out.exists() else []
+        if any(s["state"] == "running" and s.get("env_steps", 0) >= 300 for s in states):
+            break
+        time.sleep(0.05)
+    else:
+        runner.kill()
+        pytest.fail("the study never got into a run")
+    runner.send_signal(signal.SIGKILL)
+    runner.wait(timeout=30)
+    time.sleep(0.5)  # the worker dies with its parent (PR_SET_PDEATHSIG)
+    status = study_status(out)
+    assert status.counts["done"] < 2 and status.counts["running"] == 0
+    assert subprocess.run(_study_command(spec, out), cwd=REPO, env=_env(),
+                          timeout=300).returncode == 0
+    index = read_index(out)
+    assert len(index["runs"]) == len({run["run_id"] for run in index["runs"]}) == 2
+    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(
+        Path(run["directory"]).name for run in index["runs"])
+    killed = curves(out)
+    for records in killed.values():
+        steps = [r["env_steps"] for r in records]
+        assert steps == [0, 300, 600, 900, 1200]
+    reference = tmp_path / "reference"
+    assert subprocess.run(_study_command(spec, reference), cwd=REPO, env=_env(),
+                          timeout=300).returncode == 0
+    assert killed == curves(reference)
+
+
+def test_a_local_worker_that_dies_has_its_run_resubmitted(tmp_path: Path) -> None:
+    marker = tmp_path / "crashed"
+    spec = fake_spec(tmp_path, seeds=(0,), crash_once_marker=str(marker))
+    report = run_study(spec, tmp_path / "study", workers=1, progress=False)
+    assert marker.exists()  # the first attempt died
+    assert report.status.counts["done"] == 1
+    records = next(iter(curves(tmp_path / "study").values()))
+    assert [r["env_steps"] for r in records] == [0, 50, 100, 150, 200]
+
+
+def test_study_directory_refuses_another_study(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    run_study(fake_spec(tmp_path, seeds=(0,)), out, workers=1, progress=False)
+    with pytest.raises(ValueError, match="holds another study"):
+        run_study(fake_spec(tmp_path, seeds=(0, 1)), out, workers=1, progress=False)
+
+
+# ----- the results table --------------------------------------------------------------------
+def test_results_table_is_tidy_and_rebuilt_identically(tmp_path: Path) -> None:
+    spec = fake_spec(tmp_path, seeds=(1, 0))
+    out = tmp_path / "study"
+    run_study(spec, out, workers=2, progress=False)
+    path = build_results_table(out)
+    table = read_results_table(path)
+    assert len(table) == 2 * 5
+    for column in ("study", "task", "method", "demo_level", "demo_success_rate", "seed",
+                   "env_steps", "success_rate", "mean_return", "wall_s", "run_id",
+                   "git_commit", "packages", "host", "diag_critic_loss"):
+        assert column in table.columns, column
+    assert set(table["study"]) == {"fake"}
+    assert table["seed"].tolist() == [0] * 5 + [1] * 5  # sorted, whatever the disk order
+    assert table["env_steps"].tolist()[:5] == [0, 50, 100, 150, 200]
+    seed1_run = next(run for run in read_index(out)["runs"] if run["seed"] == 1)
+    curve = read_curve(out / seed1_run["directory"])
+    seed1 = table[table["seed"] == 1]
+    assert seed1["success_rate"].tolist() == [r.success_rate for r in curve]
+    assert collect_results(out).equals(table)
+    broken = out / "runs" / "broken"
+    broken.mkdir()
+    (broken / "run.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"broken/run\.json: not a run record"):
+        collect_results(out)
+
+
+def test_cli_study_status_and_results(tmp_path: Path) -> None:
+    spec = fake_spec(tmp_path, seeds=(0,))
+    out = tmp_path / "study"
+    ran = subprocess.run(_study_command(spec, out), cwd=REPO, env=_env(), capture_output=True,
+                         text=True, timeout=120)
+    assert ran.returncode == 0, ran.stderr
+    assert "1 runs: 1 done, 0 running, 0 interrupted, 0 failed, 0 pending" in ran.stdout
+    status = subprocess.run([sys.executable, "-m", "benchmark.cli", "study", "status", str(out)],
+                            cwd=REPO, env=_env(), capture_output=True, text=True, timeout=60)
+    assert "1 done" in status.stdout
+    built = subprocess.run([sys.executable, "-m", "benchmark.cli", "results", "build", str(out)],
+                           cwd=REPO, env=_env(), capture_output=True, text=True, timeout=60)
+    assert "5 rows from 1 runs" in built.stdout, built.stderr
+    bad = subprocess.run([sys.executable, "-m", "benchmark.cli", "study", "run",
+                          str(tmp_path / "nope.toml"), "--out", str(out)], cwd=REPO,
+                         env=_env(), capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "nope.toml" in bad.stderr

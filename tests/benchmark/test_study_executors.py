@@ -1,0 +1,59 @@
+"""The smoke profile through the local and the Ray executor gives the same results table;
+a Ray worker that dies mid-run has its run retried."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from benchmark.results import collect_results
+from benchmark.study import run_study
+from tests.benchmark.test_study import curves, fake_spec
+
+ray = pytest.importorskip("ray")
+
+TIMING_COLUMNS = ("wall_s", "run_directory", "host", "cpu")
+"""Columns that differ between executions by nature (time, place)."""
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance (2 CPUs) for the module; workers import this checkout."""
+    paths = os.pathsep.join(p for p in sys.path if p and os.path.isdir(p))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": paths, "MUJOCO_GL": "disable",
+                                       "OMP_NUM_THREADS": "1"}})
+    yield
+    ray.shutdown()
+
+
+def comparable(table):
+    drop = [c for c in table.columns if c in TIMING_COLUMNS or "wall" in c]
+    return table.drop(columns=drop)
+
+
+def test_smoke_profile_local_and_ray_give_identical_tables(tmp_path: Path, local_ray) -> None:
+    local = run_study("smoke", tmp_path / "local", executor="local", workers=2, progress=False)
+    on_ray = run_study("smoke", tmp_path / "ray", executor="ray", workers=2, progress=False)
+    assert local.status.counts["done"] == on_ray.status.counts["done"] == local.status.total
+    assert local.status.total == 15
+    local_table = collect_results(tmp_path / "local")
+    ray_table = collect_results(tmp_path / "ray")
+    assert len(local_table) == len(ray_table) > 15
+    assert set(local_table["method"]) == {"rail", "rail-no-vr", "rail-no-hc",
+                                          "rail-no-vr-no-hc", "ddpg-her", "ddpg-her-bc", "gail",
+                                          "bc"}
+    assert comparable(local_table).equals(comparable(ray_table))
+
+
+def test_a_ray_worker_that_dies_is_retried(tmp_path: Path, local_ray) -> None:
+    marker = tmp_path / "crashed"
+    spec = fake_spec(tmp_path, seeds=(0, 1), crash_once_marker=str(marker))
+    report = run_study(spec, tmp_path / "study", executor="ray", workers=2, progress=False)
+    assert marker.exists()  # one attempt died (os._exit in the worker)
+    assert report.status.counts["done"] == 2
+    for records in curves(tmp_path / "study").values():
+        assert [r["env_steps"] for r in records] == [0, 50, 100, 150, 200]
