@@ -1,4 +1,4 @@
-"""nox sessions: tests, lint, parity, bench (more join as the study harness grows).
+"""nox sessions: tests, lint, ablation (the study), tune, parity, bench.
 
 Every session installs the project with the exact pins of constraints.txt.
 """
@@ -26,7 +26,7 @@ def install_project(session: nox.Session, *extras: str) -> None:
 def tests(session: nox.Session) -> None:
     """The pytest suite (what CI runs); with Gymnasium-Robotics, so the tests that compare
     with FetchPush-v4 and train on it run too."""
-    install_project(session, "dev", "fetch")
+    install_project(session, "dev", "fetch", "ray", "tune")
     session.run("pytest", *session.posargs, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
 
 
@@ -35,6 +35,30 @@ def lint(session: nox.Session) -> None:
     """ruff over the whole tree."""
     session.install(*CONSTRAINTS, "ruff")
     session.run("ruff", "check", ".")
+
+
+@nox.session(python=PYTHON)
+def ablation(session: nox.Session) -> None:
+    """The study: ``railbench study run`` of a profile of ablations/ into
+    results/studies/<profile>, then its results table (results.parquet). Default profile
+    ``reduced`` (a 2-core laptop, hours; rerun to resume); ``-- --profile smoke`` (minutes)
+    or ``-- --profile paper`` (a cluster: add ``--executor ray --address ...``). Other
+    arguments go to ``railbench study run`` (``--workers``, ``--max-hours``, ``--out``)."""
+    args = list(session.posargs)
+    profile = "reduced"
+    if "--profile" in args:
+        at = args.index("--profile")
+        profile = args[at + 1]
+        del args[at:at + 2]
+    out = f"results/studies/{profile}"
+    if "--out" in args:
+        out = args[args.index("--out") + 1]
+    else:
+        args += ["--out", out]
+    install_project(session, *(("ray",) if "ray" in args else ()))
+    env = {"MUJOCO_GL": "disable"}
+    session.run("railbench", "study", "run", profile, *args, env=env)
+    session.run("railbench", "results", "build", out, env=env)
 
 
 @nox.session(python=PYTHON)
@@ -64,3 +88,16 @@ def bench(session: nox.Session) -> None:
         session.run("pytest", tests, "--benchmark-only", f"--benchmark-json={json_path}",
                     *session.posargs, env=env)
         session.run("python", "-m", report, json_path, "--out", f"results/bench/{name}.md")
+
+
+@nox.session(python=PYTHON)
+def tune(session: nox.Session) -> None:
+    """Optuna hyper-parameter tuning of one method on one task (``python -m benchmark.tune``),
+    e.g. ``nox -s tune -- --method rail --task Push --demos expert``. Writes the best
+    parameters to ablations/tuned/<task>/<method>[-<demos>].toml (which study specs read)
+    with an importance plot beside it; the study's journal and trial runs go to runs/tuning/,
+    and rerunning continues the study. Arguments after ``--`` go to ``python -m
+    benchmark.tune`` (``-- --help`` lists them: trials, env steps, seeds, --storage for an
+    RDB URL shared by several workers)."""
+    install_project(session, "tune")
+    session.run("python", "-m", "benchmark.tune", *session.posargs, env={"MUJOCO_GL": "disable"})

@@ -189,6 +189,16 @@ def _results_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study_adopt(args: argparse.Namespace) -> int:
+    from benchmark.study import adopt_runs
+
+    adopted = adopt_runs(args.spec, args.out, args.source)
+    for directory in adopted:
+        print(f"adopted {directory}")
+    print(f"{len(adopted)} finished runs of {args.source} joined {args.out}")
+    return 0
+
+
 def _add_study(commands: argparse._SubParsersAction) -> None:
     study = commands.add_parser("study", help="run a study spec (tasks x methods x levels x "
                                               "seeds) resumably; see ablations/")
@@ -212,6 +222,16 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                                                "pending")
     status.add_argument("out", type=Path, help="study directory")
     status.set_defaults(handler=_study_status)
+    adopt = actions.add_parser("adopt", help="copy finished runs of SPEC from another folder "
+                                             "(e.g. `railbench train` output) into --out")
+    adopt.add_argument("spec", help="a spec file or profile name")
+    adopt.add_argument("--out", type=Path, required=True, help="study directory")
+    adopt.add_argument("--from", dest="source", type=Path, required=True,
+                       help="folder searched for run directories")
+    adopt.set_defaults(handler=_study_adopt)
+
+    # Dispatched by main() to benchmark.tune's own parser; listed here for --help.
+    commands.add_parser("tune", help="Optuna tuning of one method (`railbench tune --help`)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -275,6 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``railbench`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["tune"]:  # its own parser (benchmark.tune), --help included
+        from benchmark.tune import main as tune_main
+
+        return tune_main(argv[1:])
     args = build_parser().parse_args(argv)
     args.argv = argv
     handler: Handler = args.handler

@@ -86,8 +86,20 @@ class RunSpec:
         method = get_method(self.method)
         defaults = (method.default_config() if hasattr(method, "default_config")
                     else method.config_type())
-        merged = {**config_to_dict(defaults), **dict(self.config_overrides)}
-        return config_from_mapping(method.config_type, merged)
+        return config_from_mapping(method.config_type,
+                                   merge_tables(config_to_dict(defaults), self.config_overrides))
+
+
+def merge_tables(base: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``changes`` applied; nested tables merge field by field (an override
+    ``discriminator = {lr = 3e-4}`` keeps the method's other discriminator defaults)."""
+    merged = dict(base)
+    for key, value in changes.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = merge_tables(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
 
 
 def atomic_write_json(path: Path, data: Any) -> None:

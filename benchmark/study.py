@@ -229,6 +229,40 @@ def prepare_demos(planned: Sequence[PlannedRun], progress: bool) -> None:
         get_or_generate(task, level, episodes, seed, progress=progress)
 
 
+def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -> list[Path]:
+    """Copy the finished run directories under ``source`` that are runs of the study (the
+    same run id: the same spec, so the same numbers) into the study directory, where it has
+    none yet; the run's own files and provenance are kept, its checkpoint is not. Returns
+    the new run directories."""
+    import shutil
+    import tempfile
+
+    spec_path = resolve_spec_path(spec_file)
+    spec = load_study_spec(spec_path)
+    planned = {p.run_id: p for p in expand_runs(spec)}
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_index(out_dir, spec, spec_path, list(planned.values()))
+    adopted = []
+    for run_file in sorted(Path(source).rglob("run.json")):
+        directory = run_file.parent
+        run_id = json.loads(run_file.read_text()).get("run_id")
+        if run_id not in planned or read_status(directory)["state"] != "done":
+            continue
+        target = run_directory(out_dir, planned[run_id])
+        if target.exists() and read_status(target)["state"] != "pending":
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=".adopt-", dir=target.parent))
+        for name in ("run.json", "curve.jsonl", "status.json"):
+            shutil.copy2(directory / name, staging / name)
+        if target.exists():
+            shutil.rmtree(target)
+        staging.rename(target)
+        adopted.append(target)
+    return adopted
+
+
 # ----- the runner ---------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class StudyReport:
@@ -353,6 +387,17 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     return StudyReport(out_dir, outcomes, study_status(out_dir), stopped_by_time)
 
 
-__all__ = ["RunJob", "RunOutcome", "StudyReport", "StudyStatus", "claim_run",
-           "execute_run", "is_claimed", "read_index", "run_state", "run_study",
-           "study_status"]
+__all__ = [
+    "RunJob",
+    "RunOutcome",
+    "StudyReport",
+    "StudyStatus",
+    "adopt_runs",
+    "claim_run",
+    "execute_run",
+    "is_claimed",
+    "read_index",
+    "run_state",
+    "run_study",
+    "study_status",
+]

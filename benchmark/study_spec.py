@@ -36,13 +36,14 @@ from typing import Any
 import tasks
 from benchmark.core.config import config_from_mapping
 from benchmark.methods.registry import get_method
-from benchmark.runs import RunSpec
+from benchmark.runs import RunSpec, merge_tables
+from benchmark.tune import TUNING_SEED_MIN
 
 STUDY_SCHEMA_VERSION = 1
 ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
-"""Where profiles (``<profile>.toml``) and tuned hyper-parameters (``tuned/``) live."""
-TUNING_SEED_START = 10_000
-"""Seeds at or above this are reserved for tuning (benchmark.tune); studies use lower ones."""
+"""Where profiles (``<profile>.toml``) live."""
+TUNED_DIR = ABLATIONS_DIR / "tuned"
+"""Tuned hyper-parameters (``<task>/<method>[-<level>].toml``, written by benchmark.tune)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,9 +199,9 @@ def _check_values(spec: StudySpec, source: str) -> None:
     if len(set(spec.seeds)) != len(spec.seeds):
         raise _fail(source, "seeds", f"seeds repeat: {list(spec.seeds)}")
     for seed in spec.seeds:
-        if not 0 <= seed < TUNING_SEED_START:
-            raise _fail(source, "seeds", f"seed {seed} outside [0, {TUNING_SEED_START}) "
-                        f"(seeds >= {TUNING_SEED_START} are reserved for tuning)")
+        if not 0 <= seed < TUNING_SEED_MIN:
+            raise _fail(source, "seeds", f"seed {seed} outside [0, {TUNING_SEED_MIN}) "
+                        f"(seeds >= {TUNING_SEED_MIN} are reserved for tuning)")
     levels = [*spec.demo_levels, *(level for entry in spec.methods.values()
                                    for level in (entry.demo_levels or ()))]
     for level in levels:
@@ -246,7 +247,7 @@ def resolve_spec_path(spec: str | Path) -> Path:
 def _tuned_overrides(task: str, method: str, level: str | None) -> dict[str, Any]:
     from benchmark.tune import load_tuned_params
 
-    return dict(load_tuned_params(task, method, level, root=ABLATIONS_DIR / "tuned"))
+    return dict(load_tuned_params(task, method, level, root=TUNED_DIR))
 
 
 def expand_runs(spec: StudySpec) -> list[PlannedRun]:
@@ -262,8 +263,8 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
             budget = (entry.budget_env_steps if entry.budget_env_steps is not None
                       else spec.budget_env_steps[task])
             for level in levels:
-                overrides = {**(_tuned_overrides(task, name, level) if entry.tuned else {}),
-                             **dict(entry.overrides)}
+                overrides = merge_tables(
+                    _tuned_overrides(task, name, level) if entry.tuned else {}, entry.overrides)
                 for seed in spec.seeds:
                     run = RunSpec(method=name, task=task, seed=seed, budget_env_steps=budget,
                                   demo_level=level, demo_episodes=spec.demo_episodes,

@@ -23,7 +23,7 @@ import copy
 import dataclasses
 import math
 import time
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
@@ -43,6 +43,9 @@ from benchmark.evaluation import (
     torch_generator,
 )
 from benchmark.methods.registry import register_method
+
+if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in
+    import optuna
 
 
 # ----- config --------------------------------------------------------------------------------
@@ -89,6 +92,19 @@ class BCConfig:
                  f"must be in (0, 1); got {self.validation_fraction}")
         _require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
                  f"must be 'ieee' or 'bf16'; got {self.matmul_precision!r}")
+
+
+# ----- tuning (benchmark.tune) ---------------------------------------------------------------
+def search_space(trial: optuna.Trial) -> dict[str, object]:
+    """Config overrides of one Optuna trial: the Adam learning rate, the width of the hidden
+    layers (at the default depth, so the policy stays the DDPG actor's shape) and the
+    minibatch size. Early stopping on held-out episodes already sets the epochs."""
+    width = trial.suggest_categorical("hidden_width", [64, 128, 256, 512])
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
+        "hidden_sizes": [width] * len(BCConfig().hidden_sizes),
+        "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256]),
+    }
 
 
 # ----- pure pieces ---------------------------------------------------------------------------
@@ -154,6 +170,7 @@ class BC:
     name = "bc"
     config_type = BCConfig
     uses_demos = True
+    search_space = staticmethod(search_space)
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: BCConfig | None = None, *,

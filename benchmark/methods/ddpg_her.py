@@ -9,13 +9,33 @@ target networks once. All the pieces live in ``benchmark.core``.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from benchmark.core.config import DDPGConfig
 from benchmark.core.training import Checkpointer, Demos, EnvFactory, OffPolicyRun
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
 
+if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in
+    import optuna
+
 # ----- config: the core's reference defaults (DESIGN.md section 4), nothing added -------------
 DDPGHERConfig = DDPGConfig
+
+
+# ----- tuning (benchmark.tune) ---------------------------------------------------------------
+def search_space(trial: optuna.Trial) -> dict[str, object]:
+    """Config overrides of one Optuna trial: the two Adam learning rates (searched alike for
+    every DDPG-based method, so none is favoured by a better-tuned core) and, since this
+    method has no demonstrations to steer it, its exploration: the Gaussian noise and the
+    probability of a random action (baselines HER: 0.2 and 0.3)."""
+    return {
+        "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
+        "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
+        "noise_std": trial.suggest_float("noise_std", 0.05, 0.4),
+        "random_action_probability": trial.suggest_float("random_action_probability",
+                                                         0.0, 0.5),
+    }
 
 
 # ----- train loop ----------------------------------------------------------------------------
@@ -26,6 +46,7 @@ class DDPGHER:
     name = "ddpg-her"
     config_type = DDPGHERConfig
     uses_demos = False
+    search_space = staticmethod(search_space)
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: DDPGHERConfig | None = None, *,

@@ -16,6 +16,7 @@ policy's own action, so sub-optimal demos stop pulling once the policy beats the
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -31,6 +32,9 @@ from benchmark.core.training import (
 )
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
+
+if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in
+    import optuna
 
 
 # ----- config --------------------------------------------------------------------------------
@@ -60,6 +64,20 @@ class DDPGHERBCConfig(DDPGConfig):
             if getattr(self, name) < 0:
                 raise ValueError(f"config field {name!r}: must be >= 0; "
                                  f"got {getattr(self, name)}")
+
+
+# ----- tuning (benchmark.tune) ---------------------------------------------------------------
+def search_space(trial: optuna.Trial) -> dict[str, object]:
+    """Config overrides of one Optuna trial: the Adam learning rates (as ddpg-her's), the
+    weight of the cloning loss around baselines' 0.0078 (the primary weight stays 0.001:
+    Adam is nearly invariant to the scale of the actor loss, so the ratio is what counts)
+    and the demo rows per batch."""
+    return {
+        "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
+        "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
+        "bc_loss_weight": trial.suggest_float("bc_loss_weight", 1e-3, 1e-1, log=True),
+        "demo_batch_size": trial.suggest_categorical("demo_batch_size", [32, 64, 128, 256]),
+    }
 
 
 # ----- losses --------------------------------------------------------------------------------
@@ -101,6 +119,7 @@ class DDPGHERBC:
     name = "ddpg-her-bc"
     config_type = DDPGHERBCConfig
     uses_demos = True
+    search_space = staticmethod(search_space)
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: DDPGHERBCConfig | None = None, *,

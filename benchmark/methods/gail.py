@@ -45,7 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from benchmark.core.config import DiscriminatorConfig, _require
+from benchmark.core.config import DiscriminatorConfig, _require, config_to_dict
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
 from benchmark.core.networks import MLP
@@ -381,6 +381,20 @@ class GAIL:
     name = "gail"
     config_type: type[GAILConfig] = GAILConfig
     uses_demos = True
+
+    def search_space(self, trial: Any) -> dict[str, object]:
+        """Optuna space (benchmark.tune): PPO's learning rate, ratio clip and entropy bonus
+        (CleanRL: 3e-4, 0.2, 0), and D's learning rate as RAIL's."""
+        discriminator = dataclasses.replace(
+            self.config_type().discriminator,
+            lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True))
+        return {
+            "learning_rate": trial.suggest_float("learning_rate", 3e-5, 1e-3, log=True),
+            "clip_coef": trial.suggest_float("clip_coef", 0.1, 0.3),
+            "entropy_coef": trial.suggest_float("entropy_coef", 0.0, 0.01),
+            # The whole table, with this method's own D defaults.
+            "discriminator": config_to_dict(discriminator),
+        }
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: GAILConfig | None = None, *,

@@ -31,12 +31,12 @@ The four registered names differ only in the two switches
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import torch
 
-from benchmark.core.config import DDPGConfig, DiscriminatorConfig, _require
+from benchmark.core.config import DDPGConfig, DiscriminatorConfig, _require, config_to_dict
 from benchmark.core.ddpg import DDPGAgent, TorchBatch
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
 from benchmark.core.replay import EpisodeReplayBuffer, TransitionBatch
@@ -49,6 +49,9 @@ from benchmark.core.training import (
 )
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
+
+if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in
+    import optuna
 
 
 # ----- config --------------------------------------------------------------------------------
@@ -101,6 +104,37 @@ class RAILConfig(DDPGConfig):
         _require(0.0 <= self.discriminator_demo_relabel_probability <= 1.0,
                  "discriminator_demo_relabel_probability",
                  f"must be in [0, 1]; got {self.discriminator_demo_relabel_probability}")
+
+
+# ----- tuning (benchmark.tune) ---------------------------------------------------------------
+def search_space(trial: optuna.Trial, *, variable_reward: bool = True,
+                 hindsight_copy: bool = True) -> dict[str, object]:
+    """Config overrides of one Optuna trial: the Adam learning rates (as ddpg-her's), D's
+    learning rate, and what RAIL adds: the weight of r_D (VR: its schedule's two ends,
+    ``imitation_weight_min <= 0.3 <= imitation_weight_max`` so every draw is valid; without
+    VR: the fixed weight) and, with HC, the original demo rows per critic batch. An
+    ablation searches only the fields its switches leave in use."""
+    discriminator = dataclasses.replace(
+        RAILConfig().discriminator,
+        lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True))
+    overrides: dict[str, object] = {
+        "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
+        "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
+        # The whole table: RunSpec merges overrides one top-level field at a time.
+        "discriminator": config_to_dict(discriminator),
+    }
+    if variable_reward:
+        overrides["imitation_weight_max"] = trial.suggest_float("imitation_weight_max",
+                                                                0.3, 3.0, log=True)
+        overrides["imitation_weight_min"] = trial.suggest_float("imitation_weight_min",
+                                                                0.0, 0.3)
+    else:
+        overrides["fixed_imitation_weight"] = trial.suggest_float("fixed_imitation_weight",
+                                                                  0.1, 3.0, log=True)
+    if hindsight_copy:
+        overrides["demo_batch_size"] = trial.suggest_categorical("demo_batch_size",
+                                                                 [32, 64, 128, 256])
+    return overrides
 
 
 # ----- pure pieces ---------------------------------------------------------------------------
@@ -232,6 +266,10 @@ class RAIL:
     def default_config(self) -> RAILConfig:
         """The reference configuration with this registered name's switches."""
         return self.config_type()
+
+    def search_space(self, trial: optuna.Trial) -> dict[str, object]:
+        """The module's :func:`search_space` for this registered name's switches."""
+        return search_space(trial, **self.default_switches)  # the module-level function
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,
               seed: int, config: RAILConfig | None = None, *,

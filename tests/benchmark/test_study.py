@@ -121,6 +121,39 @@ def test_bad_specs_name_the_file_and_field(change: dict, message: str) -> None:
     assert message in str(error.value)
 
 
+def test_tuned_parameters_join_the_overrides_which_win(tmp_path: Path, monkeypatch) -> None:
+    from benchmark import study_spec
+
+    monkeypatch.setattr(study_spec, "TUNED_DIR", tmp_path)
+    data = {"name": "x", "tasks": ["Push"], "seeds": [0], "budget_env_steps": 100,
+            "methods": {"rail": {"tuned": True, "demo_levels": ["poor"],
+                                 "overrides": {"actor_lr": 5e-4,
+                                               "discriminator": {"batch_size": 64}}}}}
+    with pytest.raises(FileNotFoundError, match=r"Push/rail-poor\.toml: no tuned parameters"):
+        expand_runs(parse_study_spec(data))
+    (tmp_path / "Push").mkdir()
+    (tmp_path / "Push" / "rail-poor.toml").write_text(textwrap.dedent("""\
+        schema_version = 1
+        [params]
+        actor_lr = 2e-4
+        critic_lr = 3e-4
+        [params.discriminator]
+        lr = 1e-4
+        [tuning]
+        method = "rail"
+        task = "Push"
+        demo_level = "poor"
+        """))
+    (run,) = expand_runs(parse_study_spec(data))
+    assert run.spec.config_overrides == {"actor_lr": 5e-4, "critic_lr": 3e-4,
+                                         "discriminator": {"lr": 1e-4, "batch_size": 64}}
+    config = run.spec.method_config()
+    assert (config.actor_lr, config.critic_lr) == (5e-4, 3e-4)
+    # Nested tables merge field by field: the method's other D defaults stay.
+    assert config.discriminator.lr == 1e-4 and config.discriminator.batch_size == 64
+    assert config.discriminator.gradient_penalty_coef == 10.0
+
+
 def test_missing_field_and_bad_toml(tmp_path: Path) -> None:
     with pytest.raises(StudySpecError, match=r"x\.toml: seeds: missing"):
         parse_study_spec({"name": "x", "tasks": ["Push"], "methods": {"ddpg-her": {}},
@@ -332,3 +365,22 @@ def test_cli_study_status_and_results(tmp_path: Path) -> None:
                           str(tmp_path / "nope.toml"), "--out", str(out)], cwd=REPO,
                          env=_env(), capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "nope.toml" in bad.stderr
+
+
+def test_adopted_runs_are_not_trained_again(tmp_path: Path) -> None:
+    from benchmark.runs import train_run
+    from benchmark.study import adopt_runs
+
+    log = tmp_path / "trains.log"
+    spec = fake_spec(tmp_path, seeds=(0, 1), log_file=str(log))
+    (seed0,) = [p.spec for p in expand_runs(load_study_spec(spec)) if p.spec.seed == 0]
+    train_run(seed0, tmp_path / "elsewhere" / "seed0", progress=False)
+    out = tmp_path / "study"
+    adopted = adopt_runs(spec, out, tmp_path / "elsewhere")
+    assert [p.name for p in adopted] == [f"Reach-fake-steps-s0-{seed0.run_id}"]
+    assert not (adopted[0] / "checkpoint.pt").exists()
+    assert adopt_runs(spec, out, tmp_path / "elsewhere") == []  # already there
+    report = run_study(spec, out, workers=1, progress=False)
+    assert [o.state for o in report.outcomes] == ["done"]  # seed 1 only
+    assert [line.split()[0] for line in log.read_text().splitlines()] == ["0", "1"]
+    assert report.status.counts["done"] == 2
