@@ -159,7 +159,7 @@ def _study_run(args: argparse.Namespace) -> int:
     report = run_study(args.spec, args.out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
-                       command=sys.argv)
+                       command=sys.argv, methods=args.methods)
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")
@@ -216,6 +216,8 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                      help="start nothing after this long; running runs stop at their next "
                           "evaluation, resumable")
     run.add_argument("--retry-failed", action="store_true", help="run failed runs again")
+    run.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
+                     help="run only these methods' runs this time")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(handler=_study_run)
     status = actions.add_parser("status", help="runs done, running, interrupted, failed, "

@@ -72,19 +72,29 @@ def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict
     return rows
 
 
+def _run_directories(root: Path, study: str | None) -> list[tuple[Path, str]]:
+    """(run directory, study name): a study directory's indexed runs, else every run
+    directory under ``root`` (named by the ``study.json`` that lists it, if any)."""
+    if (root / "study.json").exists():
+        index = json.loads((root / "study.json").read_text())
+        return [(root / run["directory"], str(index.get("name"))) for run in index["runs"]
+                if (root / run["directory"] / "run.json").exists()]
+    names = _study_names(root)
+    fallback = study or root.resolve().name
+    return [(run_file.parent, names.get(run_file.parent.resolve(), fallback))
+            for run_file in sorted(root.rglob("run.json"))]
+
+
 def collect_results(root: Path | str, study: str | None = None) -> pd.DataFrame:
     """Every evaluation of every run under ``root`` as one DataFrame, sorted by
-    :data:`KEY_COLUMNS`. ``study`` names runs that no ``study.json`` lists (default:
-    the root folder's name)."""
+    :data:`KEY_COLUMNS`. For a study directory: the runs of its index. ``study`` names
+    runs that no ``study.json`` lists (default: the root folder's name)."""
     root = Path(root)
     if not root.exists():
         raise FileNotFoundError(f"{root}: no such folder")
-    names = _study_names(root)
-    fallback = study or root.resolve().name
     rows: list[dict[str, Any]] = []
-    for run_file in sorted(root.rglob("run.json")):
-        directory = run_file.parent
-        rows.extend(run_rows(directory, names.get(directory.resolve(), fallback), root))
+    for directory, name in _run_directories(root, study):
+        rows.extend(run_rows(directory, name, root))
     if not rows:
         raise ValueError(f"{root}: no run directories with evaluation records")
     table = pd.DataFrame(rows)

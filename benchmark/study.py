@@ -150,19 +150,25 @@ def run_directory(out_dir: Path, planned: PlannedRun) -> Path:
 
 def write_index(out_dir: Path, spec: StudySpec, spec_path: Path,
                 planned: Sequence[PlannedRun]) -> None:
-    """``OUT/study.json``; refuses a directory that holds a different study."""
+    """``OUT/study.json``, the study's grid. A directory holding another study (another
+    name) is refused; the same study with a changed grid (a method added, a seed more)
+    gets the new index, and its run directories whose runs are still in the grid count."""
     index_path = out_dir / "study.json"
     digest = spec_digest(spec)
     if index_path.exists():
         recorded = json.loads(index_path.read_text())
-        if recorded.get("digest") != digest:
-            raise ValueError(f"{out_dir} holds another study ({recorded.get('name')!r}, digest "
-                             f"{recorded.get('digest')}; this spec's is {digest}); "
-                             "use another --out")
-        return
+        if recorded.get("name") != spec.name:
+            raise ValueError(f"{out_dir} holds another study ({recorded.get('name')!r}, not "
+                             f"{spec.name!r}); use another --out")
+        if recorded.get("digest") == digest:
+            return
+    try:
+        shown_path = str(spec_path.resolve().relative_to(Path.cwd()))
+    except ValueError:
+        shown_path = str(spec_path)
     atomic_write_json(index_path, {
         "schema_version": STUDY_SCHEMA_VERSION, "name": spec.name, "digest": digest,
-        "spec_file": str(spec_path), "spec_text": spec_path.read_text(),
+        "spec_file": shown_path, "spec_text": spec_path.read_text(),
         "runs": [{"run_id": p.run_id, "directory": f"runs/{p.directory_name}",
                   "task": p.spec.task, "method": p.spec.method, "demo_level": p.spec.demo_level,
                   "seed": p.spec.seed, "budget_env_steps": p.spec.budget_env_steps}
@@ -319,13 +325,15 @@ class _RunBars:
 def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "local",
               workers: int | None = None, address: str | None = None,
               max_hours: float | None = None, retry_failed: bool = False,
-              progress: bool = True, command: Sequence[str] | None = None) -> StudyReport:
+              progress: bool = True, command: Sequence[str] | None = None,
+              methods: Sequence[str] | None = None) -> StudyReport:
     """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
 
     ``executor``: "local" (a process pool of ``workers`` processes, default: the usable
     CPUs) or "ray" (``address`` of a cluster; None starts a local one). ``max_hours``:
     start no run after that time, and stop running ones at their next evaluation (their
-    checkpoint is kept: rerunning continues them)."""
+    checkpoint is kept: rerunning continues them). ``methods``: run only the runs of these
+    methods this time (the index and status cover the whole grid)."""
     from benchmark.executors import make_executor
 
     spec_path = resolve_spec_path(spec_file)
@@ -334,6 +342,12 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     planned = expand_runs(spec)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_index(out_dir, spec, spec_path, planned)
+    if methods is not None:
+        unknown = sorted(set(methods) - set(spec.methods))
+        if unknown:
+            raise ValueError(f"--methods {unknown}: not methods of study {spec.name!r} "
+                             f"({sorted(spec.methods)})")
+        planned = [p for p in planned if p.spec.method in methods]
     prepare_demos(planned, progress)
     deadline = time.time() + max_hours * 3600.0 if max_hours is not None else None
     command = tuple(sys.argv if command is None else command)

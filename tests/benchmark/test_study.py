@@ -314,11 +314,18 @@ def test_a_local_worker_that_dies_has_its_run_resubmitted(tmp_path: Path) -> Non
     assert [r["env_steps"] for r in records] == [0, 50, 100, 150, 200]
 
 
-def test_study_directory_refuses_another_study(tmp_path: Path) -> None:
+def test_study_directory_refuses_another_study_and_grows_with_its_own(tmp_path: Path) -> None:
     out = tmp_path / "study"
-    run_study(fake_spec(tmp_path, seeds=(0,)), out, workers=1, progress=False)
+    log = tmp_path / "trains.log"
+    run_study(fake_spec(tmp_path, seeds=(0,), log_file=str(log)), out, workers=1,
+              progress=False)
     with pytest.raises(ValueError, match="holds another study"):
-        run_study(fake_spec(tmp_path, seeds=(0, 1)), out, workers=1, progress=False)
+        run_study(fake_spec(tmp_path, name="other", seeds=(0,)), out, workers=1,
+                  progress=False)
+    grown = run_study(fake_spec(tmp_path, seeds=(0, 1), log_file=str(log)), out, workers=1,
+                      progress=False)
+    assert [o.state for o in grown.outcomes] == ["done"]  # only the new seed ran
+    assert grown.status.total == 2 and len(log.read_text().splitlines()) == 2
 
 
 # ----- the results table --------------------------------------------------------------------
@@ -341,11 +348,11 @@ def test_results_table_is_tidy_and_rebuilt_identically(tmp_path: Path) -> None:
     seed1 = table[table["seed"] == 1]
     assert seed1["success_rate"].tolist() == [r.success_rate for r in curve]
     assert collect_results(out).equals(table)
-    broken = out / "runs" / "broken"
-    broken.mkdir()
+    broken = tmp_path / "loose" / "broken"
+    broken.mkdir(parents=True)
     (broken / "run.json").write_text("{}")
     with pytest.raises(ValueError, match=r"broken/run\.json: not a run record"):
-        collect_results(out)
+        collect_results(tmp_path / "loose")
 
 
 def test_cli_study_status_and_results(tmp_path: Path) -> None:
