@@ -174,9 +174,18 @@ def _print_status(out_dir: Path, status) -> None:
 
 
 def _study_status(args: argparse.Namespace) -> int:
-    from benchmark.study import study_status
+    from benchmark.executors import usable_cpus
+    from benchmark.study import estimate_remaining, study_status
 
     _print_status(args.out, study_status(args.out))
+    estimate = estimate_remaining(args.out)
+    workers = args.workers or usable_cpus()
+    print(f"remaining, at the measured speed of finished runs: {estimate.core_hours:.1f} "
+          f"core-hours")
+    if estimate.unmeasured:
+        runs = ", ".join(f"{method} ({count})" for method, count in estimate.unmeasured.items())
+        print(f"  and runs of methods with no finished run to measure (not priced): {runs}")
+    print(f"  about {estimate.wall_hours(workers):.1f} h of that on {workers} workers (at best)")
     return 0
 
 
@@ -223,6 +232,8 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     status = actions.add_parser("status", help="runs done, running, interrupted, failed, "
                                                "pending")
     status.add_argument("out", type=Path, help="study directory")
+    status.add_argument("--workers", type=int, default=None,
+                        help="workers of the time estimate (default: the usable CPUs)")
     status.set_defaults(handler=_study_status)
     adopt = actions.add_parser("adopt", help="copy finished runs of SPEC from another folder "
                                              "(e.g. `railbench train` output) into --out")

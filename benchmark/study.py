@@ -225,6 +225,52 @@ def study_status(out_dir: Path | str) -> StudyStatus:
                        len(index["runs"]))
 
 
+@dataclasses.dataclass(frozen=True)
+class RemainingEstimate:
+    """The work left in a study, priced at the measured speed of its finished runs."""
+
+    core_hours: float
+    """Single-core hours of the unfinished runs whose method has a finished run."""
+    unmeasured: dict[str, int]
+    """Methods with unfinished runs but no finished run to measure -> their run count
+    (not priced: methods differ too much in speed to guess)."""
+
+    def wall_hours(self, workers: int) -> float:
+        """Core hours over ``workers`` (a lower bound: runs are not split across workers)."""
+        return self.core_hours / max(1, workers)
+
+
+def estimate_remaining(out_dir: Path | str) -> RemainingEstimate:
+    """Price every unfinished run of the study at the wall seconds per env step of the
+    finished runs of its (task, method) (per run for budget-0 methods such as ``bc``)."""
+    out_dir = Path(out_dir)
+    index = read_index(out_dir)
+    seconds_per_step: dict[tuple[str, str], list[float]] = collections.defaultdict(list)
+    seconds_per_run: dict[tuple[str, str], list[float]] = collections.defaultdict(list)
+    unfinished = []
+    for run in index["runs"]:
+        status = read_status(out_dir / run["directory"])
+        key = (run["task"], run["method"])
+        if status["state"] == "done" and status.get("wall_s"):
+            seconds_per_run[key].append(float(status["wall_s"]))
+            if run["budget_env_steps"] > 0:
+                seconds_per_step[key].append(float(status["wall_s"]) / run["budget_env_steps"])
+        elif status["state"] != "done":
+            unfinished.append((run, int(status.get("env_steps", 0))))
+    core_s = 0.0
+    unmeasured: collections.Counter[str] = collections.Counter()
+    for run, steps_done in unfinished:
+        key = (run["task"], run["method"])
+        left = max(0, run["budget_env_steps"] - steps_done)
+        if run["budget_env_steps"] == 0 and seconds_per_run[key]:
+            core_s += sum(seconds_per_run[key]) / len(seconds_per_run[key])
+        elif seconds_per_step[key]:
+            core_s += left * sum(seconds_per_step[key]) / len(seconds_per_step[key])
+        else:
+            unmeasured[run["method"]] += 1
+    return RemainingEstimate(core_s / 3600.0, dict(unmeasured))
+
+
 def prepare_demos(planned: Sequence[PlannedRun], progress: bool) -> None:
     """Generate the study's demonstration datasets once, before workers need them."""
     from tasks.datasets import get_or_generate
@@ -402,12 +448,14 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
 
 
 __all__ = [
+    "RemainingEstimate",
     "RunJob",
     "RunOutcome",
     "StudyReport",
     "StudyStatus",
     "adopt_runs",
     "claim_run",
+    "estimate_remaining",
     "execute_run",
     "is_claimed",
     "read_index",

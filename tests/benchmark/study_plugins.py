@@ -62,8 +62,10 @@ class FakeSteps:
 
         def evaluate() -> bool:
             loss = math.nan if 0 <= config.nan_at_env_steps <= env_steps else float(rng.random())
+            # A fake clock: 10 ms per env step (the study's time estimate reads it).
             record = EvaluationRecord(env_steps, float(rng.random()), -float(env_steps) / 50,
-                                      0.0, 0.0, evaluation.episodes, {"critic_loss": loss})
+                                      0.0, env_steps * 0.01, evaluation.episodes,
+                                      {"critic_loss": loss})
             records.append(record)
             # As OffPolicyRun: record, then checkpoint.
             stop = bool(recorder(record)) if recorder is not None else False

@@ -391,3 +391,18 @@ def test_adopted_runs_are_not_trained_again(tmp_path: Path) -> None:
     assert [o.state for o in report.outcomes] == ["done"]  # seed 1 only
     assert [line.split()[0] for line in log.read_text().splitlines()] == ["0", "1"]
     assert report.status.counts["done"] == 2
+
+
+def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
+    from benchmark.study import adopt_runs, estimate_remaining
+
+    out = tmp_path / "study"
+    run_study(fake_spec(tmp_path, seeds=(0, 1)), out, workers=1, progress=False)
+    assert estimate_remaining(out).core_hours == 0.0
+    # Two more seeds join the study (index only): 2 x 200 steps at the fake 10 ms a step.
+    (tmp_path / "none").mkdir()
+    adopt_runs(fake_spec(tmp_path, seeds=(0, 1, 2, 3)), out, tmp_path / "none")
+    estimate = estimate_remaining(out)
+    assert estimate.core_hours == pytest.approx(2 * 200 * 0.01 / 3600)
+    assert estimate.wall_hours(2) == pytest.approx(estimate.core_hours / 2)
+    assert estimate.unmeasured == {}
