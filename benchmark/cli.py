@@ -317,6 +317,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler: Handler = args.handler
     try:
         return handler(args)
+    except KeyboardInterrupt:
+        print(f"railbench {args.command}: interrupted; rerun the same command to continue "
+              "(runs resume from their last checkpoint)", file=sys.stderr)
+        return 130
     except (ValueError, FileNotFoundError) as error:
         sub = (getattr(args, name, None) for name in ("demos_command", "study_command",
                                                        "results_command"))

@@ -116,6 +116,12 @@ class LocalExecutor:
         return outcomes
 
     def close(self) -> None:
+        if self._futures:
+            # Runs still going (the runner was interrupted): stop their workers now; each
+            # run keeps its last checkpoint and resumes on the next invocation.
+            for process in list(getattr(self._pool, "_processes", {}).values()):
+                process.terminate()
+            self._futures.clear()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 

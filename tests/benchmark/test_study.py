@@ -406,3 +406,25 @@ def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
     assert estimate.core_hours == pytest.approx(2 * 200 * 0.01 / 3600)
     assert estimate.wall_hours(2) == pytest.approx(estimate.core_hours / 2)
     assert estimate.unmeasured == {}
+
+
+def test_ctrl_c_stops_the_study_and_the_rerun_completes(tmp_path: Path) -> None:
+    spec = fake_spec(tmp_path, seeds=(0, 1), budget=5000, sleep_per_cycle_s=0.05)
+    out = tmp_path / "study"
+    runner = subprocess.Popen(_study_command(spec, out, "--workers", "2"), cwd=REPO, env=_env(),
+                              stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        states = [read_status(d) for d in (out / "runs").glob("*")] if out.exists() else []
+        if len(states) == 2 and all(s.get("env_steps", 0) >= 100 for s in states):
+            break
+        time.sleep(0.05)
+    runner.send_signal(signal.SIGINT)  # the runner only, as `kill -INT`
+    assert runner.wait(timeout=30) == 130
+    assert "interrupted; rerun the same command" in runner.stderr.read()
+    status = study_status(out)
+    assert status.counts["running"] == 0 and status.counts["done"] == 0
+    assert subprocess.run(_study_command(spec, out), cwd=REPO, env=_env(),
+                          timeout=120).returncode == 0
+    for records in curves(out).values():
+        assert [r["env_steps"] for r in records] == list(range(0, 5001, 50))
