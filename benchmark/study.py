@@ -351,7 +351,10 @@ class _RunBars:
                 status = read_status(bar.directory)  # type: ignore[attr-defined]
             except (OSError, ValueError):
                 continue
-            bar.n = min(int(status.get("env_steps", 0)), bar.total)
+            steps = min(int(status.get("env_steps", 0)), bar.total)
+            if steps == bar.n:
+                continue  # redraw only on news (logs of non-terminals stay short)
+            bar.n = steps
             if status.get("success_rate") is not None:
                 bar.set_postfix(success=f"{status['success_rate']:.2f}", refresh=False)
             bar.refresh()
