@@ -251,7 +251,8 @@ def _tuned_overrides(task: str, method: str, level: str | None) -> dict[str, Any
 
 
 def expand_runs(spec: StudySpec) -> list[PlannedRun]:
-    """The study's runs in a fixed order (task, method, level, seed), one per grid cell."""
+    """The study's runs, one per grid cell, seed-major (all cells at the first seed, then at
+    the next...): a study stopped early has every cell at some seeds."""
     planned: list[PlannedRun] = []
     for task in spec.tasks:
         for name, entry in spec.methods.items():
@@ -278,11 +279,11 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
                                              f"{error}") from error
                     label = "-".join(filter(None, (task, name, level)))
                     planned.append(PlannedRun(run, f"{label}-s{seed}-{run.run_id}"))
-    return planned
+    return sorted(planned, key=lambda p: spec.seeds.index(p.spec.seed))  # stable
 
 
 def spec_digest(spec: StudySpec) -> str:
-    """Hash of the expanded grid (run ids in order): two specs with equal digests run the
-    same runs."""
-    ids = [run.run_id for run in expand_runs(spec)]
+    """Hash of the expanded grid (its run ids): two specs with equal digests run the same
+    runs."""
+    ids = sorted(run.run_id for run in expand_runs(spec))
     return hashlib.sha256(json.dumps([spec.name, ids]).encode()).hexdigest()[:12]
