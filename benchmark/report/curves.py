@@ -78,20 +78,54 @@ def summary_markdown(runs: list[RunRecord], root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def aggregate_markdown(runs: list[RunRecord]) -> str:
+    """One row per (task, method, demos, budget) over its finished seeds: mean final and
+    last-k success, the per-seed finals, mean wall time."""
+    groups: dict[tuple, list[RunRecord]] = defaultdict(list)
+    for run in runs:
+        if run.state == "done":
+            key = (run.spec["task"], run.spec["method"], run.spec.get("demo_level") or "",
+                   run.spec["budget_env_steps"])
+            groups[key].append(run)
+    lines = [
+        "| task | method | demos (demonstrator success) | env steps | seeds | final success, "
+        f"mean (per seed) | mean of last {LAST_EVALUATIONS}, mean | wall (min), mean |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (task, method, level, budget), group in sorted(groups.items()):
+        demo = group[0].demonstrator_success
+        demos = "none" if not level else (f"{level} ({demo:.2f})" if demo is not None else level)
+        seeds = sorted(group, key=lambda r: r.spec["seed"])
+        finals = ", ".join(f"{r.final_success:.2f}" for r in seeds)
+        lines.append(
+            f"| {task} | {method} | {demos} | {budget} | {len(group)} "
+            f"| {np.mean([r.final_success for r in group]):.2f} ({finals}) "
+            f"| {np.mean([r.last_mean_success for r in group]):.2f} "
+            f"| {np.mean([r.records[-1].wall_s for r in group]) / 60:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
 def plot_curves(runs: list[RunRecord], path: Path) -> Path:
-    """Success vs env steps, one panel per task: mean over seeds with the min-max band;
-    dashed lines mark the demonstrators' own success."""
+    """Success vs env steps, one panel per task and budget: mean over seeds with the
+    min-max band; dashed lines mark the demonstrators' own success; methods without env
+    steps (bc) are dotted horizontal lines in every panel of their task."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    by_task: dict[str, dict[str, list[RunRecord]]] = defaultdict(lambda: defaultdict(list))
+    panels: dict[tuple[str, int], dict[str, list[RunRecord]]] = defaultdict(
+        lambda: defaultdict(list))
+    budgets = {(r.spec["task"], r.spec["budget_env_steps"]) for r in runs
+               if r.spec["budget_env_steps"] > 0}
     for run in runs:
-        by_task[run.spec["task"]][run.label].append(run)
-    fig, axes = plt.subplots(1, max(1, len(by_task)), figsize=(7 * max(1, len(by_task)), 4.5),
+        task, budget = run.spec["task"], run.spec["budget_env_steps"]
+        for key in ([(task, budget)] if budget > 0 else
+                    [k for k in budgets if k[0] == task] or [(task, 0)]):
+            panels[key][run.label].append(run)
+    fig, axes = plt.subplots(1, max(1, len(panels)), figsize=(7 * max(1, len(panels)), 4.5),
                              squeeze=False)
-    for axis, (task, groups) in zip(axes[0], sorted(by_task.items()), strict=False):
+    for axis, ((task, budget), groups) in zip(axes[0], sorted(panels.items()), strict=False):
         for index, (label, group) in enumerate(sorted(groups.items())):
             color = f"C{index}"
             if all(rec.env_steps == 0 for r in group for rec in r.records):
@@ -109,7 +143,8 @@ def plot_curves(runs: list[RunRecord], path: Path) -> Path:
             demo = group[0].demonstrator_success
             if demo is not None:
                 axis.axhline(demo, color=color, linestyle="--", linewidth=1)
-        axis.set(title=f"{task} (dashed: demonstrator's success)", xlabel="env steps",
+        axis.set(title=f"{task}, {budget} env steps (dashed: demonstrator's success)",
+                 xlabel="env steps",
                  ylabel="success rate", ylim=(-0.02, 1.02))
         axis.legend(fontsize=8)
     fig.tight_layout()
@@ -130,7 +165,8 @@ def write_summary(root: Path | str) -> tuple[Path, Path]:
     text = ("# Training runs\n\nRebuilt from the run directories below by "
             f"`railbench runs summary {root}`; each directory's run.json holds the spec, "
             "the method config, the demonstrations' measured quality and the provenance "
-            "(command, commit, versions, host).\n\n" + summary_markdown(runs, root)
+            "(command, commit, versions, host).\n\n## By method (finished runs)\n\n"
+            + aggregate_markdown(runs) + "\n## Every run\n\n" + summary_markdown(runs, root)
             + "\n![curves](curves.png)\n")
     summary = root / "summary.md"
     atomic_write_bytes(summary, text.encode())

@@ -7,13 +7,18 @@ from pathlib import Path
 
 import pytest
 
-from benchmark.report.curves import load_runs, summary_markdown, write_summary
+from benchmark.report.curves import (
+    aggregate_markdown,
+    load_runs,
+    summary_markdown,
+    write_summary,
+)
 
 
 def _fake_run(directory: Path, method: str, level: str | None, successes: list[float],
-              demonstrator: float | None) -> None:
+              demonstrator: float | None, seed: int = 0) -> None:
     directory.mkdir(parents=True)
-    spec = {"method": method, "task": "Push", "seed": 0, "budget_env_steps": 1000 * (
+    spec = {"method": method, "task": "Push", "seed": seed, "budget_env_steps": 1000 * (
         len(successes) - 1), "demo_level": level}
     demos = {} if demonstrator is None else {"success_rate": demonstrator}
     (directory / "run.json").write_text(json.dumps({"spec": spec, "demonstrations": demos}))
@@ -38,8 +43,18 @@ def test_summary_numbers_come_from_the_curves(tmp_path: Path) -> None:
     assert "| Push | ddpg-her | none | 0 | done | 1000 / 1000 | 0.10 | 0.10 | 1.0 | `b` |" \
         in table
     summary, figure = write_summary(tmp_path)
-    assert summary.read_text().count("| Push |") == 2
+    assert summary.read_text().count("| Push |") == 4  # a row per method, a row per run
     assert figure.stat().st_size > 0
+
+
+def test_aggregate_rows_average_the_finished_seeds(tmp_path: Path) -> None:
+    _fake_run(tmp_path / "s0", "rail", "poor", [0.0, 0.5, 1.0], 0.24, seed=0)
+    _fake_run(tmp_path / "s1", "rail", "poor", [0.0, 0.2, 0.6], 0.24, seed=1)
+    _fake_run(tmp_path / "s2", "rail", "poor", [0.0, 0.9, 0.9], 0.24, seed=2)
+    (tmp_path / "s2" / "status.json").write_text(json.dumps({"state": "running"}))
+    table = aggregate_markdown(load_runs(tmp_path))
+    # Seeds 0 and 1 only: finals (1.0 + 0.6) / 2; last-5 means (0.5 + 0.2667) / 2; wall 2 min.
+    assert "| Push | rail | poor (0.24) | 2000 | 2 | 0.80 (1.00, 0.60) | 0.38 | 2.0 |" in table
 
 
 def test_no_runs_is_a_clear_error(tmp_path: Path) -> None:
