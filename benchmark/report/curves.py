@@ -106,14 +106,15 @@ def aggregate_markdown(runs: list[RunRecord]) -> str:
 
 
 def plot_curves(runs: list[RunRecord], path: Path) -> Path:
-    """Success vs env steps, one panel per task and budget: mean over seeds with the
-    min-max band; dashed lines mark the demonstrators' own success; methods without env
-    steps (bc) are dotted horizontal lines in every panel of their task."""
+    """Success vs env steps of the finished runs, one panel per task and budget: mean over
+    seeds with the min-max band; dashed lines mark the demonstrators' own success; methods
+    without env steps (bc) are dotted horizontal lines in every panel of their task."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    runs = [run for run in runs if run.state == "done"]  # unfinished ones would cut the mean
     panels: dict[tuple[str, int], dict[str, list[RunRecord]]] = defaultdict(
         lambda: defaultdict(list))
     budgets = {(r.spec["task"], r.spec["budget_env_steps"]) for r in runs
