@@ -154,7 +154,14 @@ def _runs_summary(args: argparse.Namespace) -> int:
 
 
 def _study_run(args: argparse.Namespace) -> int:
+    import signal
+
     from benchmark.study import run_study
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # SIGTERM (schedulers, `kill`): stop as Ctrl-C does
+
+    signal.signal(signal.SIGTERM, stop)
 
     report = run_study(args.spec, args.out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,

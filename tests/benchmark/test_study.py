@@ -408,7 +408,9 @@ def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
     assert estimate.unmeasured == {}
 
 
-def test_ctrl_c_stops_the_study_and_the_rerun_completes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_stops_the_study_and_the_rerun_completes(
+        tmp_path: Path, stop_signal: signal.Signals) -> None:
     spec = fake_spec(tmp_path, seeds=(0, 1), budget=5000, sleep_per_cycle_s=0.05)
     out = tmp_path / "study"
     runner = subprocess.Popen(_study_command(spec, out, "--workers", "2"), cwd=REPO, env=_env(),
@@ -419,7 +421,7 @@ def test_ctrl_c_stops_the_study_and_the_rerun_completes(tmp_path: Path) -> None:
         if len(states) == 2 and all(s.get("env_steps", 0) >= 100 for s in states):
             break
         time.sleep(0.05)
-    runner.send_signal(signal.SIGINT)  # the runner only, as `kill -INT`
+    runner.send_signal(stop_signal)  # the runner only, as `kill -INT` / `kill -TERM`
     assert runner.wait(timeout=30) == 130
     assert "interrupted; rerun the same command" in runner.stderr.read()
     status = study_status(out)
