@@ -16,7 +16,7 @@ from typing import Any
 
 import pandas as pd
 
-from benchmark.runs import read_curve, read_status
+from benchmark.runs import read_curve, read_status, recorded_run_id
 from tasks.fileio import atomic_write_bytes
 
 RESULTS_SCHEMA_VERSION = 1
@@ -42,6 +42,7 @@ def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict
         run = json.loads(run_file.read_text())
         spec = run["spec"]
         provenance = run["provenance"]
+        recorded_run_id(run)
     except (json.JSONDecodeError, KeyError) as error:
         raise ValueError(f"{run_file}: not a run record ({error})") from error
     demonstrations = run.get("demonstrations") or {}
@@ -52,7 +53,7 @@ def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict
         "demo_level": spec.get("demo_level"),
         "demo_success_rate": demonstrations.get("success_rate"),
         "seed": spec["seed"], "budget_env_steps": spec["budget_env_steps"],
-        "run_id": run["run_id"], "run_state": state,
+        "run_id": recorded_run_id(run), "run_state": state,
         "run_directory": str(directory.relative_to(root) if root else directory),
         "git_commit": provenance.get("git", {}).get("commit"),
         "git_dirty": provenance.get("git", {}).get("dirty"),

@@ -2,7 +2,7 @@
 
 Layout (every file written atomically: temp file in the same folder, then rename)::
 
-    DIR/run.json         spec, resolved method config, provenance (schema_version 1)
+    DIR/run.json         spec, resolved method config, provenance (schema_version 2)
     DIR/curve.jsonl      one evaluation record per line (rewritten at each evaluation)
     DIR/checkpoint.pt    resumable state, replaced after each evaluation
     DIR/status.json      {"state": running|done|failed, "env_steps", "wall_s", "reason"}
@@ -31,7 +31,22 @@ from benchmark.evaluation import EvaluationConfig, EvaluationRecord
 from benchmark.methods.registry import get_method
 from tasks.fileio import atomic_write_bytes
 
-RUN_SCHEMA_VERSION = 1
+RUN_SCHEMA_VERSION = 2
+"""2: ``run_id`` hashes the spec and the resolved method config (1: the spec alone)."""
+
+
+def run_id_of(spec: Mapping[str, Any], method_config: Mapping[str, Any]) -> str:
+    """Short hash of a run's spec (``RunSpec.to_dict()``) and its full method config (as
+    recorded in run.json): what :attr:`RunSpec.run_id` is, and what a recorded run is."""
+    canonical = json.dumps({"spec": spec, "method_config": method_config}, sort_keys=True,
+                           separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:12]
+
+
+def recorded_run_id(run_record: Mapping[str, Any]) -> str:
+    """The identity of a run.json's run, recomputed from its recorded spec and config
+    (records of schema 1 stored a hash of the spec alone)."""
+    return run_id_of(run_record["spec"], run_record["method_config"])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,9 +92,9 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        """Short hash of the canonical spec: the run's identity."""
-        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(canonical.encode()).hexdigest()[:12]
+        """The run's identity: a hash of the spec and the resolved method config, so a
+        change of a method's defaults is a new run, not a done one."""
+        return run_id_of(self.to_dict(), config_to_dict(self.method_config()))
 
     def method_config(self) -> Any:
         """The method's config: its defaults with ``config_overrides`` applied (validated)."""
@@ -181,7 +196,7 @@ def _check_directory(directory: Path, spec: RunSpec) -> None:
     if not run_file.exists():
         return
     recorded = json.loads(run_file.read_text())
-    if recorded.get("run_id") != spec.run_id:
+    if recorded_run_id(recorded) != spec.run_id:
         differing = sorted(k for k, v in spec.to_dict().items()
                            if recorded.get("spec", {}).get(k) != v)
         raise ValueError(f"{directory} holds another run (differs in {', '.join(differing)}); "

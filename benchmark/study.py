@@ -31,7 +31,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from benchmark.runs import RunSpec, atomic_write_json, read_status, train_run
+from benchmark.runs import RunSpec, atomic_write_json, read_status, recorded_run_id, train_run
 from benchmark.study_spec import (
     STUDY_SCHEMA_VERSION,
     PlannedRun,
@@ -298,7 +298,8 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
     adopted = []
     for run_file in sorted(Path(source).rglob("run.json")):
         directory = run_file.parent
-        run_id = json.loads(run_file.read_text()).get("run_id")
+        record = json.loads(run_file.read_text())
+        run_id = recorded_run_id(record)
         if run_id not in planned or read_status(directory)["state"] != "done":
             continue
         target = run_directory(out_dir, planned[run_id])
@@ -306,8 +307,10 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=".adopt-", dir=target.parent))
-        for name in ("run.json", "curve.jsonl", "status.json"):
+        for name in ("curve.jsonl", "status.json"):
             shutil.copy2(directory / name, staging / name)
+        # The record as it was, with its identity under the current scheme.
+        atomic_write_json(staging / "run.json", {**record, "run_id": run_id})
         if target.exists():
             shutil.rmtree(target)
         staging.rename(target)

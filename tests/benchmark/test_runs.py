@@ -100,3 +100,25 @@ def test_cli_lists_methods_and_trains(tmp_path: Path, capsys) -> None:
     assert "already done" in capsys.readouterr().out
     assert main(["train", "--method", "ddpg-her", "--task", "Reach", "--set", "oops",
                  "--out", str(tmp_path / "x"), "--quiet"]) == 2
+
+
+def test_run_id_follows_the_resolved_method_config(monkeypatch) -> None:
+    """A change of a method's defaults is a new run (not one the study thinks is done)."""
+    import dataclasses
+
+    from benchmark.methods.registry import get_method
+    from benchmark.runs import RunSpec, config_to_dict, recorded_run_id
+
+    spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=100)
+    before = spec.run_id
+    record = {"spec": spec.to_dict(), "method_config": config_to_dict(spec.method_config())}
+    assert recorded_run_id(record) == before
+    method = get_method("ddpg-her")
+
+    @dataclasses.dataclass(frozen=True)
+    class QuieterNoise(method.config_type):
+        noise_std: float = 0.1
+
+    monkeypatch.setattr(method, "config_type", QuieterNoise)
+    assert spec.run_id != before
+    assert recorded_run_id(record) == before  # the record keeps its own identity
