@@ -13,7 +13,6 @@ results/bench/training_bench.md`` (``nox -s bench`` does).
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from tasks import provenance
+from tasks.bench_report import report_command
 from tasks.fileio import atomic_write_text
 
 GOAL_RATIO = 3.0
@@ -259,14 +259,8 @@ def write_report(json_path: Path, out: Path) -> Path:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m benchmark.bench_report JSON --out MD``."""
-    parser = argparse.ArgumentParser(prog="python -m benchmark.bench_report",
-                                     description=__doc__.split("\n")[0])
-    parser.add_argument("json", type=Path, help="pytest-benchmark --benchmark-json output")
-    parser.add_argument("--out", type=Path, default=Path("results/bench/training_bench.md"))
-    args = parser.parse_args(argv)
-    out = write_report(args.json, args.out)
-    print(f"wrote {out}")
-    return 0
+    return report_command(argv, "benchmark.bench_report", __doc__.split("\n")[0],
+                          Path("results/bench/training_bench.md"), write_report)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -188,16 +188,21 @@ def write_report(json_path: Path, out: Path) -> Path:
     return atomic_write_text(out, render(summarise(json_path), json_path))
 
 
+def report_command(argv: Sequence[str] | None, module: str, description: str,
+                   default_out: Path, write: Callable[[Path, Path], Path]) -> int:
+    """``python -m MODULE JSON --out MD``: the command line of a bench report module."""
+    parser = argparse.ArgumentParser(prog=f"python -m {module}", description=description)
+    parser.add_argument("json", type=Path, help="pytest-benchmark --benchmark-json output")
+    parser.add_argument("--out", type=Path, default=default_out)
+    args = parser.parse_args(argv)
+    print(f"wrote {write(args.json, args.out)}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m tasks.bench_report JSON --out MD``."""
-    parser = argparse.ArgumentParser(prog="python -m tasks.bench_report",
-                                     description=__doc__.split("\n")[0])
-    parser.add_argument("json", type=Path, help="pytest-benchmark --benchmark-json output")
-    parser.add_argument("--out", type=Path, default=Path("results/bench/env_bench.md"))
-    args = parser.parse_args(argv)
-    out = write_report(args.json, args.out)
-    print(f"wrote {out}")
-    return 0
+    return report_command(argv, "tasks.bench_report", __doc__.split("\n")[0],
+                          Path("results/bench/env_bench.md"), write_report)
 
 
 if __name__ == "__main__":
