@@ -109,10 +109,19 @@ class GAILConfig:
     """Weight of the policy entropy bonus (nats) in the total loss."""
     max_grad_norm: float = 0.5
     """Global L2 norm to which the gradient of each minibatch step is clipped."""
-    target_kl: float | None = None
-    """Stop the epochs of an update once the approximate KL exceeds this (nats); None: never."""
+    target_kl: float | None = 0.03
+    """Trust-region guard: the update stops before any minibatch step at which the approximate
+    KL from the rollout's policy already exceeds this (nats); None: never. Without it, PPO on
+    Push took ever larger steps (approx KL 0.02 at 200k env steps, above 1 after 1M)."""
     initial_log_std: float = -0.5
     """Initial log-std of the Gaussian policy, per action component (log of action units)."""
+    min_log_std: float = -2.0
+    """Floor of the log-std (std 0.135 action units). Without it the std collapsed under 0.01
+    on Push and every small change of the mean became a huge KL step."""
+    anneal_lr: bool = False
+    """Decay the learning rate linearly from ``learning_rate`` towards 0 over the budget
+    (CleanRL's PPO default). Off: it makes a curve depend on its budget, and on Reach (seed 0,
+    60k env steps) it halved the success at 48k (0.75 -> 0.5)."""
     norm_clip: float = 5.0
     """Normalised inputs are clipped to [-norm_clip, norm_clip] (units of std)."""
     norm_eps: float = 1e-2
@@ -156,6 +165,8 @@ class GAILConfig:
                  f"must be in [0, 1]; got {self.gae_lambda}")
         _require(self.target_kl is None or self.target_kl > 0, "target_kl",
                  f"must be > 0 or None; got {self.target_kl}")
+        _require(self.min_log_std <= self.initial_log_std, "min_log_std",
+                 f"must be <= initial_log_std ({self.initial_log_std}); got {self.min_log_std}")
         _require(0.0 <= self.demo_relabel_probability <= 1.0, "demo_relabel_probability",
                  f"must be in [0, 1]; got {self.demo_relabel_probability}")
         _require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
@@ -172,25 +183,33 @@ class GAILHERConfig(GAILConfig):
 
 # ----- networks ------------------------------------------------------------------------------
 class GaussianPolicy(nn.Module):
-    """``N(mean(x), diag(exp(log_std)^2))``: MLP mean, state-independent learned log-std."""
+    """``N(mean(x), diag(exp(log_std)^2))``: MLP mean, state-independent learned log-std,
+    used clamped to ``min_log_std`` (no gradient pushes it below the floor)."""
 
     def __init__(self, input_size: int, action_size: int, hidden_sizes: tuple[int, ...],
-                 initial_log_std: float, generator: torch.Generator | None = None) -> None:
+                 initial_log_std: float, generator: torch.Generator | None = None,
+                 min_log_std: float = -math.inf) -> None:
         super().__init__()
         self.mean = MLP(input_size, hidden_sizes, action_size, generator)
         with torch.no_grad():  # near-zero initial means (CleanRL: last layer gain 0.01)
             self.mean.layers[-1].weight.mul_(0.01)
         self.log_std = nn.Parameter(torch.full((action_size,), float(initial_log_std)))
+        self.min_log_std = float(min_log_std)
+
+    def effective_log_std(self) -> torch.Tensor:
+        """The log-std the distribution uses: the parameter, floored at ``min_log_std``."""
+        return torch.clamp(self.log_std, min=self.min_log_std)
 
     def log_prob(self, inputs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Log-density of (unclipped) ``actions`` [B, A] under the policy at ``inputs``, [B]."""
-        z = (actions - self.mean(inputs)) * torch.exp(-self.log_std)
-        return (-0.5 * z.square() - self.log_std).sum(-1) \
+        log_std = self.effective_log_std()
+        z = (actions - self.mean(inputs)) * torch.exp(-log_std)
+        return (-0.5 * z.square() - log_std).sum(-1) \
             - 0.5 * math.log(2.0 * math.pi) * actions.shape[-1]
 
     def entropy(self) -> torch.Tensor:
         """Entropy of the Gaussian (nats), the same in every state."""
-        return (self.log_std + 0.5 * math.log(2.0 * math.pi * math.e)).sum()
+        return (self.effective_log_std() + 0.5 * math.log(2.0 * math.pi * math.e)).sum()
 
 
 class ValueFunction(nn.Module):
@@ -236,7 +255,7 @@ def collect_rollout(envs: list, policy: GaussianPolicy, normalizer: ObsGoalNorma
     samples = np.zeros((count, horizon, dims.action_size), np.float32)
     inputs = np.zeros((count, horizon + 1, dims.obs_size + dims.goal_size), np.float32)
     successes = np.zeros(count, dtype=bool)
-    std = torch.exp(policy.log_std.detach())
+    std = torch.exp(policy.effective_log_std().detach())
     for block in range(episodes_per_env):
         rows = slice(block * n, (block + 1) * n)
         obs_now = np.zeros((n, dims.obs_size))
@@ -297,21 +316,24 @@ def ppo_update(policy: GaussianPolicy, value_function: ValueFunction,
                advantages: torch.Tensor, returns: torch.Tensor, config: GAILConfig,
                rng: np.random.Generator) -> list[dict[str, float]]:
     """``update_epochs`` shuffled passes of clipped-PPO minibatch steps over one rollout
-    (flat rows); advantages normalised per minibatch (CleanRL). Diagnostics per step."""
+    (flat rows); advantages normalised per minibatch (CleanRL). The update ends early, before
+    the step, at the first minibatch whose approximate KL from the rollout's policy is above
+    ``config.target_kl``. Diagnostics per step taken."""
     with torch.no_grad():
         old_log_prob = policy.log_prob(inputs, samples)
     parameters = [*policy.parameters(), *value_function.parameters()]
     rows = inputs.shape[0]
-    logs = []
+    logs: list[dict[str, float]] = []
     for _ in range(config.update_epochs):
         order = torch.from_numpy(rng.permutation(rows))
-        epoch_kl = []
         for start in range(0, rows, config.minibatch_size):
             index = order[start:start + config.minibatch_size]
             log_prob = policy.log_prob(inputs[index], samples[index])
             policy_loss, extra = ppo_clipped_loss(log_prob, old_log_prob[index],
                                                   normalize_advantages(advantages[index]),
                                                   config.clip_coef)
+            if config.target_kl is not None and float(extra["approx_kl"]) > config.target_kl:
+                return logs
             v_loss = value_loss(value_function(inputs[index]), returns[index])
             entropy = policy.entropy()
             loss = policy_loss + config.value_coef * v_loss - config.entropy_coef * entropy
@@ -319,14 +341,19 @@ def ppo_update(policy: GaussianPolicy, value_function: ValueFunction,
             loss.backward()
             grad_norm = nn.utils.clip_grad_norm_(parameters, config.max_grad_norm)
             optimizer.step()
-            epoch_kl.append(float(extra["approx_kl"]))
             logs.append({"policy_loss": float(policy_loss.detach()),
                          "value_loss": float(v_loss.detach()),
                          "entropy": float(entropy.detach()), "grad_norm": float(grad_norm),
                          **{name: float(value) for name, value in extra.items()}})
-        if config.target_kl is not None and np.mean(epoch_kl) > config.target_kl:
-            break
     return logs
+
+
+def annealed_learning_rate(config: GAILConfig, env_steps: int, budget_env_steps: int) -> float:
+    """The learning rate of the update after a rollout that starts at ``env_steps``: linear
+    from ``learning_rate`` at 0 towards 0 at the budget (constant without ``anneal_lr``)."""
+    if not config.anneal_lr or budget_env_steps <= 0:
+        return config.learning_rate
+    return config.learning_rate * max(1.0 - env_steps / budget_env_steps, 0.0)
 
 
 def explained_variance(predicted: np.ndarray, target: np.ndarray) -> float:
@@ -427,7 +454,7 @@ class GAIL:
         if config.feed_demos_to_normalizer:
             normalizer.update(demo_episodes.observations[:, :-1], demo_episodes.desired_goals)
         policy = GaussianPolicy(input_size, dims.action_size, config.hidden_sizes,
-                                config.initial_log_std, init_generator)
+                                config.initial_log_std, init_generator, config.min_log_std)
         value_function = ValueFunction(input_size, config.hidden_sizes, init_generator)
         optimizer = torch.optim.Adam([*policy.parameters(), *value_function.parameters()],
                                      lr=config.learning_rate, eps=config.adam_eps)
@@ -473,6 +500,9 @@ class GAIL:
         if evaluator.due(env_steps):
             evaluate()
         while env_steps < budget_env_steps and not evaluator.stop_requested:
+            learning_rate = annealed_learning_rate(config, env_steps, budget_env_steps)
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate
             rollout = collect_rollout(envs, policy, normalizer, config.episodes_per_env,
                                       horizon, dims, seed, episodes, sampling_generator)
             count = rollout.episodes.n_episodes
@@ -512,12 +542,15 @@ class GAIL:
             updates += len(logs)
             for log in logs:
                 diagnostics.add(log)
+            full_update = config.update_epochs * -(-count * horizon // config.minibatch_size)
             diagnostics.add({
+                "update_fraction": len(logs) / full_update,
+                "learning_rate": learning_rate,
                 "train_success_rate": float(rollout.successes.mean()),
                 "imitation_reward_mean": float(imitation.mean()),
                 "explained_variance": explained_variance(values[:, :-1].reshape(-1),
                                                          returns.reshape(-1)),
-                "log_std_mean": float(policy.log_std.detach().mean()),
+                "log_std_mean": float(policy.effective_log_std().detach().mean()),
             })
             # After the update: the rollout's log-probabilities were of these statistics.
             normalizer.update(rollout.episodes.observations[:, :-1],
@@ -540,4 +573,5 @@ class GAILHER(GAIL):
 
 
 __all__ = ["GAIL", "GAILHER", "GAILConfig", "GAILHERConfig", "GaussianPolicy",
-           "ValueFunction", "collect_rollout", "ppo_update", "rollout_advantages"]
+           "ValueFunction", "annealed_learning_rate", "collect_rollout", "ppo_update",
+           "rollout_advantages"]

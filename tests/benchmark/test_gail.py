@@ -125,8 +125,8 @@ def test_registered_names_and_configs() -> None:
 
 
 TINY = gail.GAILConfig(hidden_sizes=(16,), num_envs=2, episodes_per_env=1, update_epochs=2,
-                       minibatch_size=50, discriminator=DiscriminatorConfig(hidden_sizes=(16,),
-                                                                            batch_size=32),
+                       minibatch_size=50, target_kl=None,
+                       discriminator=DiscriminatorConfig(hidden_sizes=(16,), batch_size=32),
                        discriminator_updates_per_rollout=2)
 
 
