@@ -47,6 +47,69 @@ def test_gaussian_policy_log_prob_and_entropy_match_torch() -> None:
     np.testing.assert_allclose(policy.log_std.detach().numpy(), [-0.7] * 3)
 
 
+def test_log_std_floor_is_used_by_the_distribution_and_stops_its_gradient() -> None:
+    policy = gail.GaussianPolicy(5, 2, (8,), initial_log_std=-0.5,
+                                 generator=torch.Generator().manual_seed(0), min_log_std=-2.0)
+    with torch.no_grad():
+        policy.log_std.copy_(torch.tensor([-5.0, -1.0]))  # one component under the floor
+    inputs = torch.randn(3, 5, generator=torch.Generator().manual_seed(1))
+    actions = torch.randn(3, 2, generator=torch.Generator().manual_seed(2))
+    reference = torch.distributions.Normal(policy.mean(inputs), torch.tensor([-2.0, -1.0]).exp())
+    torch.testing.assert_close(policy.log_prob(inputs, actions),
+                               reference.log_prob(actions).sum(-1))
+    # Entropy of N(., e^-2) and N(., e^-1): sum of log_std + 0.5 log(2 pi e).
+    assert float(policy.entropy().detach()) == pytest.approx(-3.0 + math.log(2 * math.pi * math.e))
+    policy.log_prob(inputs, actions).sum().backward()
+    grad = policy.log_std.grad
+    assert grad is not None and float(grad[0]) == 0.0 and float(grad[1]) != 0.0
+    with pytest.raises(ValueError, match="min_log_std"):
+        gail.GAILConfig(initial_log_std=-1.0, min_log_std=-0.5)
+
+
+def _ppo_setup(target_kl: float | None) -> tuple[list[dict[str, float]], gail.GAILConfig]:
+    generator = torch.Generator().manual_seed(0)
+    policy = gail.GaussianPolicy(4, 2, (8,), initial_log_std=-0.5, generator=generator)
+    value_function = gail.ValueFunction(4, (8,), generator)
+    optimizer = torch.optim.Adam([*policy.parameters(), *value_function.parameters()], lr=0.05)
+    inputs = torch.randn(40, 4, generator=generator)
+    samples = torch.randn(40, 2, generator=generator)
+    advantages = torch.randn(40, generator=generator)
+    config = gail.GAILConfig(update_epochs=3, minibatch_size=10, target_kl=target_kl)
+    logs = gail.ppo_update(policy, value_function, optimizer, inputs, samples, advantages,
+                           torch.zeros(40), config, np.random.default_rng(0))
+    return logs, config
+
+
+def test_ppo_update_stops_at_the_target_kl() -> None:
+    # Without the guard: every epoch and minibatch, 3 x 40 / 10 steps.
+    logs, _ = _ppo_setup(None)
+    assert len(logs) == 12
+    # The first minibatch sees the rollout's own policy (KL exactly 0) and steps; with a
+    # target this small every later minibatch is already past it: one step in all.
+    logs, _ = _ppo_setup(1e-12)
+    assert len(logs) == 1 and logs[0]["approx_kl"] == 0.0
+    # A guard that binds part-way: the steps taken are those before the first minibatch
+    # whose KL exceeds the target, i.e. every logged KL is within it.
+    unguarded, _ = _ppo_setup(None)
+    target = 0.5 * max(log["approx_kl"] for log in unguarded)
+    guarded, _ = _ppo_setup(target)
+    assert 1 <= len(guarded) < 12
+    assert all(log["approx_kl"] <= target for log in guarded)
+    crossing = next(i for i, log in enumerate(unguarded) if log["approx_kl"] > target)
+    assert len(guarded) == crossing
+    assert [log["approx_kl"] for log in guarded] == [log["approx_kl"]
+                                                     for log in unguarded[:crossing]]
+
+
+def test_annealed_learning_rate() -> None:
+    config = gail.GAILConfig(learning_rate=3e-4, anneal_lr=True)
+    assert gail.annealed_learning_rate(config, 0, 1000) == pytest.approx(3e-4)
+    assert gail.annealed_learning_rate(config, 250, 1000) == pytest.approx(2.25e-4)
+    assert gail.annealed_learning_rate(config, 1000, 1000) == 0.0
+    constant = gail.GAILConfig(learning_rate=3e-4)  # the default: no annealing
+    assert gail.annealed_learning_rate(constant, 750, 1000) == pytest.approx(3e-4)
+
+
 def test_rollout_advantages_bootstrap_the_time_limit() -> None:
     rewards = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, 0.0]])
     values = np.array([[0.5, 0.2, 0.1, 3.0], [1.0, 1.0, 1.0, -2.0]])  # V(s_T) last
