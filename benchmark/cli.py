@@ -128,7 +128,8 @@ def _train(args: argparse.Namespace) -> int:
                    budget_env_steps=args.steps, demo_level=args.demos,
                    demo_episodes=args.demo_episodes, demo_seed=args.demo_seed,
                    config_overrides=_parse_overrides(args.set),
-                   eval_every_env_steps=args.eval_every, eval_episodes=args.eval_episodes)
+                   eval_every_env_steps=args.eval_every, eval_episodes=args.eval_episodes,
+                   eval_final_episodes=args.final_eval_episodes)
     directory = args.out or default_run_directory(spec)
     print(f"run {spec.run_id} -> {directory}")
     result = train_run(spec, directory, progress=not args.quiet, command=sys.argv)
@@ -284,6 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--eval-every", type=int, default=5000, help="env steps between evals")
     train.add_argument("--eval-episodes", type=int, default=20)
+    train.add_argument("--final-eval-episodes", type=int, default=None,
+                       help="test episodes of the evaluation at the end of the budget "
+                            "(default: --eval-episodes)")
     train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                        help="override a method config field (repeatable)")
     train.add_argument("--out", type=Path, default=None,

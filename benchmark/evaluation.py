@@ -82,6 +82,10 @@ class EvaluationConfig:
     """Deterministic test episodes per evaluation."""
     at_start: bool = True
     """Also evaluate the untrained policy at env step 0."""
+    final_episodes: int | None = None
+    """Test episodes of the evaluation at the end of the budget (None: ``episodes``). More
+    episodes there make a run's final success less noisy; the curve keeps its points. The
+    first ``episodes`` of them are the episodes of every other evaluation."""
 
     def __post_init__(self) -> None:
         if self.every_env_steps < 1:
@@ -89,6 +93,9 @@ class EvaluationConfig:
                              f"got {self.every_env_steps}")
         if self.episodes < 1:
             raise ValueError(f"config field 'episodes': must be >= 1; got {self.episodes}")
+        if self.final_episodes is not None and self.final_episodes < 1:
+            raise ValueError(f"config field 'final_episodes': must be >= 1; "
+                             f"got {self.final_episodes}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,10 +193,14 @@ class Evaluator:
     """Runs the protocol for one training run and keeps its records."""
 
     def __init__(self, env, run_seed: int, config: EvaluationConfig,
-                 recorder: Recorder | None = None, start_time: float | None = None) -> None:
+                 recorder: Recorder | None = None, start_time: float | None = None,
+                 budget_env_steps: int | None = None) -> None:
         self.env = env
         self.config = config
         self.seeds = evaluation_seeds(run_seed, config.episodes)
+        self.final_seeds = evaluation_seeds(run_seed, config.final_episodes or config.episodes)
+        """Seeds of the evaluation at (or past) ``budget_env_steps``."""
+        self.budget_env_steps = budget_env_steps
         self.recorder = recorder
         self.start_time = time.perf_counter() if start_time is None else start_time
         self.records: list[EvaluationRecord] = []
@@ -216,11 +227,13 @@ class Evaluator:
                  diagnostics: Mapping[str, float] | None = None) -> EvaluationRecord:
         """Evaluate now, record, and schedule the next evaluation."""
         wall_s = time.perf_counter() - self.start_time
-        summary = run_test_episodes(self.env, policy, self.seeds)
+        final = self.budget_env_steps is not None and env_steps >= self.budget_env_steps
+        seeds = self.final_seeds if final else self.seeds
+        summary = run_test_episodes(self.env, policy, seeds)
         record = EvaluationRecord(
             env_steps=env_steps, success_rate=summary.success_rate,
             mean_return=summary.mean_return, mean_final_distance=summary.mean_final_distance,
-            wall_s=wall_s, episodes=len(self.seeds), diagnostics=dict(diagnostics or {}),
+            wall_s=wall_s, episodes=len(seeds), diagnostics=dict(diagnostics or {}),
         )
         self.records.append(record)
         every = self.config.every_env_steps

@@ -35,6 +35,10 @@ RUN_SCHEMA_VERSION = 2
 """2: ``run_id`` hashes the spec and the resolved method config (1: the spec alone)."""
 
 
+OPTIONAL_SPEC_FIELDS = ("eval_final_episodes",)
+"""RunSpec fields recorded only when set (None is their default and is not recorded)."""
+
+
 def run_id_of(spec: Mapping[str, Any], method_config: Mapping[str, Any]) -> str:
     """Short hash of a run's spec (``RunSpec.to_dict()``) and its full method config (as
     recorded in run.json): what :attr:`RunSpec.run_id` is, and what a recorded run is."""
@@ -73,6 +77,8 @@ class RunSpec:
     """Env steps between evaluations."""
     eval_episodes: int = 20
     """Deterministic test episodes per evaluation."""
+    eval_final_episodes: int | None = None
+    """Test episodes of the evaluation at the end of the budget (None: ``eval_episodes``)."""
 
     def __post_init__(self) -> None:
         tasks.get_spec(self.task)
@@ -88,6 +94,11 @@ class RunSpec:
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["config_overrides"] = dict(self.config_overrides)
+        # Fields added after run.json schema 2 enter the record (and the run id) only when
+        # set, so the runs recorded before they existed keep their identity.
+        for name in OPTIONAL_SPEC_FIELDS:
+            if data[name] is None:
+                del data[name]
         return data
 
     @property
@@ -241,7 +252,8 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         "provenance": provenance.collect(command),
     })
     evaluation = EvaluationConfig(every_env_steps=spec.eval_every_env_steps,
-                                  episodes=spec.eval_episodes)
+                                  episodes=spec.eval_episodes,
+                                  final_episodes=spec.eval_final_episodes)
     records: list[EvaluationRecord] = read_curve(directory)
     bar = tqdm(total=spec.budget_env_steps, disable=not progress, unit="step",
                desc=f"{spec.method} {spec.task} {spec.demo_level or ''} s{spec.seed}".strip())

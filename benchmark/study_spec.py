@@ -54,6 +54,8 @@ class EvaluationSpec:
     """Env steps between evaluations."""
     episodes: int = 20
     """Deterministic test episodes per evaluation (seeds disjoint from training)."""
+    final_episodes: int | None = None
+    """Test episodes of the last evaluation, at the end of the budget (None: ``episodes``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,6 +216,8 @@ def _check_values(spec: StudySpec, source: str) -> None:
     for field, evaluation in evaluations:
         if evaluation.every_env_steps <= 0 or evaluation.episodes <= 0:
             raise _fail(source, field, "every_env_steps and episodes must be > 0")
+        if evaluation.final_episodes is not None and evaluation.final_episodes <= 0:
+            raise _fail(source, field, "final_episodes must be > 0")
     if spec.demo_episodes <= 0:
         raise _fail(source, "demo_episodes", f"expected > 0; got {spec.demo_episodes}")
 
@@ -271,7 +275,8 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
                                   demo_level=level, demo_episodes=spec.demo_episodes,
                                   demo_seed=spec.demo_seed, config_overrides=overrides,
                                   eval_every_env_steps=evaluation.every_env_steps,
-                                  eval_episodes=evaluation.episodes)
+                                  eval_episodes=evaluation.episodes,
+                                  eval_final_episodes=evaluation.final_episodes)
                     try:
                         run.method_config()
                     except (ValueError, TypeError) as error:

@@ -7,6 +7,7 @@ those facts once, as plain data, and renders them as Markdown.
 from __future__ import annotations
 
 import datetime
+import hashlib
 import importlib.metadata
 import os
 import platform
@@ -52,10 +53,38 @@ def _git(*args: str) -> str | None:
 
 
 def git_state() -> dict[str, object]:
-    """The commit of the checkout and whether tracked files differ from it."""
+    """The commit of the checkout, whether tracked files differ from it, and if they do the
+    hash of that difference (``git diff HEAD``), so two dirty runs can be told apart."""
     commit = _git("rev-parse", "HEAD")
     status = _git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": commit, "dirty": None if status is None else bool(status)}
+    state: dict[str, object] = {"commit": commit,
+                                "dirty": None if status is None else bool(status)}
+    if status:
+        diff = _git("diff", "HEAD", "--no-ext-diff", "--binary")
+        state["diff_sha256"] = None if diff is None else \
+            hashlib.sha256(diff.encode()).hexdigest()
+    return state
+
+
+CODE_PATTERNS: tuple[str, ...] = ("tasks/**/*.py", "benchmark/**/*.py", "ablations/**/*.toml",
+                                  "pyproject.toml", "constraints.txt")
+"""The files that decide a run's numbers: the package sources, the study specs, levels and
+tuned parameters, and the dependency pins (not the README, tests or results)."""
+
+
+def code_identity(root: Path = REPO_ROOT) -> str | None:
+    """SHA-256 over the paths and contents of the :data:`CODE_PATTERNS` files as they are on
+    disk: equal for two checkouts with the same code whatever their commits, docs or results
+    (None outside a source checkout)."""
+    paths = sorted({path for pattern in CODE_PATTERNS for path in root.glob(pattern)
+                    if path.is_file() and "__pycache__" not in path.parts})
+    if not (root / "pyproject.toml").is_file():
+        return None
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
 
 
 def cpu_model() -> str:
@@ -90,6 +119,7 @@ def collect(command: Sequence[str] | None = None) -> dict[str, object]:
         "command": shlex.join(argv),
         "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "git": git_state(),
+        "code_sha256": code_identity(),
         "packages": package_versions(),
         "host": host_info(),
         "env": {name: os.environ.get(name) for name in ("MUJOCO_GL", "OMP_NUM_THREADS")},

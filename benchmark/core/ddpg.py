@@ -103,10 +103,11 @@ ActorLoss = Callable[[ActorLossInputs], tuple[torch.Tensor, dict[str, torch.Tens
 
 
 def td_target(reward: torch.Tensor, next_q: torch.Tensor, gamma: float, clip_return: float,
-              clip_positive: bool = True) -> torch.Tensor:
-    """``clip(r + gamma * Q'(s', g, pi'(s', g)), -clip_return, 0 or +inf)`` (baselines HER)."""
+              clip_positive: bool = True, target_max: float | None = None) -> torch.Tensor:
+    """``clip(r + gamma * Q'(s', g, pi'(s', g)), -clip_return, upper)`` (baselines HER), the
+    upper clip 0 with ``clip_positive``, else ``target_max`` (None: unbounded above)."""
     target = reward + gamma * next_q
-    return target.clamp(-clip_return, 0.0 if clip_positive else None)
+    return target.clamp(-clip_return, 0.0 if clip_positive else target_max)
 
 
 def deterministic_policy_loss(q_pi: torch.Tensor, pi: torch.Tensor, max_action: float,
@@ -232,15 +233,18 @@ class DDPGAgent:
 
     # ----- learning -----------------------------------------------------------------------
     def train_step(self, batch: TransitionBatch, reward_hook: RewardHook | None = None,
-                   actor_loss: ActorLoss | None = None) -> dict[str, float]:
-        """One critic and one actor Adam step on ``batch``; returns diagnostics."""
+                   actor_loss: ActorLoss | None = None,
+                   target_max: float | None = None) -> dict[str, float]:
+        """One critic and one actor Adam step on ``batch``; returns diagnostics.
+        ``target_max`` bounds TD targets above where ``clip_positive_returns`` is off."""
         c = self.config
         t = self.to_torch(batch)
         reward = t.reward if reward_hook is None else reward_hook(t)
         with torch.no_grad():
             next_action = self.actor_target(t.next_obs_goal)
             next_q = self.critic_target(t.next_obs_goal, next_action)
-            target = td_target(reward, next_q, c.gamma, c.clip_return, c.clip_positive_returns)
+            target = td_target(reward, next_q, c.gamma, c.clip_return, c.clip_positive_returns,
+                               target_max)
         q_data = self.critic(t.obs_goal, t.action)
         critic_loss = (q_data - target).square().mean()
         pi = self.actor(t.obs_goal)

@@ -127,7 +127,7 @@ class OffPolicyRun:
         self.agent = DDPGAgent(self.dims, config, torch_generator(seed, "network_init"))
         self.buffer = self.make_buffer(max(1, config.buffer_transitions // self.horizon))
         self.evaluator = Evaluator(self.eval_env, seed, evaluation or EvaluationConfig(),
-                                   recorder, self.start_time)
+                                   recorder, self.start_time, budget_env_steps)
         self.diagnostics = MeanAccumulator()
         self.env_steps = 0
         self.episodes = 0

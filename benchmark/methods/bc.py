@@ -230,7 +230,7 @@ class BC:
                 return policy(x)[0].numpy().astype(np.float32)
 
         evaluator = Evaluator(eval_env, seed, evaluation or EvaluationConfig(), recorder,
-                              start_time)
+                              start_time, budget_env_steps=0)
         evaluator.evaluate(0, test_policy, {
             "train_loss": final_train_loss,
             "validation_loss": stopping.best_loss,

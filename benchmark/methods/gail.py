@@ -472,7 +472,7 @@ class GAIL:
             return np.clip(mean, -dims.max_action, dims.max_action).astype(np.float32)
 
         evaluator = Evaluator(eval_env, seed, evaluation or EvaluationConfig(), recorder,
-                              start_time)
+                              start_time, budget_env_steps)
         diagnostics = MeanAccumulator()
         env_steps = episodes = updates = 0
         modules = {"policy": policy, "value_function": value_function, "optimizer": optimizer,

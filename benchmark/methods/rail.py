@@ -23,9 +23,16 @@ reading of its abstract (DESIGN.md section 4) on the shared DDPG + HER core.
   learns from them directly. Without HC: the demos are used once, by the
   discriminator only, with their original goals.
 
-The four registered names differ only in the two switches
-(``variable_reward``, ``hindsight_copy``): ``rail``, ``rail-no-vr``,
-``rail-no-hc``, ``rail-no-vr-no-hc``.
+The ablations flip the two switches (``variable_reward``, ``hindsight_copy``):
+``rail``, ``rail-no-vr``, ``rail-no-hc``, ``rail-no-vr-no-hc``. "No VR" removes the task
+reward *and* the schedule at once, so two controls isolate the parts, each one switch away
+from ``rail``:
+
+- ``rail-fixed-w`` (``weight_schedule = False``): ``r = r_task + w_fixed * r_D``, the task
+  reward kept, the schedule off;
+- ``rail-no-disc`` (``adversarial = False``): no discriminator at all (w = 0):
+  ``r = r_task``, HER plus the HC demo copies in the critic's batches. If it matches
+  ``rail``, the gain comes from replaying demonstrations, not from adversarial imitation.
 """
 
 from __future__ import annotations
@@ -61,6 +68,12 @@ class RAILConfig(DDPGConfig):
 
     variable_reward: bool = True
     """VR switch: r = r_task + w * r_D with a success-driven w (False: r = w_fixed * r_D)."""
+    weight_schedule: bool = True
+    """With VR: w follows the success-driven schedule (False: w = fixed_imitation_weight, the
+    ``rail-fixed-w`` control). Without VR the weight is fixed anyway."""
+    adversarial: bool = True
+    """Train D and add w * r_D to the reward (False: no discriminator, w = 0, r = r_task:
+    the ``rail-no-disc`` control; needs VR on, or the reward would be 0)."""
     hindsight_copy: bool = True
     """HC switch: relabelled demo copies train D, original demos join the critic's batches
     (False: demos train D once, with their original goals, and never reach the critic)."""
@@ -84,6 +97,9 @@ class RAILConfig(DDPGConfig):
     """HC: fraction of D's demo rows given a hindsight goal achieved later in the demo."""
     clip_positive_returns: bool = False
     """r_D >= 0, so TD targets may be positive (only the -1/(1-gamma) floor is kept)."""
+    bound_positive_returns: bool = False
+    """Clip TD targets above at the largest return the reward allows,
+    ``w * max_imitation_reward / (1 - gamma)`` (False: unbounded above)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -101,6 +117,9 @@ class RAILConfig(DDPGConfig):
                  f"must be > 0; got {self.max_imitation_reward}")
         _require(self.demo_batch_size >= 1, "demo_batch_size",
                  f"must be >= 1; got {self.demo_batch_size}")
+        _require(self.adversarial or self.variable_reward, "adversarial",
+                 "adversarial = false needs variable_reward = true (the task reward is then "
+                 "the whole reward; without it the reward would be 0)")
         _require(0.0 <= self.discriminator_demo_relabel_probability <= 1.0,
                  "discriminator_demo_relabel_probability",
                  f"must be in [0, 1]; got {self.discriminator_demo_relabel_probability}")
@@ -108,29 +127,32 @@ class RAILConfig(DDPGConfig):
 
 # ----- tuning (benchmark.tune) ---------------------------------------------------------------
 def search_space(trial: optuna.Trial, *, variable_reward: bool = True,
-                 hindsight_copy: bool = True) -> dict[str, object]:
+                 hindsight_copy: bool = True, weight_schedule: bool = True,
+                 adversarial: bool = True) -> dict[str, object]:
     """Config overrides of one Optuna trial: the Adam learning rates (as ddpg-her's), D's
-    learning rate, and what RAIL adds: the weight of r_D (VR: its schedule's two ends,
-    ``imitation_weight_min <= 0.3 <= imitation_weight_max`` so every draw is valid; without
-    VR: the fixed weight) and, with HC, the original demo rows per critic batch. An
-    ablation searches only the fields its switches leave in use."""
-    discriminator = dataclasses.replace(
-        RAILConfig().discriminator,
-        lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True))
+    learning rate, and what RAIL adds: the weight of r_D (VR with its schedule: the
+    schedule's two ends, ``imitation_weight_min <= 0.3 <= imitation_weight_max`` so every
+    draw is valid; otherwise the fixed weight) and, with HC, the original demo rows per
+    critic batch. A variant searches only the fields its switches leave in use (no D: no
+    discriminator or weight fields)."""
     overrides: dict[str, object] = {
         "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
         "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
-        # The whole table: RunSpec merges overrides one top-level field at a time.
-        "discriminator": config_to_dict(discriminator),
     }
-    if variable_reward:
-        overrides["imitation_weight_max"] = trial.suggest_float("imitation_weight_max",
-                                                                0.3, 3.0, log=True)
-        overrides["imitation_weight_min"] = trial.suggest_float("imitation_weight_min",
-                                                                0.0, 0.3)
-    else:
-        overrides["fixed_imitation_weight"] = trial.suggest_float("fixed_imitation_weight",
-                                                                  0.1, 3.0, log=True)
+    if adversarial:
+        discriminator = dataclasses.replace(
+            RAILConfig().discriminator,
+            lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True))
+        # The whole table: RunSpec merges overrides one top-level field at a time.
+        overrides["discriminator"] = config_to_dict(discriminator)
+        if variable_reward and weight_schedule:
+            overrides["imitation_weight_max"] = trial.suggest_float("imitation_weight_max",
+                                                                    0.3, 3.0, log=True)
+            overrides["imitation_weight_min"] = trial.suggest_float("imitation_weight_min",
+                                                                    0.0, 0.3)
+        else:
+            overrides["fixed_imitation_weight"] = trial.suggest_float(
+                "fixed_imitation_weight", 0.1, 3.0, log=True)
     if hindsight_copy:
         overrides["demo_batch_size"] = trial.suggest_categorical("demo_batch_size",
                                                                  [32, 64, 128, 256])
@@ -155,6 +177,26 @@ def combined_reward(task_reward: torch.Tensor, imitation_reward: torch.Tensor,
     if variable_reward:
         return task_reward + weight * imitation_reward
     return weight * imitation_reward
+
+
+def scheduled_weight(config: RAILConfig) -> bool:
+    """Whether w follows the success-driven schedule (VR and its schedule on, and a D)."""
+    return config.adversarial and config.variable_reward and config.weight_schedule
+
+
+def initial_imitation_weight(config: RAILConfig) -> float:
+    """w before any episode: 0 without a discriminator, ``w_max`` under the schedule, else
+    the fixed weight."""
+    if not config.adversarial:
+        return 0.0
+    return config.imitation_weight_max if scheduled_weight(config) \
+        else config.fixed_imitation_weight
+
+
+def return_upper_bound(weight: float, config: RAILConfig) -> float:
+    """The largest discounted return the reward allows at weight w: the task reward is at
+    most 0 and r_D at most ``max_imitation_reward``, so ``w * max_r_D / (1 - gamma)``."""
+    return weight * config.max_imitation_reward / (1.0 - config.gamma)
 
 
 def discriminator_demo_relabel_probability(config: RAILConfig) -> float:
@@ -184,15 +226,14 @@ class VariableRewardSchedule:
     def __init__(self, config: RAILConfig) -> None:
         self.config = config
         self.smoothed_success = 0.0
-        self.weight = config.imitation_weight_max if config.variable_reward \
-            else config.fixed_imitation_weight
+        self.weight = initial_imitation_weight(config)
 
     def update(self, train_success_rate: float) -> float:
-        """Fold in one cycle's success rate; the new weight (fixed without VR)."""
+        """Fold in one cycle's success rate; the new weight (fixed unless scheduled)."""
         c = self.config
-        if c.variable_reward:
-            self.smoothed_success = smoothed_success(self.smoothed_success, train_success_rate,
-                                                     c.success_smoothing)
+        self.smoothed_success = smoothed_success(self.smoothed_success, train_success_rate,
+                                                 c.success_smoothing)
+        if scheduled_weight(c):
             self.weight = variable_reward_weight(self.smoothed_success, c.imitation_weight_max,
                                                  c.imitation_weight_min)
         return self.weight
@@ -233,6 +274,9 @@ class RAILLearner:
 
     def reward_hook(self, batch: TorchBatch) -> torch.Tensor:
         """The critic's reward of a batch (``DDPGAgent.train_step``'s ``reward_hook``)."""
+        if not self.config.adversarial:
+            self._imitation_reward_mean = torch.zeros(())
+            return batch.reward
         inputs = discriminator_inputs(batch.obs_goal, batch.action, self.agent.dims.max_action)
         imitation = self.trainer.reward(inputs).clamp(max=self.config.max_imitation_reward)
         self._imitation_reward_mean = imitation.mean()
@@ -248,10 +292,15 @@ class RAILLearner:
 
     def critic_step(self) -> dict[str, float]:
         """One critic and actor update on the agent's batch (plus original demos with HC)."""
-        batch = critic_batch(self.agent_buffer.sample(self.config.batch_size, self.rng),
-                             self.demo_buffer, self.config, self.rng)
-        diagnostics = self.agent.train_step(batch, reward_hook=self.reward_hook)
+        c = self.config
+        batch = critic_batch(self.agent_buffer.sample(c.batch_size, self.rng),
+                             self.demo_buffer, c, self.rng)
+        bound = return_upper_bound(self.schedule.weight, c)
+        diagnostics = self.agent.train_step(
+            batch, reward_hook=self.reward_hook,
+            target_max=bound if c.bound_positive_returns else None)
         diagnostics["imitation_reward_mean"] = float(self._imitation_reward_mean)
+        diagnostics["q_upper_bound"] = bound
         return diagnostics
 
 
@@ -261,7 +310,9 @@ class RAIL:
 
     config_type = RAILConfig
     uses_demos = True
-    default_switches: ClassVar[dict[str, bool]] = {"variable_reward": True, "hindsight_copy": True}
+    default_switches: ClassVar[dict[str, bool]] = {
+        "variable_reward": True, "hindsight_copy": True, "weight_schedule": True,
+        "adversarial": True}
 
     def default_config(self) -> RAILConfig:
         """The reference configuration with this registered name's switches."""
@@ -295,8 +346,11 @@ class RAIL:
             config.discriminator, run.method_torch_generator,
         )
         schedule = VariableRewardSchedule(config)
-        run.register_state("discriminator", trainer)
+        if config.adversarial:  # rail-no-disc has no discriminator to train or checkpoint
+            run.register_state("discriminator", trainer)
         run.register_state("variable_reward_schedule", schedule)
+        discriminator_updates = config.discriminator_updates_per_cycle if config.adversarial \
+            else 0
         learner = RAILLearner(run.agent, trainer, schedule, run.buffer, demo_buffer, config,
                               run.replay_rng)
 
@@ -306,7 +360,7 @@ class RAIL:
             weight = schedule.update(run.last_train_success_rate)
             run.log({"imitation_weight": weight,
                      "smoothed_train_success": schedule.smoothed_success})
-            for _ in range(config.discriminator_updates_per_cycle):
+            for _ in range(discriminator_updates):
                 run.log(learner.discriminator_step())
             for _ in range(config.updates_per_cycle):
                 run.log(learner.critic_step())
@@ -337,14 +391,32 @@ class RAILNoVRNoHCConfig(RAILConfig):
     hindsight_copy: bool = False
 
 
+@dataclasses.dataclass(frozen=True)
+class RAILFixedWConfig(RAILConfig):
+    """Control: task reward kept, the weight schedule off (r = r_task + w_fixed * r_D)."""
+
+    weight_schedule: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class RAILNoDiscConfig(RAILConfig):
+    """Control: no discriminator (w = 0): HER and the HC demo copies only."""
+
+    adversarial: bool = False
+
+
+SWITCHES = ("variable_reward", "hindsight_copy", "weight_schedule", "adversarial")
+"""The config fields a registered RAIL variant fixes."""
+
+
 def _variant(name: str, config_type: type[RAILConfig]) -> type[RAIL]:
     defaults = config_type()
-    switches = {"variable_reward": defaults.variable_reward,
-                "hindsight_copy": defaults.hindsight_copy}
+    switches = {switch: getattr(defaults, switch) for switch in SWITCHES}
+    off = [switch for switch, value in switches.items() if not value]
     cls = type(f"RAIL_{name.replace('-', '_')}", (RAIL,), {
         "config_type": config_type, "default_switches": switches,
-        "__doc__": f"RAIL with VR {'on' if switches['variable_reward'] else 'off'} and HC "
-                   f"{'on' if switches['hindsight_copy'] else 'off'}.",
+        "__doc__": "RAIL with " + (", ".join(f"{switch} off" for switch in off) or
+                                   "every switch on") + ".",
     })
     return register_method(name)(cls)
 
@@ -353,6 +425,8 @@ RAILFull = _variant("rail", RAILConfig)
 RAILNoVR = _variant("rail-no-vr", RAILNoVRConfig)
 RAILNoHC = _variant("rail-no-hc", RAILNoHCConfig)
 RAILNoVRNoHC = _variant("rail-no-vr-no-hc", RAILNoVRNoHCConfig)
+RAILFixedW = _variant("rail-fixed-w", RAILFixedWConfig)
+RAILNoDisc = _variant("rail-no-disc", RAILNoDiscConfig)
 
 __all__ = ["RAIL", "RAILConfig", "RAILLearner", "combined_reward", "smoothed_success",
            "variable_reward_weight"]

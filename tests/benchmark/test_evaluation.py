@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -70,6 +72,31 @@ def test_evaluator_schedule_records_and_early_stop() -> None:
     assert [r.env_steps for r in seen] == [0, 1100, 2000]
     row = seen[0].to_dict()
     assert row["critic_loss"] == 1.5 and row["success_rate"] == 1.0 and row["episodes"] == 2
+
+
+def test_the_evaluation_at_the_budget_plays_final_episodes() -> None:
+    env = tasks.make("Reach")
+    seen = []
+    config = EvaluationConfig(every_env_steps=1000, episodes=2, final_episodes=5)
+    evaluator = Evaluator(env, 0, config, recorder=seen.append, budget_env_steps=2000)
+    policy = expert_policy("Reach")
+    for env_steps in (0, 1000, 2000):
+        evaluator.evaluate(env_steps, policy)
+    env.close()
+    assert [r.episodes for r in seen] == [2, 2, 5]
+    # The final episodes extend the usual ones (same first seeds).
+    assert evaluator.final_seeds[:2] == evaluator.seeds
+    with pytest.raises(ValueError, match="final_episodes"):
+        EvaluationConfig(final_episodes=0)
+
+
+def test_a_run_spec_records_final_episodes_only_when_set() -> None:
+    from benchmark.runs import RunSpec
+
+    plain = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=100)
+    assert "eval_final_episodes" not in plain.to_dict()  # old run ids unchanged
+    final = dataclasses.replace(plain, eval_final_episodes=100)
+    assert final.to_dict()["eval_final_episodes"] == 100 and final.run_id != plain.run_id
 
 
 def test_mean_accumulator() -> None:

@@ -16,7 +16,8 @@ from benchmark.methods import rail
 from benchmark.methods.registry import get_method, method_names
 from tasks.demonstrator import expert_policy, run_episode
 
-RAIL_NAMES = ("rail", "rail-no-vr", "rail-no-hc", "rail-no-vr-no-hc")
+RAIL_NAMES = ("rail", "rail-no-vr", "rail-no-hc", "rail-no-vr-no-hc", "rail-fixed-w",
+              "rail-no-disc")
 HORIZON = 6
 
 
@@ -120,6 +121,8 @@ def test_each_ablation_changes_only_its_switch() -> None:
         "rail-no-vr": {"variable_reward": False},
         "rail-no-hc": {"hindsight_copy": False},
         "rail-no-vr-no-hc": {"variable_reward": False, "hindsight_copy": False},
+        "rail-fixed-w": {"weight_schedule": False},
+        "rail-no-disc": {"adversarial": False},
     }
     for name, switched in expected.items():
         method = get_method(name)
@@ -127,6 +130,101 @@ def test_each_ablation_changes_only_its_switch() -> None:
         differing = {k: v for k, v in config.items() if reference[k] != v}
         assert differing == switched, name
         assert config_to_dict(method.default_config()) == config
+
+
+class _FixedRewardTrainer:
+    """Stands in for the discriminator: r_D of the i-th row is ``rewards[i]``."""
+
+    def __init__(self, rewards: list[float]) -> None:
+        self.rewards = torch.tensor(rewards)
+        self.calls = 0
+
+    def reward(self, inputs: torch.Tensor) -> torch.Tensor:
+        self.calls += 1
+        return self.rewards
+
+
+def _variant_reward(name: str, success_rate: float | None) -> tuple[torch.Tensor, int]:
+    """Each variant's critic reward on a hand-made batch (task rewards -1, 0, -1; r_D 0.5,
+    2, 6 where 6 is clipped to max_imitation_reward 4) with w_max 2, w_min 0.1, w_fixed
+    0.5; ``success_rate`` is one cycle's success folded into the schedule (smoothing 0)."""
+    config = dataclasses.replace(get_method(name).config_type(), imitation_weight_max=2.0,
+                                 imitation_weight_min=0.1, fixed_imitation_weight=0.5,
+                                 success_smoothing=0.0)
+    schedule = rail.VariableRewardSchedule(config)
+    if success_rate is not None:
+        schedule.update(success_rate)
+    trainer = _FixedRewardTrainer([0.5, 2.0, 6.0])
+    agent = type("Agent", (), {"dims": type("Dims", (), {"max_action": 1.0})()})()
+    learner = rail.RAILLearner(agent, trainer, schedule, None, None, config, None)
+    batch = type("Batch", (), {"reward": torch.tensor([-1.0, 0.0, -1.0]),
+                               "obs_goal": torch.zeros(3, 2), "action": torch.zeros(3, 4)})()
+    return learner.reward_hook(batch), trainer.calls
+
+
+@pytest.mark.parametrize(("name", "success_rate", "expected"), [
+    ("rail", None, [-1.0 + 2.0 * 0.5, 0.0 + 2.0 * 2.0, -1.0 + 2.0 * 4.0]),  # w = w_max
+    ("rail", 1.0, [-1.0 + 0.1 * 0.5, 0.0 + 0.1 * 2.0, -1.0 + 0.1 * 4.0]),  # w = w_min
+    ("rail", 0.5, [-1.0 + 1.05 * 0.5, 0.0 + 1.05 * 2.0, -1.0 + 1.05 * 4.0]),
+    ("rail-fixed-w", 1.0, [-1.0 + 0.5 * 0.5, 0.0 + 0.5 * 2.0, -1.0 + 0.5 * 4.0]),
+    ("rail-no-vr", 1.0, [0.5 * 0.5, 0.5 * 2.0, 0.5 * 4.0]),
+    ("rail-no-hc", 1.0, [-1.0 + 0.1 * 0.5, 0.0 + 0.1 * 2.0, -1.0 + 0.1 * 4.0]),
+    ("rail-no-disc", 0.0, [-1.0, 0.0, -1.0]),
+])
+def test_each_variant_rewards_a_hand_made_batch(name: str, success_rate: float | None,
+                                                expected: list[float]) -> None:
+    reward, calls = _variant_reward(name, success_rate)
+    torch.testing.assert_close(reward, torch.tensor(expected))
+    assert calls == (0 if name == "rail-no-disc" else 1)  # no discriminator is asked
+
+
+def test_imitation_weight_of_each_variant() -> None:
+    def weight(name: str, success: float) -> float:
+        config = dataclasses.replace(get_method(name).config_type(), success_smoothing=0.0,
+                                     fixed_imitation_weight=0.5)
+        schedule = rail.VariableRewardSchedule(config)
+        return schedule.update(success)
+
+    assert weight("rail", 1.0) == pytest.approx(0.1)
+    assert weight("rail-fixed-w", 1.0) == pytest.approx(0.5)
+    assert weight("rail-no-vr", 1.0) == pytest.approx(0.5)
+    assert weight("rail-no-disc", 0.0) == 0.0
+
+
+def test_return_upper_bound_by_hand() -> None:
+    config = rail.RAILConfig()  # max_imitation_reward 4, gamma 0.98
+    assert rail.return_upper_bound(0.5, config) == pytest.approx(0.5 * 4.0 / 0.02)
+    assert rail.return_upper_bound(0.0, config) == 0.0
+
+
+def test_bounded_targets_clip_at_the_bound() -> None:
+    from benchmark.core.ddpg import td_target
+
+    reward = torch.tensor([1.0, 0.5, -1.0])
+    next_q = torch.tensor([200.0, 10.0, -100.0])
+    unbounded = td_target(reward, next_q, 0.98, 50.0, clip_positive=False)
+    torch.testing.assert_close(unbounded, torch.tensor([197.0, 10.3, -50.0]))
+    bounded = td_target(reward, next_q, 0.98, 50.0, clip_positive=False, target_max=100.0)
+    torch.testing.assert_close(bounded, torch.tensor([100.0, 10.3, -50.0]))
+
+
+def test_no_disc_trains_no_discriminator() -> None:
+    env = tasks.make("Reach")
+    demos = [run_episode(env, expert_policy("Reach"), seed=1000 + i) for i in range(2)]
+    env.close()
+    records = get_method("rail-no-disc").train(
+        lambda: tasks.make("Reach"), demos, 200, 0,
+        evaluation=EvaluationConfig(every_env_steps=100, episodes=1))
+    diagnostics = records[-1].diagnostics
+    assert diagnostics["imitation_weight"] == 0.0
+    assert diagnostics["imitation_reward_mean"] == 0.0 and diagnostics["q_upper_bound"] == 0.0
+    assert not any(name.startswith(("d_", "discriminator")) for name in diagnostics)
+    assert "critic_loss" in diagnostics
+
+
+def test_a_control_without_vr_and_without_d_is_refused() -> None:
+    with pytest.raises(ValueError, match="adversarial"):
+        rail.RAILConfig(adversarial=False, variable_reward=False)
 
 
 def test_a_config_contradicting_the_method_name_is_refused() -> None:

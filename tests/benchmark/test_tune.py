@@ -93,6 +93,10 @@ def test_ablations_search_only_the_fields_their_switches_use() -> None:
     assert "fixed_imitation_weight" not in names("rail")
     assert not vr & names("rail-no-vr") and "fixed_imitation_weight" in names("rail-no-vr")
     assert "demo_batch_size" not in names("rail-no-hc") | names("rail-no-vr-no-hc")
+    assert not vr & names("rail-fixed-w") and "fixed_imitation_weight" in names("rail-fixed-w")
+    no_disc = names("rail-no-disc")
+    assert not (vr | {"fixed_imitation_weight", "discriminator"}) & no_disc
+    assert {"actor_lr", "critic_lr", "demo_batch_size"} <= no_disc
 
 
 @requires_optuna
