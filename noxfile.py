@@ -1,4 +1,4 @@
-"""nox sessions: tests, lint, ablation (the study), tune, parity, bench.
+"""nox sessions: tests, lint, ablation (the study), tune, parity, bench, paper.
 
 Every session installs the project with the exact pins of constraints.txt.
 """
@@ -101,3 +101,17 @@ def tune(session: nox.Session) -> None:
     RDB URL shared by several workers)."""
     install_project(session, "tune")
     session.run("python", "-m", "benchmark.tune", *session.posargs, env={"MUJOCO_GL": "disable"})
+
+
+@nox.session(python=PYTHON)
+def paper(session: nox.Session) -> None:
+    """The paper's tables and figures (``railbench paper``: paper/tables/*.md and .tex,
+    paper/figures/*.png and .pdf) and the leaderboard (``railbench leaderboard``:
+    results/leaderboard.md), from the reduced study's results table; a minute on one core.
+    Arguments after ``--`` go to both commands (``--results PATH``, ``--spec``, ``--study``,
+    ``--seed``, ``--reps``)."""
+    install_project(session, "dev")
+    env = {"MUJOCO_GL": "disable", "MPLBACKEND": "Agg"}
+    session.run("railbench", "paper", "--out", "paper", *session.posargs, env=env)
+    session.run("railbench", "leaderboard", "--out", "results/leaderboard.md",
+                *session.posargs, env=env)

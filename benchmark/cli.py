@@ -206,6 +206,51 @@ def _results_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _paper(args: argparse.Namespace) -> int:
+    from benchmark.report.paper import DEFAULT_OUT, read_inputs, write_paper
+    from benchmark.report.stats import DEFAULT_REPS
+
+    inputs = read_inputs(args.results, spec=args.spec, study=args.study)
+    for path in write_paper(inputs, args.out or DEFAULT_OUT, seed=args.seed,
+                            reps=args.reps or DEFAULT_REPS):
+        print(path)
+    return 0
+
+
+def _leaderboard(args: argparse.Namespace) -> int:
+    from benchmark.report.paper import DEFAULT_LEADERBOARD, read_inputs, write_leaderboard
+    from benchmark.report.stats import DEFAULT_REPS
+
+    inputs = read_inputs(args.results, spec=args.spec, study=args.study)
+    print(write_leaderboard(inputs, args.out or DEFAULT_LEADERBOARD, seed=args.seed,
+                            reps=args.reps or DEFAULT_REPS))
+    return 0
+
+
+def _add_paper(commands: argparse._SubParsersAction) -> None:
+    # Defaults live in benchmark.report.paper (imported only when the command runs).
+    paper = commands.add_parser("paper", help="the paper's tables (OUT/tables/*.md, .tex) and "
+                                              "figures (OUT/figures/*.png, .pdf)")
+    leaderboard = commands.add_parser("leaderboard", help="rebuild the leaderboard "
+                                                          "(results/leaderboard.md)")
+    for parser, out in ((paper, "paper"), (leaderboard, "results/leaderboard.md")):
+        parser.add_argument("--results", type=Path, default=None,
+                            help="results table from `railbench results build` (default: "
+                                 "results/studies/reduced/results.parquet)")
+        parser.add_argument("--out", type=Path, default=None, help=f"default: {out}")
+        parser.add_argument("--spec", default="auto",
+                            help="study spec (file or profile) whose planned cells join the "
+                                 "grid, printed as 'no runs' until they run; 'auto' (default): "
+                                 "the profile named like the table's study; 'none'")
+        parser.add_argument("--study", default=None,
+                            help="the study to report, when the table holds several")
+        parser.add_argument("--seed", type=int, default=0, help="root seed of the bootstrap")
+        parser.add_argument("--reps", type=int, default=None,
+                            help="bootstrap resamples per interval (default: 50000)")
+    paper.set_defaults(handler=_paper)
+    leaderboard.set_defaults(handler=_leaderboard)
+
+
 def _study_adopt(args: argparse.Namespace) -> int:
     from benchmark.study import adopt_runs
 
@@ -313,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--study", default=None,
                        help="study name of runs no study.json lists (default: ROOT's name)")
     build.set_defaults(handler=_results_build)
+    _add_paper(commands)
     return parser
 
 

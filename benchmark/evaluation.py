@@ -128,9 +128,14 @@ class EvaluationRecord:
                    diagnostics={k: float(v) for k, v in row.items() if k not in names})
 
     def to_dict(self) -> dict[str, Any]:
-        """Flat dict: the fields, then the diagnostics by name."""
+        """Flat dict: the fields, then the diagnostics by name (a diagnostic may not take a
+        field's name: it would overwrite the field)."""
         row = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
                if f.name != "diagnostics"}
+        clashing = sorted(set(row) & set(self.diagnostics))
+        if clashing:
+            raise ValueError(f"diagnostic(s) {clashing} would overwrite the evaluation "
+                             "record's field(s) of the same name; rename them")
         row.update(self.diagnostics)
         return row
 

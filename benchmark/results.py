@@ -67,10 +67,22 @@ def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict
         row = {**base, "env_steps": record.env_steps, "success_rate": record.success_rate,
                "mean_return": record.mean_return,
                "mean_final_distance": record.mean_final_distance,
-               "wall_s": record.wall_s, "eval_episodes": record.episodes}
+               "wall_s": record.wall_s, "eval_episodes": _test_episodes(run, record)}
         row.update({f"diag_{name}": value for name, value in record.diagnostics.items()})
         rows.append(row)
     return rows
+
+
+def _test_episodes(run: dict[str, Any], record: Any) -> int:
+    """Test episodes behind a record. Records before run.json schema 3 lost the count to a
+    diagnostic named ``episodes`` (the training episodes so far); the spec still says it."""
+    if run.get("schema_version", 1) >= 3:
+        return int(record.episodes)
+    spec = run["spec"]
+    final = spec.get("eval_final_episodes")
+    if final is not None and record.env_steps >= spec["budget_env_steps"]:
+        return int(final)
+    return int(spec["eval_episodes"])
 
 
 def _run_directories(root: Path, study: str | None) -> list[tuple[Path, str]]:

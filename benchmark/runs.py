@@ -31,8 +31,10 @@ from benchmark.evaluation import EvaluationConfig, EvaluationRecord
 from benchmark.methods.registry import get_method
 from tasks.fileio import atomic_write_bytes
 
-RUN_SCHEMA_VERSION = 2
-"""2: ``run_id`` hashes the spec and the resolved method config (1: the spec alone)."""
+RUN_SCHEMA_VERSION = 3
+"""3: evaluation records keep their test-episode count (in 2 a diagnostic named
+``episodes`` overwrote it in curve.jsonl); 2: ``run_id`` hashes the spec and the resolved
+method config (1: the spec alone)."""
 
 
 OPTIONAL_SPEC_FIELDS = ("eval_final_episodes",)

@@ -31,6 +31,7 @@ import torch
 from benchmark.core.config import DDPGConfig
 from benchmark.core.networks import Actor, Critic, NumpyActor, soft_update
 from benchmark.core.normalizer import RunningNormalizer
+from benchmark.core.phases import phase
 from benchmark.core.replay import TransitionBatch
 
 
@@ -237,26 +238,33 @@ class DDPGAgent:
                    target_max: float | None = None) -> dict[str, float]:
         """One critic and one actor Adam step on ``batch``; returns diagnostics.
         ``target_max`` bounds TD targets above where ``clip_positive_returns`` is off."""
+        # The phases are what benchmark.profile times (nothing is timed outside a profile).
         c = self.config
-        t = self.to_torch(batch)
-        reward = t.reward if reward_hook is None else reward_hook(t)
-        with torch.no_grad():
+        with phase("ddpg.inputs"):
+            t = self.to_torch(batch)
+        with phase("ddpg.reward"):
+            reward = t.reward if reward_hook is None else reward_hook(t)
+        with torch.no_grad(), phase("ddpg.target"):
             next_action = self.actor_target(t.next_obs_goal)
             next_q = self.critic_target(t.next_obs_goal, next_action)
             target = td_target(reward, next_q, c.gamma, c.clip_return, c.clip_positive_returns,
                                target_max)
-        q_data = self.critic(t.obs_goal, t.action)
-        critic_loss = (q_data - target).square().mean()
-        pi = self.actor(t.obs_goal)
-        q_pi = self.critic(t.obs_goal, pi, frozen=True)
-        inputs = ActorLossInputs(batch=t, pi=pi, q_pi=q_pi, q_data=q_data.detach(),
-                                 max_action=self.dims.max_action, action_l2=c.action_l2)
-        pi_loss, extra = (actor_loss or default_actor_loss)(inputs)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        (critic_loss + pi_loss).backward()
-        self.critic_optimizer.step()
-        self.actor_optimizer.step()
+        with phase("ddpg.critic_forward"):
+            q_data = self.critic(t.obs_goal, t.action)
+            critic_loss = (q_data - target).square().mean()
+        with phase("ddpg.actor_forward"):
+            pi = self.actor(t.obs_goal)
+            q_pi = self.critic(t.obs_goal, pi, frozen=True)
+            inputs = ActorLossInputs(batch=t, pi=pi, q_pi=q_pi, q_data=q_data.detach(),
+                                     max_action=self.dims.max_action, action_l2=c.action_l2)
+            pi_loss, extra = (actor_loss or default_actor_loss)(inputs)
+        with phase("ddpg.backward"):
+            self.critic_optimizer.zero_grad(set_to_none=True)
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            (critic_loss + pi_loss).backward()
+        with phase("ddpg.optimizer"):
+            self.critic_optimizer.step()
+            self.actor_optimizer.step()
         self.updates += 1
         diagnostics = {"critic_loss": critic_loss, "actor_loss": pi_loss,
                        "q_mean": q_data.detach().mean(), "target_mean": target.mean(),
@@ -265,8 +273,9 @@ class DDPGAgent:
 
     def update_targets(self) -> None:
         """Polyak-average the target networks (baselines: once per cycle)."""
-        soft_update(self.actor_target, self.actor, self.config.polyak)
-        soft_update(self.critic_target, self.critic, self.config.polyak)
+        with phase("ddpg.target_update"):
+            soft_update(self.actor_target, self.actor, self.config.polyak)
+            soft_update(self.critic_target, self.critic, self.config.polyak)
 
     # ----- checkpoints --------------------------------------------------------------------
     def state_dict(self) -> dict[str, object]:

@@ -25,6 +25,7 @@ import torch.nn.functional as F  # noqa: N812 - the usual alias
 
 from benchmark.core.config import DiscriminatorConfig
 from benchmark.core.networks import MLP
+from benchmark.core.phases import phase
 
 
 def discriminator_inputs(obs_goal: torch.Tensor, action: torch.Tensor,
@@ -121,12 +122,13 @@ class DiscriminatorTrainer:
     def train_step(self, expert_inputs: torch.Tensor,
                    agent_inputs: torch.Tensor) -> dict[str, float]:
         """One Adam step on the discriminator loss; returns diagnostics as floats."""
-        loss, diagnostics = discriminator_loss(self.discriminator, expert_inputs, agent_inputs,
-                                               self.config, self.generator)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        return {name: float(value) for name, value in diagnostics.items()}
+        with phase("discriminator.step"):
+            loss, diagnostics = discriminator_loss(self.discriminator, expert_inputs,
+                                                   agent_inputs, self.config, self.generator)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            return {name: float(value) for name, value in diagnostics.items()}
 
     def reward(self, inputs: torch.Tensor) -> torch.Tensor:
         """Imitation reward ``-log(1 - D)`` [B]."""

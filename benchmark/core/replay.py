@@ -20,6 +20,8 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
+from benchmark.core.phases import phase
+
 RewardFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """Vectorised goal reward ``(achieved_goal [B, G], desired_goal [B, G]) -> [B]``."""
 
@@ -310,5 +312,6 @@ class EpisodeReplayBuffer:
         """A HER batch; ``relabel_probability`` overrides the buffer's (0: original goals)."""
         probability = self.relabel_probability if relabel_probability is None \
             else relabel_probability
-        return sample_her_transitions(self.episodes, batch_size, probability,
-                                      self.reward_function, rng, self.is_demo)
+        with phase("replay.sample"):
+            return sample_her_transitions(self.episodes, batch_size, probability,
+                                          self.reward_function, rng, self.is_demo)

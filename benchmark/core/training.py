@@ -30,6 +30,7 @@ import torch
 
 from benchmark.core.config import DDPGConfig
 from benchmark.core.ddpg import DDPGAgent, EnvDims
+from benchmark.core.phases import phase
 from benchmark.core.replay import (
     EpisodeArrays,
     EpisodeReplayBuffer,
@@ -218,11 +219,13 @@ class OffPolicyRun:
             observations[i, 0], achieved[i, 0] = obs["observation"], obs["achieved_goal"]
             obs_now[i], goal_now[i] = obs["observation"], obs["desired_goal"]
         for t in range(horizon):
-            action = self.agent.act(obs_now, goal_now, self.exploration_rng, explore=True)
+            with phase("rollout.act"):
+                action = self.agent.act(obs_now, goal_now, self.exploration_rng, explore=True)
             actions[:, t] = action
             desired[:, t] = goal_now
             for i, env in enumerate(self.envs):
-                obs, _, terminated, truncated, info = env.step(action[i])
+                with phase("rollout.env_step"):
+                    obs, _, terminated, truncated, info = env.step(action[i])
                 if terminated or (truncated and t < horizon - 1):
                     raise RuntimeError("episode ended before its time limit; the replay "
                                        "stores fixed-length episodes")
@@ -232,7 +235,8 @@ class OffPolicyRun:
                 successes[i] = info["is_success"]
         episodes = EpisodeArrays(observations, achieved, desired, actions)
         self.buffer.store(episodes)
-        self.feed_normalizers(episodes)
+        with phase("normalizer.update"):
+            self.feed_normalizers(episodes)
         self.episodes += n
         self.env_steps += n * horizon
         self.last_train_success_rate = float(successes.mean())
@@ -265,7 +269,8 @@ class OffPolicyRun:
     def evaluate_if_due(self, extra: Mapping[str, float] | None = None) -> None:
         """Run the protocol's evaluation when due, with the diagnostics since the last."""
         if self.evaluator.due(self.env_steps):
-            self._evaluate(extra)
+            with phase("evaluation"):
+                self._evaluate(extra)
             # At a cycle boundary, just after the diagnostics were emptied: the state
             # here is complete, so a resumed run continues exactly as this one would.
             self.save_checkpoint()
@@ -274,7 +279,7 @@ class OffPolicyRun:
         diagnostics = self.diagnostics.pop_means()
         diagnostics.update(extra or {})
         diagnostics["updates"] = float(self.agent.updates)
-        diagnostics["episodes"] = float(self.episodes)
+        diagnostics["collected_episodes"] = float(self.episodes)
         return self.evaluator.evaluate(self.env_steps, self.policy, diagnostics)
 
     def finish(self, extra: Mapping[str, float] | None = None) -> list[EvaluationRecord]:

@@ -488,7 +488,7 @@ class GAIL:
 
         def evaluate() -> None:
             means = diagnostics.pop_means()
-            means.update({"updates": float(updates), "episodes": float(episodes)})
+            means.update({"updates": float(updates), "collected_episodes": float(episodes)})
             evaluator.evaluate(env_steps, test_policy, means)
             # Between rollouts, with the diagnostics just emptied: nothing else is in flight,
             # so a run resumed from here continues exactly as this one does.

@@ -1,1 +1,4 @@
-"""Reports rebuilt from run directories: curves, tables (more to come: stats, claims)."""
+"""Reports: ``curves`` (per-run tables and curves from run directories) and the paper's
+outputs from the results table: ``stats`` (rliable-style aggregates and stratified-bootstrap
+intervals), ``cells`` (finished runs, final success, the grid), ``tables``, ``figures``,
+``claims``, ``leaderboard``, and ``paper`` (all of them, for ``railbench paper``)."""

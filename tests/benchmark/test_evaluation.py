@@ -105,3 +105,13 @@ def test_mean_accumulator() -> None:
     accumulator.add({"a": 3.0})
     assert accumulator.pop_means() == {"a": 2.0, "b": 2.0}
     assert accumulator.pop_means() == {}
+
+
+def test_a_diagnostic_may_not_overwrite_a_record_field() -> None:
+    from benchmark.evaluation import EvaluationRecord
+
+    record = EvaluationRecord(env_steps=0, success_rate=0.0, mean_return=0.0,
+                              mean_final_distance=0.0, wall_s=0.0, episodes=20,
+                              diagnostics={"episodes": 40.0})
+    with pytest.raises(ValueError, match="episodes"):
+        record.to_dict()

@@ -216,7 +216,7 @@ def test_short_runs_are_deterministic_and_record_the_protocol(name: str) -> None
                 "d_agent", "imitation_reward_mean", "train_success_rate"):
         assert key in diagnostics
     assert diagnostics["updates"] == 3 * 2 * 2  # rollouts x epochs x minibatches
-    assert diagnostics["episodes"] == 6
+    assert diagnostics["collected_episodes"] == 6
 
 
 def test_recorder_can_stop_a_run() -> None:

@@ -1,0 +1,340 @@
+"""The paper's claims, each judged on our runs by a rule stated beside its verdict.
+
+The claims are read from the paper's abstract and highlights (its full text is not
+available): RAIL (a) is robust to the quality of the demonstrations, (b) outperforms a
+sub-optimal demonstrator by a large margin, (c) gains from its variable reward (VR) and (d)
+from its hindsight copy (HC), (e) beats GAIL and (f) BC, (g) converges. Claim (c2), the
+discriminator's part, is ours: it makes the "adversarial" in RAIL a claim that can fail.
+
+Every verdict is computed here from final success (:func:`benchmark.report.cells.
+final_success`) with the statistics of :mod:`benchmark.report.stats`; a verdict is
+``supported``, ``not supported`` or ``inconclusive`` (with the reason), and the rule that
+gave it is printed beside it. A claim whose control has no runs is ``inconclusive (no runs
+of X)``, never silently dropped. Cells pool over tasks: strata are task x demo level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from benchmark.report.cells import DONE, Cell, CellKey, cell_curves, check_columns, level_label
+from benchmark.report.stats import (
+    Interval,
+    difference_interval,
+    interval_estimate,
+    keyed_generator,
+)
+from benchmark.report.tables import Comparison, Table, compare, number, with_interval
+
+SUPPORTED = "supported"
+NOT_SUPPORTED = "not supported"
+INCONCLUSIVE = "inconclusive"
+METHOD = "rail"
+EXPERT = "expert"
+MIN_SEEDS = 3
+"""Below this many seeds in a cell, a verdict is inconclusive whatever the interval says:
+a bootstrap over two seeds knows nothing of the spread."""
+ROBUSTNESS_MARGIN = 0.10
+"""Claim (a): the largest drop in success from expert demos that still counts as robust."""
+LARGE_MARGIN = 0.20
+"""Claim (b): a 'large margin' over the demonstrator's own success."""
+PLATEAU_MARGIN = 0.10
+"""Claim (g): the largest change of success between the last two windows of evaluations
+that still counts as converged."""
+PLATEAU_WINDOW = 5
+"""Claim (g): evaluations per window."""
+CONVERGENCE_COLUMNS = ("diag_d_expert", "diag_d_agent", "diag_imitation_weight",
+                       "diag_critic_loss", "diag_discriminator_loss", "diag_q_mean")
+
+COMPARISON_RULE = (f"supported if the 95% CI of IQM(rail) - IQM(X) over the cells both ran "
+                   f"lies above 0; not supported if it lies below 0; inconclusive otherwise, "
+                   f"or when a cell has fewer than {MIN_SEEDS} seeds of either")
+SEVERAL_CONTROLS_RULE = ("judged against each control by the comparison rule; supported if "
+                         "supported against every control; not supported if not supported "
+                         "against any; inconclusive otherwise (a control without runs "
+                         "leaves it inconclusive)")
+ROBUSTNESS_RULE = (f"for each level below expert, the 95% CI of IQM(rail at that level) - "
+                   f"IQM(rail, expert) of the same task: supported if every CI lies above "
+                   f"-{ROBUSTNESS_MARGIN:.2f}; not supported if any lies below "
+                   f"-{ROBUSTNESS_MARGIN:.2f}; inconclusive otherwise, without expert and "
+                   f"lower-level cells, or with fewer than {MIN_SEEDS} seeds in one")
+MARGIN_RULE = (f"for each level below expert, the 95% CI of IQM(rail) minus the "
+               f"demonstrations' measured success: supported if every CI lies above "
+               f"{LARGE_MARGIN:.2f}; not supported if any lies below {LARGE_MARGIN:.2f}; "
+               f"inconclusive otherwise or with fewer than {MIN_SEEDS} seeds in a cell")
+CONVERGENCE_RULE = (f"over rail's finished runs: not supported if a diagnostic turns "
+                    f"non-finite after its first record, or mean Q exceeds "
+                    f"diag_q_upper_bound where recorded; else, with d = mean success of "
+                    f"the last {PLATEAU_WINDOW} "
+                    f"evaluations - mean of the {PLATEAU_WINDOW} before per run, and the "
+                    f"95% CI of the mean d over cells: supported if it lies within "
+                    f"+-{PLATEAU_MARGIN:.2f}; not supported if it lies outside it; "
+                    f"inconclusive otherwise, with failed rail runs, or with fewer than "
+                    f"{MIN_SEEDS} seeds in a cell")
+
+
+@dataclasses.dataclass(frozen=True)
+class Verdict:
+    verdict: str
+    """``supported``, ``not supported`` or ``inconclusive``."""
+    reason: str = ""
+
+    def __str__(self) -> str:
+        return f"{self.verdict} ({self.reason})" if self.reason else self.verdict
+
+
+@dataclasses.dataclass(frozen=True)
+class ClaimResult:
+    key: str
+    claim: str
+    control: str
+    """What the claim is measured against."""
+    evidence: str
+    """Which cells, which statistic, its value and interval."""
+    rule: str
+    verdict: Verdict
+
+
+# --- verdict rules ------------------------------------------------------------------------
+
+
+def interval_verdict(interval: Interval, threshold: float = 0.0) -> Verdict:
+    """Supported if the interval lies above ``threshold``, not supported if below it."""
+    if interval.low > threshold:
+        return Verdict(SUPPORTED)
+    if interval.high < threshold:
+        return Verdict(NOT_SUPPORTED)
+    return Verdict(INCONCLUSIVE, f"the CI contains {number(threshold)}")
+
+
+def comparison_verdict(comparison: Comparison, has_runs: bool) -> Verdict:
+    """:data:`COMPARISON_RULE`."""
+    if not has_runs:
+        return Verdict(INCONCLUSIVE, f"no runs of {comparison.control}")
+    if comparison.iqm_difference is None:
+        return Verdict(INCONCLUSIVE, f"no cell where both {comparison.method} and "
+                                     f"{comparison.control} ran")
+    if comparison.min_seeds < MIN_SEEDS:
+        return Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell of "
+                                     f"{comparison.method} v {comparison.control}")
+    return interval_verdict(comparison.iqm_difference)
+
+
+def combine(verdicts: Sequence[Verdict]) -> Verdict:
+    """:data:`SEVERAL_CONTROLS_RULE`: all supported -> supported; any not supported -> not
+    supported; otherwise inconclusive, with the reasons."""
+    if any(v.verdict == NOT_SUPPORTED for v in verdicts):
+        return Verdict(NOT_SUPPORTED)
+    if verdicts and all(v.verdict == SUPPORTED for v in verdicts):
+        return Verdict(SUPPORTED)
+    reasons = "; ".join(v.reason for v in verdicts if v.verdict == INCONCLUSIVE and v.reason)
+    return Verdict(INCONCLUSIVE, reasons)
+
+
+def _worst(verdicts: Sequence[Verdict], missing: str) -> Verdict:
+    """For per-cell rules: any not supported -> not supported; all supported -> supported."""
+    if not verdicts:
+        return Verdict(INCONCLUSIVE, missing)
+    return combine(verdicts)
+
+
+# --- the claims ----------------------------------------------------------------------------
+
+
+def _comparison_claim(key: str, claim: str, controls: Sequence[str],
+                      cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> ClaimResult:
+    methods_with_runs = {m for _, m, _ in cells}
+    parts, verdicts = [], []
+    for control in controls:
+        comparison = compare(cells, METHOD, control, seed=seed, reps=reps)
+        verdict = comparison_verdict(comparison, control in methods_with_runs)
+        verdicts.append(verdict)
+        if comparison.iqm_difference is None or comparison.improvement is None:
+            parts.append(f"{control}: no common cells" if control in methods_with_runs
+                         else f"{control}: no runs")
+            continue
+        budgets = _budgets(comparison)
+        parts.append(f"{control}, cells {comparison.cells_text()}: IQM {METHOD} - {control} = "
+                     f"{with_interval(comparison.iqm_difference, signed=True)}; "
+                     f"P({METHOD} > {control}) = {with_interval(comparison.improvement)}"
+                     + (f"; {budgets}" if budgets else ""))
+    verdict = verdicts[0] if len(verdicts) == 1 else combine(verdicts)
+    rule = COMPARISON_RULE.replace("X", controls[0]) if len(controls) == 1 else (
+        f"X in {', '.join(controls)}: " + SEVERAL_CONTROLS_RULE + "; comparison rule: "
+        + COMPARISON_RULE)
+    return ClaimResult(key, claim, ", ".join(controls), "; ".join(parts), rule, verdict)
+
+
+def _budgets(comparison: Comparison) -> str:
+    """A note when X and Y ran for different env-step budgets (e.g. on-policy GAIL)."""
+    own = {a.budget_env_steps for a, _ in comparison.cells}
+    other = {b.budget_env_steps for _, b in comparison.cells}
+    if own == other:
+        return ""
+    def text(values: set[int | None]) -> str:
+        return "/".join(str(v) for v in sorted(v for v in values if v is not None)) or "?"
+    return (f"budgets: {comparison.method} {text(own)}, {comparison.control} {text(other)} "
+            "env steps")
+
+
+def robustness_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> ClaimResult:
+    """(a): :data:`ROBUSTNESS_RULE`."""
+    parts, verdicts, few = [], [], False
+    for (task, method, level), cell in cells.items():
+        expert = cells.get((task, METHOD, EXPERT))
+        if method != METHOD or level == EXPERT or expert is None:
+            continue
+        difference = difference_interval([cell.finals], [expert.finals], "iqm", reps=reps,
+                                         rng=keyed_generator(seed, "robust", task, level))
+        few |= min(cell.runs, expert.runs) < MIN_SEEDS
+        verdicts.append(_margin_verdict(difference, -ROBUSTNESS_MARGIN))
+        parts.append(f"{task}/{level} - {task}/expert ({cell.runs} v {expert.runs} seeds): "
+                     f"IQM difference {with_interval(difference, signed=True)}")
+    verdict = _worst(verdicts, "no rail runs at expert and a lower level of one task")
+    if few and verdict.verdict != INCONCLUSIVE:
+        verdict = Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell")
+    return ClaimResult("a", "robust to the quality of the demonstrations",
+                       "rail with expert demonstrations", "; ".join(parts) or "none",
+                       ROBUSTNESS_RULE, verdict)
+
+
+def _margin_verdict(interval: Interval, margin: float) -> Verdict:
+    if interval.low > margin:
+        return Verdict(SUPPORTED)
+    if interval.high < margin:
+        return Verdict(NOT_SUPPORTED)
+    return Verdict(INCONCLUSIVE, f"a CI contains {number(margin, signed=margin < 0)}")
+
+
+def margin_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> ClaimResult:
+    """(b): :data:`MARGIN_RULE`."""
+    parts, verdicts, few = [], [], False
+    for (task, method, level), cell in cells.items():
+        if method != METHOD or level in (EXPERT, level_label(None)):
+            continue
+        if cell.demo_success is None:
+            parts.append(f"{task}/{level}: demonstrations' success not recorded")
+            verdicts.append(Verdict(INCONCLUSIVE, "a demonstrator's success is unrecorded"))
+            continue
+        own = interval_estimate([cell.finals], "iqm", reps=reps,
+                                rng=keyed_generator(seed, "final", *cell.key, "iqm"))
+        margin = Interval(own.point - cell.demo_success, own.low - cell.demo_success,
+                          own.high - cell.demo_success)
+        few |= cell.runs < MIN_SEEDS
+        verdicts.append(_margin_verdict(margin, LARGE_MARGIN))
+        parts.append(f"{task}/{level} ({cell.runs} seeds): IQM {number(own.point)} vs the "
+                     f"demonstrations' {number(cell.demo_success)}, margin "
+                     f"{with_interval(margin, signed=True)}")
+    verdict = _worst(verdicts, "no rail runs with sub-optimal demonstrations")
+    if few and verdict.verdict != INCONCLUSIVE:
+        verdict = Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell")
+    return ClaimResult("b", "outperforms a sub-optimal demonstrator by a large margin",
+                       "the demonstrations' measured success", "; ".join(parts) or "none",
+                       MARGIN_RULE, verdict)
+
+
+def _diverged(values: np.ndarray) -> bool:
+    """Non-finite after the first finite record (missing before it: no update yet)."""
+    finite = np.isfinite(values)
+    if not finite.any():
+        return False
+    return not finite[int(np.argmax(finite)):].all()
+
+
+def convergence_claim(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: int,
+                      reps: int) -> ClaimResult:
+    """(g): :data:`CONVERGENCE_RULE`. Our runs can only show that training settles; the
+    paper's convergence analysis is theoretical."""
+    check_columns(results)
+    rail_rows = results[results["method"] == METHOD]
+    failed = rail_rows[rail_rows["run_state"] == "failed"]
+    failed_runs = failed.drop_duplicates(["task", "demo_level", "seed"]).shape[0]
+    done = rail_rows[rail_rows["run_state"] == DONE].sort_values("env_steps", kind="stable")
+    diverged = []
+    group_keys = [c for c in ("task", "demo_level", "seed", "run_id") if c in done.columns]
+    for key, run in done.groupby(group_keys, dropna=False, sort=True):
+        for column in CONVERGENCE_COLUMNS:
+            if column in run.columns and _diverged(run[column].to_numpy(dtype=float)):
+                diverged.append(f"{column} of {key[0]}/{level_label(key[1])} seed {key[2]}")
+        if "diag_q_upper_bound" in run.columns and "diag_q_mean" in run.columns:
+            q = run["diag_q_mean"].to_numpy(float)
+            bound = run["diag_q_upper_bound"].to_numpy(float)
+            known = np.isfinite(q) & np.isfinite(bound)
+            if np.any(q[known] > bound[known]):
+                diverged.append(f"Q beyond its bound in {key[0]}/{level_label(key[1])} "
+                                f"seed {key[2]}")
+    strata, labels, few = [], [], False
+    for key, cell in cells.items():
+        if key[1] != METHOD:
+            continue
+        curves = cell_curves(results, key)
+        if curves is None or curves.values.shape[1] < 2 * PLATEAU_WINDOW:
+            continue
+        last = curves.values[:, -PLATEAU_WINDOW:].mean(axis=1)
+        before = curves.values[:, -2 * PLATEAU_WINDOW:-PLATEAU_WINDOW].mean(axis=1)
+        strata.append(last - before)
+        labels.append(f"{key[0]}/{key[2]} ({cell.runs} seeds)")
+        few |= cell.runs < MIN_SEEDS
+    parts = []
+    if strata:
+        change = interval_estimate(strata, "mean", reps=reps,
+                                   rng=keyed_generator(seed, "plateau", *labels))
+        parts.append(f"cells {', '.join(labels)}: change of success over the last "
+                     f"{PLATEAU_WINDOW} evaluations {with_interval(change, signed=True)}")
+    parts.append("diagnostics finite throughout" if not diverged else
+                 "non-finite: " + ", ".join(diverged))
+    if failed_runs:
+        parts.append(f"{failed_runs} failed rail run(s)")
+    if diverged:  # a non-finite loss is divergence however few the seeds
+        verdict = Verdict(NOT_SUPPORTED)
+    elif not strata:
+        verdict = Verdict(INCONCLUSIVE, f"no rail runs with {2 * PLATEAU_WINDOW} evaluations")
+    elif few:
+        verdict = Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell")
+    elif failed_runs:
+        verdict = Verdict(INCONCLUSIVE, "failed rail runs")
+    elif change.low > PLATEAU_MARGIN or change.high < -PLATEAU_MARGIN:
+        verdict = Verdict(NOT_SUPPORTED)
+    elif change.low >= -PLATEAU_MARGIN and change.high <= PLATEAU_MARGIN:
+        verdict = Verdict(SUPPORTED)
+    else:
+        verdict = Verdict(INCONCLUSIVE, f"the CI crosses +-{number(PLATEAU_MARGIN)}")
+    return ClaimResult("g", "converges (training settles; the paper's analysis is "
+                       "theoretical)", "rail's own curves and diagnostics",
+                       "; ".join(parts), CONVERGENCE_RULE, verdict)
+
+
+def evaluate_claims(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: int,
+                    reps: int) -> list[ClaimResult]:
+    """Every claim, in order, judged on the finished runs of ``cells``."""
+    def comparison(key: str, claim: str, *controls: str) -> ClaimResult:
+        return _comparison_claim(key, claim, controls, cells, seed=seed, reps=reps)
+
+    return [
+        robustness_claim(cells, seed=seed, reps=reps),
+        margin_claim(cells, seed=seed, reps=reps),
+        comparison("c", "the variable reward (VR) helps", "rail-no-vr", "rail-fixed-w"),
+        comparison("c2", "the discriminator's imitation reward helps (ours: the "
+                   "'adversarial' part)", "rail-no-disc"),
+        comparison("d", "the hindsight copy (HC) helps", "rail-no-hc"),
+        comparison("e", "beats GAIL", "gail"),
+        comparison("f", "beats BC", "bc"),
+        convergence_claim(results, cells, seed=seed, reps=reps),
+    ]
+
+
+def claims_table(claims: Sequence[ClaimResult]) -> Table:
+    rows = tuple((f"({c.key}) {c.claim}", c.control, c.evidence, c.rule, str(c.verdict))
+                 for c in claims)
+    notes = ("Final success = success at a run's last evaluation; only finished runs count. "
+             "IQM: 25% trimmed mean over seeds (and cells); with 3 values nothing is trimmed "
+             "and it is the mean. Intervals: 95% percentile intervals of a stratified "
+             "bootstrap over seeds (strata = task x demo level; the two methods' runs "
+             "resampled independently). P(rail > X): the probability that a rail run beats "
+             "an X run in the same cell, ties counting one half, averaged over cells.",)
+    return Table("Claims of the paper, judged on our runs",
+                 ("claim", "against", "evidence", "rule", "verdict"), rows, notes)

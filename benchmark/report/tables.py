@@ -1,0 +1,340 @@
+"""The paper's tables: final success by method x demo level, the ablation, the convergence
+diagnostics at the end of training; each a :class:`Table`, rendered to Markdown and LaTeX.
+
+Tables are text built from numbers formatted with fixed precision, so the same results
+table gives byte-identical files (a test checks it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from benchmark.report.cells import (
+    NO_DEMOS,
+    Cell,
+    CellKey,
+    CellSummary,
+    cell_curves,
+    level_sort_key,
+    method_sort_key,
+    summarize,
+)
+from benchmark.report.stats import (
+    Interval,
+    difference_interval,
+    iqm,
+    keyed_generator,
+    probability_of_improvement_interval,
+)
+
+NO_RUNS = "no runs"
+NOT_PLANNED = "-"
+ABLATION_CONTROLS: Mapping[str, str] = {
+    "rail-no-vr": "variable reward (task reward and weight schedule; imitation reward only)",
+    "rail-no-hc": "hindsight copy of the demonstrations",
+    "rail-no-vr-no-hc": "variable reward and hindsight copy",
+    "rail-fixed-w": "the weight schedule only (task reward kept, constant weight)",
+    "rail-no-disc": "the discriminator (w = 0: HER and the demonstration copies)",
+}
+"""RAIL's controls, and what each removes from it."""
+DIAGNOSTICS: Mapping[str, str] = {
+    "diag_d_expert": "D(demo)",
+    "diag_d_agent": "D(agent)",
+    "diag_imitation_weight": "imitation weight",
+    "diag_critic_loss": "critic loss",
+    "diag_discriminator_loss": "discriminator loss",
+    "diag_q_mean": "Q mean",
+    "diag_q_upper_bound": "Q bound",
+}
+"""The convergence diagnostics of the RAIL family, as labelled."""
+RAIL_FAMILY_PREFIX = "rail"
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    """A titled table of text cells, with notes printed under it."""
+
+    title: str
+    header: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for row in self.rows:
+            if len(row) != len(self.header):
+                raise ValueError(f"table {self.title!r}: row {row} has {len(row)} cells for "
+                                 f"{len(self.header)} columns")
+
+
+# --- formatting --------------------------------------------------------------------------
+
+
+def number(value: float, signed: bool = False) -> str:
+    """Two decimals; no ``-0.00``."""
+    value = 0.0 if round(value, 2) == 0 else value
+    return f"{value:+.2f}" if signed else f"{value:.2f}"
+
+
+def with_interval(interval: Interval, signed: bool = False) -> str:
+    """``0.92 [0.85, 1.00]``: the estimate and its 95% interval."""
+    return (f"{number(interval.point, signed)} [{number(interval.low, signed)}, "
+            f"{number(interval.high, signed)}]")
+
+
+def cell_interval(interval: Interval, runs: int) -> str:
+    """:func:`with_interval`, except for a single seed, which has no spread to resample."""
+    return with_interval(interval) if runs > 1 else f"{number(interval.point)} (1 seed: no CI)"
+
+
+def demos_label(level: str, demo_success: float | None) -> str:
+    if level == NO_DEMOS:
+        return "none"
+    return level if demo_success is None else f"{level} ({number(demo_success)})"
+
+
+def _markdown_cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def to_markdown(table: Table) -> str:
+    """A ``###`` heading, a pipe table, then its notes as paragraphs."""
+    lines = [f"### {table.title}", "",
+             "| " + " | ".join(map(_markdown_cell, table.header)) + " |",
+             "|" + "---|" * len(table.header)]
+    lines += ["| " + " | ".join(map(_markdown_cell, row)) + " |" for row in table.rows]
+    for note in table.notes:
+        lines += ["", note]
+    return "\n".join(lines) + "\n"
+
+
+_LATEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+                  "^": r"\textasciicircum{}", "`": "", "−": "-", "≥": r"$\geq$",
+                  "≤": r"$\leq$", "×": r"$\times$"}
+
+
+def latex_escape(text: str) -> str:
+    return "".join(_LATEX_ESCAPES.get(char, char) for char in text)
+
+
+def to_latex(table: Table) -> str:
+    """A ``table`` float with a booktabs ``tabular`` (``\\usepackage{booktabs}``) and the
+    notes in small type under it."""
+    columns = "l" * len(table.header)
+    lines = [r"\begin{table}[t]", r"\centering", r"\small",
+             rf"\caption{{{latex_escape(table.title)}}}",
+             rf"\begin{{tabular}}{{{columns}}}", r"\toprule",
+             " & ".join(latex_escape(cell) for cell in table.header) + r" \\", r"\midrule"]
+    lines += [" & ".join(latex_escape(cell) for cell in row) + r" \\" for row in table.rows]
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    lines += [rf"\par\smallskip\footnotesize {latex_escape(note)}" for note in table.notes]
+    lines.append(r"\end{table}")
+    return "\n".join(lines) + "\n"
+
+
+# --- final success -------------------------------------------------------------------------
+
+
+def summaries(cells: Mapping[CellKey, Cell], *, seed: int,
+              reps: int) -> dict[CellKey, CellSummary]:
+    """:func:`benchmark.report.cells.summarize` of every cell."""
+    return {key: summarize(cell, seed=seed, reps=reps) for key, cell in cells.items()}
+
+
+def _budget(cells: Sequence[Cell]) -> str:
+    budgets = sorted({c.budget_env_steps for c in cells if c.budget_env_steps is not None})
+    return ", ".join(str(b) for b in budgets) or "-"
+
+
+def final_success_tables(task: str, grid: Sequence[CellKey],
+                         summary: Mapping[CellKey, CellSummary],
+                         unfinished: Mapping[CellKey, Mapping[str, int]],
+                         demo_success: Mapping[tuple[str, str], float] | None = None,
+                         ) -> list[Table]:
+    """For one task: the method x level matrix of IQM [95% CI] (seeds), and the long table
+    with the mean, the IQM and every seed's final success. Planned cells without finished
+    runs print ``no runs``. ``demo_success``: (task, level) -> the demonstrations' measured
+    success (default: what the finished runs record)."""
+    keys = [key for key in grid if key[0] == task]
+    methods = sorted({m for _, m, _ in keys}, key=method_sort_key)
+    levels = sorted({lv for _, _, lv in keys}, key=level_sort_key)
+    matrix = []
+    for method in methods:
+        row = [method]
+        for level in levels:
+            key = (task, method, level)
+            if key not in keys:
+                row.append(NOT_PLANNED)
+            elif key not in summary:
+                row.append(NO_RUNS)
+            else:
+                runs = summary[key].cell.runs
+                row.append(cell_interval(summary[key].iqm, runs) + (f" ({runs})" if runs > 1
+                                                                    else ""))
+        matrix.append(tuple(row))
+    recorded = {(k[0], k[2]): s.cell.demo_success for k, s in summary.items()
+                if s.cell.demo_success is not None}
+    known = {**recorded, **(demo_success or {})}
+    demo_of = {lv: known.get((task, lv)) for lv in levels}
+    matrix_header = ("method", *(demos_label(lv, demo_of[lv]) for lv in levels))
+
+    long_rows = []
+    for key in keys:
+        _, method, level = key
+        if key in summary:
+            s = summary[key]
+            long_rows.append((method, demos_label(level, s.cell.demo_success),
+                              _budget([s.cell]), str(s.cell.runs),
+                              cell_interval(s.mean, s.cell.runs),
+                              cell_interval(s.iqm, s.cell.runs),
+                              ", ".join(number(v) for v in s.cell.finals)))
+        else:
+            long_rows.append((method, demos_label(level, demo_of.get(level)), "-", "0", NO_RUNS,
+                              NO_RUNS, ""))
+    notes = [f"`{NOT_PLANNED}`: the method was not run and is not planned at that level; "
+             f"`{NO_RUNS}`: planned (or run) but no run finished. Levels: the demonstrations' "
+             "quality, with their measured success in parentheses; `none`: the method uses "
+             "no demonstrations."]
+    left_out = [f"{m}/{lv}: " + ", ".join(f"{n} {state}" for state, n in sorted(s.items()))
+                for (t, m, lv), s in sorted(unfinished.items()) if t == task]
+    if left_out:
+        notes.append("Unfinished runs left out: " + "; ".join(left_out) + ".")
+    return [
+        Table(f"{task}: final success, IQM [95% CI] (seeds), method x demonstrations",
+              matrix_header, tuple(matrix), tuple(notes)),
+        Table(f"{task}: final success per method and demonstrations",
+              ("method", "demos (demonstrator's success)", "env steps", "seeds",
+               "mean [95% CI]", "IQM [95% CI]", "final success per seed"),
+              tuple(long_rows)),
+    ]
+
+
+# --- ablation ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """Method X against Y over the cells where both have finished runs."""
+
+    method: str
+    control: str
+    cells: tuple[tuple[Cell, Cell], ...]
+    """(X's cell, Y's cell) per common task x level, in grid order."""
+    iqm_difference: Interval | None
+    """IQM(X) - IQM(Y) over the cells (strata), None without common cells."""
+    improvement: Interval | None
+    """P(X > Y) averaged over the cells, None without common cells."""
+
+    @property
+    def min_seeds(self) -> int:
+        return min((min(x.runs, y.runs) for x, y in self.cells), default=0)
+
+    def cells_text(self) -> str:
+        return ", ".join(f"{x.task}/{x.level} ({x.runs} v {y.runs} seeds)"
+                         for x, y in self.cells) or "none"
+
+
+def compare(cells: Mapping[CellKey, Cell], method: str, control: str, *, seed: int,
+            reps: int, task: str | None = None, level: str | None = None) -> Comparison:
+    """X = ``method`` against Y = ``control`` on every (task, level) where both have
+    finished runs (optionally one task / level): the IQM difference with its stratified-
+    bootstrap interval (strata = task x level, X and Y resampled independently) and the
+    probability of improvement with its interval."""
+    pairs = []
+    for key, cell in cells.items():
+        t, m, lv = key
+        other = cells.get((t, control, lv))
+        if (m == method and other is not None and (task is None or t == task)
+                and (level is None or lv == level)):
+            pairs.append((cell, other))
+    if not pairs:
+        return Comparison(method, control, (), None, None)
+    x = [a.finals for a, _ in pairs]
+    y = [b.finals for _, b in pairs]
+    label = ",".join(f"{a.task}/{a.level}" for a, _ in pairs)
+    difference = difference_interval(x, y, "iqm", reps=reps,
+                                     rng=keyed_generator(seed, "iqm-diff", method, control,
+                                                         label))
+    improvement = probability_of_improvement_interval(
+        x, y, reps=reps, rng=keyed_generator(seed, "poi", method, control, label))
+    return Comparison(method, control, tuple(pairs), difference, improvement)
+
+
+def ablation_table(task: str, cells: Mapping[CellKey, Cell],
+                   summary: Mapping[CellKey, CellSummary], *, seed: int, reps: int,
+                   method: str = "rail") -> Table:
+    """``method`` against each of :data:`ABLATION_CONTROLS` on one task, per demo level of
+    ``method`` and over all of them: IQMs, the IQM difference and P(method > control),
+    with 95% intervals; a control without runs prints ``no runs``."""
+    levels = sorted({lv for t, m, lv in cells if t == task and m == method},
+                    key=level_sort_key)
+    header = ("control", "removes", "demos", "seeds (rail v control)", f"IQM {method}",
+              "IQM control", f"IQM difference {method} - control [95% CI]",
+              f"P({method} > control) [95% CI]")
+    rows = []
+    for control, removes in ABLATION_CONTROLS.items():
+        if not levels:
+            rows.append((control, removes, "-", "-", NO_RUNS, "-", "-", "-"))
+        for level in [*levels, *([None] if len(levels) > 1 else [])]:
+            comparison = compare(cells, method, control, seed=seed, reps=reps, task=task,
+                                 level=level)
+            demos = "all levels" if level is None else level
+            if comparison.iqm_difference is None or comparison.improvement is None:
+                own = summary.get((task, method, level)) if level is not None else None
+                rows.append((control, removes, demos,
+                             f"{own.cell.runs} v 0" if own else "-",
+                             number(own.iqm.point) if own else "-", NO_RUNS, "-", "-"))
+                continue
+            xs = [a.finals for a, _ in comparison.cells]
+            ys = [b.finals for _, b in comparison.cells]
+            seeds = " + ".join(f"{a.runs} v {b.runs}" for a, b in comparison.cells)
+            rows.append((control, removes, demos, seeds, number(iqm(xs)), number(iqm(ys)),
+                         with_interval(comparison.iqm_difference, signed=True),
+                         with_interval(comparison.improvement)))
+    notes = ("IQM over seeds (and, for `all levels`, over the levels where both have runs, "
+             "pooled); intervals: 95% percentile intervals of a stratified bootstrap "
+             "(strata = demo levels; rail's and the control's runs resampled independently). "
+             "A side with a single seed per level has nothing to resample: the interval then "
+             "shows the other side's spread only, and no claim rests on it (the claims need "
+             "3 seeds per cell). P(rail > control): the probability that a rail run beats a "
+             "control run at the same level, ties counting one half, averaged over levels.",)
+    return Table(f"{task}: ablation of {method}", header, tuple(rows), notes)
+
+
+# --- convergence diagnostics -----------------------------------------------------------------
+
+
+def diagnostics_table(task: str, results: pd.DataFrame, grid: Sequence[CellKey]) -> Table:
+    """The RAIL family's diagnostics at the last evaluation of each finished run: mean over
+    seeds, and the range over seeds."""
+    columns = [c for c in DIAGNOSTICS if c in results.columns]
+    header = ("method", "demos", "seeds", "env steps", *(DIAGNOSTICS[c] for c in columns))
+    rows = []
+    for key in grid:
+        t, method, level = key
+        if t != task or not method.startswith(RAIL_FAMILY_PREFIX):
+            continue
+        values, seeds, steps = [], "0", "-"
+        for column in columns:
+            curves = cell_curves(results, key, column)
+            if curves is None:
+                values.append("-")
+                continue
+            last = curves.values[:, -1]
+            seeds, steps = str(len(curves.seeds)), str(int(curves.env_steps[-1]))
+            values.append(f"{last.mean():.3g} ({np.min(last):.3g} to {np.max(last):.3g})")
+        if all(v == "-" for v in values):
+            values = [NO_RUNS] * len(columns)
+        rows.append((method, level, seeds, steps, *values))
+    notes = ["Mean over seeds at the last evaluation (range over seeds). D: the "
+             "discriminator's output (probability of 'demonstration') on demonstration and "
+             "agent transitions; the imitation weight w of the variable reward."]
+    if "diag_q_upper_bound" not in results.columns:
+        notes.append("No run records a Q bound (`diag_q_upper_bound`), so Q is not checked "
+                     "against one.")
+    return Table(f"{task}: convergence diagnostics of the RAIL family at the end of training",
+                 header, tuple(rows), tuple(notes))

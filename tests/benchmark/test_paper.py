@@ -1,0 +1,335 @@
+"""Paper outputs (benchmark.report: cells, tables, claims, leaderboard, paper) on small
+synthetic results tables whose every number and verdict is known by hand."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from benchmark.cli import main
+from benchmark.report import cells as cells_module
+from benchmark.report.claims import (
+    INCONCLUSIVE,
+    NOT_SUPPORTED,
+    SUPPORTED,
+    evaluate_claims,
+)
+from benchmark.report.leaderboard import leaderboard_entries, leaderboard_table
+from benchmark.report.paper import prepare, write_leaderboard, write_paper
+from benchmark.report.tables import final_success_tables, latex_escape, summaries, to_latex
+
+REPS = 400
+DEMO_SUCCESS = {"expert": 1.0, "good": 0.75, "medium": 0.5, "poor": 0.25}
+
+
+def run_rows(method: str, level: str | None, seed: int, curve: Sequence[float], *,
+             task: str = "Push", state: str = "done", study: str = "synthetic",
+             budget: int | None = None, every: int = 100,
+             diagnostics: dict[str, Sequence[float]] | None = None) -> list[dict]:
+    """The rows `railbench results build` would write for one run's curve."""
+    budget = every * (len(curve) - 1) if budget is None else budget
+    rows = []
+    for index, success in enumerate(curve):
+        row = {"study": study, "task": task, "method": method, "demo_level": level,
+               "demo_success_rate": DEMO_SUCCESS.get(level) if level else None,
+               "seed": seed, "budget_env_steps": budget,
+               "run_id": f"{task}-{method}-{level}-{seed}", "run_state": state,
+               "git_commit": "0123456789abcdef", "git_dirty": False,
+               "env_steps": index * every, "success_rate": float(success)}
+        for name, values in (diagnostics or {}).items():
+            row[f"diag_{name}"] = values[index]
+        rows.append(row)
+    return rows
+
+
+def final_runs(method: str, level: str | None, finals: Sequence[float], **kwargs) -> list[dict]:
+    """One run per seed, each a flat curve at its final success (12 evaluations)."""
+    rows = []
+    for seed, final in enumerate(finals):
+        rows += run_rows(method, level, seed, [0.05] + [final] * 11, **kwargs)
+    return rows
+
+
+def table(*runs: list[dict]) -> pd.DataFrame:
+    frame = pd.DataFrame([row for rows in runs for row in rows])
+    frame["demo_level"] = frame["demo_level"].astype("string")
+    return frame
+
+
+def inputs_of(frame: pd.DataFrame, planned=()):
+    return prepare(frame, source="a synthetic table", planned=planned)
+
+
+def claims_by_key(frame: pd.DataFrame) -> dict:
+    inputs = inputs_of(frame)
+    return {c.key: c for c in evaluate_claims(inputs.results, inputs.cells, seed=0, reps=REPS)}
+
+
+GOOD = [0.9, 0.95, 1.0]
+BAD = [0.1, 0.2, 0.3]
+
+
+# --- reading the results table ------------------------------------------------------------
+
+
+def test_final_success_is_the_last_evaluation_or_the_runs_own_record():
+    rows = run_rows("rail", "expert", 0, [0.1, 0.9, 0.4])
+    shuffled = table(rows[::-1])
+    finals = cells_module.final_success_table(shuffled)
+    assert finals["final_success"].tolist() == [0.4]
+    assert finals["env_steps"].tolist() == [200]
+    with_record = shuffled.assign(final_success_rate=[0.7, np.nan, np.nan])  # last row first
+    assert cells_module.final_success_table(with_record)["final_success"].tolist() == [0.7]
+
+
+def test_only_finished_runs_count():
+    frame = table(final_runs("rail", "expert", [0.5, 0.6]),
+                  run_rows("rail", "expert", 2, [0.0, 1.0], state="running"),
+                  run_rows("rail", "poor", 0, [0.0, 1.0], state="failed"))
+    inputs = inputs_of(frame)
+    assert inputs.cells[("Push", "rail", "expert")].seeds == (0, 1)
+    assert ("Push", "rail", "poor") not in inputs.cells
+    assert inputs.unfinished == {("Push", "rail", "expert"): {"running": 1},
+                                 ("Push", "rail", "poor"): {"failed": 1}}
+
+
+def test_missing_columns_are_named():
+    frame = table(final_runs("rail", "expert", GOOD)).drop(columns=["run_state", "seed"])
+    with pytest.raises(ValueError, match="missing column\\(s\\) seed, run_state"):
+        inputs_of(frame)
+
+
+def test_several_studies_must_be_chosen_between():
+    frame = table(final_runs("rail", "expert", GOOD),
+                  final_runs("rail", "expert", BAD, study="other"))
+    with pytest.raises(ValueError, match="several studies \\(other, synthetic\\)"):
+        inputs_of(frame)
+    chosen = prepare(frame, source="x", study="other")
+    assert chosen.cells[("Push", "rail", "expert")].finals.tolist() == BAD
+
+
+def test_two_runs_of_one_seed_in_a_cell_are_refused():
+    frame = table(run_rows("rail", "expert", 0, [0.1, 0.2]),
+                  [dict(r, run_id="another") for r in run_rows("rail", "expert", 0, [0.3, 0.4])])
+    with pytest.raises(ValueError, match="several finished runs of one seed"):
+        inputs_of(frame)
+
+
+# --- tables --------------------------------------------------------------------------------
+
+
+def test_final_success_tables_by_hand_and_no_runs_cells():
+    frame = table(final_runs("rail", "expert", [0.8, 0.9, 1.0]),
+                  final_runs("ddpg-her", None, [0.05, 0.1, 0.15, 0.2, 0.9, 1.0]),
+                  run_rows("gail", "poor", 0, [0.0, 0.5], state="failed"))
+    inputs = inputs_of(frame, planned=[("Push", "rail", "poor")])
+    summary = summaries(inputs.cells, seed=0, reps=REPS)
+    # 3 seeds: nothing trimmed, IQM = mean = 0.9; 6 seeds: one cut at each end,
+    # (0.1 + 0.15 + 0.2 + 0.9) / 4.
+    assert summary[("Push", "rail", "expert")].iqm.point == pytest.approx(0.9)
+    assert summary[("Push", "ddpg-her", "none")].iqm.point == pytest.approx(0.3375)
+    matrix, long = final_success_tables("Push", inputs.grid, summary, inputs.unfinished,
+                                        inputs.demo_success)
+    rows = {row[0]: row for row in matrix.rows}
+    assert matrix.header == ("method", "expert (1.00)", "poor (0.25)", "none")
+    assert rows["rail"][1].startswith("0.90 [") and rows["rail"][1].endswith("(3)")
+    assert rows["rail"][2] == "no runs"  # planned by the spec, never run
+    assert rows["gail"][1:] == ("-", "no runs", "-")  # only a failed run
+    assert rows["ddpg-her"][3].startswith("0.34 [")
+    assert any("gail/poor: 1 failed" in note for note in matrix.notes)
+    long_rows = {(row[0], row[1]): row for row in long.rows}
+    assert long_rows[("rail", "expert (1.00)")][6] == "0.80, 0.90, 1.00"
+    assert long_rows[("rail", "poor (0.25)")][4:6] == ("no runs", "no runs")
+
+
+def test_single_seed_has_no_interval():
+    inputs = inputs_of(table(final_runs("rail", "expert", [0.4])))
+    summary = summaries(inputs.cells, seed=0, reps=REPS)
+    matrix, _ = final_success_tables("Push", inputs.grid, summary, {})
+    assert matrix.rows[0][1] == "0.40 (1 seed: no CI)"
+
+
+def test_latex_is_escaped():
+    assert latex_escape("a_b & 50% #1") == r"a\_b \& 50\% \#1"
+    inputs = inputs_of(table(final_runs("rail", "expert", GOOD)))
+    tex = to_latex(final_success_tables("Push", inputs.grid,
+                                        summaries(inputs.cells, seed=0, reps=REPS), {})[0])
+    assert r"\begin{tabular}{ll}" in tex and r"\toprule" in tex
+    assert r"\caption{Push: final success, IQM [95\% CI] (seeds)" in tex
+
+
+# --- claims --------------------------------------------------------------------------------
+
+
+def test_comparison_claims_each_verdict():
+    frame = table(final_runs("rail", "expert", GOOD), final_runs("rail", "poor", GOOD),
+                  final_runs("gail", "expert", BAD), final_runs("gail", "poor", BAD),  # beaten
+                  final_runs("bc", "expert", [1.0] * 3), final_runs("bc", "poor", [1.0] * 3),
+                  final_runs("rail-no-hc", "expert", GOOD),  # the same scores: CI holds 0
+                  final_runs("rail-no-hc", "poor", GOOD),
+                  final_runs("rail-no-vr", "expert", BAD[:1]),  # a single seed
+                  final_runs("rail-no-vr", "poor", BAD[:1]))
+    claims = claims_by_key(frame)
+    assert claims["e"].verdict.verdict == SUPPORTED
+    assert "IQM rail - gail = +0.75 [" in claims["e"].evidence
+    assert "P(rail > gail) = 1.00 [1.00, 1.00]" in claims["e"].evidence
+    assert claims["f"].verdict.verdict == INCONCLUSIVE  # rail <= bc, but the CI reaches 0
+    assert claims["d"].verdict.verdict == INCONCLUSIVE
+    assert "contains 0.00" in str(claims["d"].verdict)
+    assert str(claims["c"].verdict) == (
+        "inconclusive (fewer than 3 seeds per cell of rail v rail-no-vr; no runs of "
+        "rail-fixed-w)")
+    assert str(claims["c2"].verdict) == "inconclusive (no runs of rail-no-disc)"
+    assert "supported if the 95% CI of IQM(rail) - IQM(gail)" in claims["e"].rule
+
+
+def test_comparison_not_supported_and_several_controls():
+    frame = table(final_runs("rail", "expert", BAD), final_runs("bc", "expert", GOOD),
+                  final_runs("rail-no-vr", "expert", GOOD),
+                  final_runs("rail-fixed-w", "expert", [0.0, 0.05, 0.1]))
+    claims = claims_by_key(frame)
+    assert claims["f"].verdict.verdict == NOT_SUPPORTED
+    # Worse than one control of VR, better than the other: not supported.
+    assert claims["c"].verdict.verdict == NOT_SUPPORTED
+    both = table(final_runs("rail", "expert", GOOD), final_runs("rail-no-vr", "expert", BAD),
+                 final_runs("rail-fixed-w", "expert", BAD))
+    assert claims_by_key(both)["c"].verdict.verdict == SUPPORTED
+
+
+def test_robustness_and_margin_claims():
+    robust = table(final_runs("rail", "expert", GOOD), final_runs("rail", "poor", GOOD))
+    claims = claims_by_key(robust)
+    assert claims["a"].verdict.verdict == SUPPORTED
+    assert claims["b"].verdict.verdict == SUPPORTED  # 0.95 vs 0.25: margin 0.70
+    assert "margin +0.70 [" in claims["b"].evidence
+    fragile = table(final_runs("rail", "expert", GOOD),
+                    final_runs("rail", "poor", [0.3, 0.35, 0.4]))
+    claims = claims_by_key(fragile)
+    assert claims["a"].verdict.verdict == NOT_SUPPORTED  # 0.35 - 0.95 = -0.60
+    assert claims["b"].verdict.verdict == NOT_SUPPORTED  # margin 0.10 [0.05, 0.15] < 0.20
+    no_low_level = claims_by_key(table(final_runs("rail", "expert", GOOD)))
+    assert no_low_level["a"].verdict.verdict == INCONCLUSIVE
+    assert no_low_level["b"].verdict.verdict == INCONCLUSIVE
+    few = claims_by_key(table(final_runs("rail", "expert", GOOD),
+                              final_runs("rail", "poor", [0.3, 0.4])))
+    assert str(few["a"].verdict) == "inconclusive (fewer than 3 seeds per cell)"
+
+
+def _convergence(curves: list[list[float]], critic: list[float] | None = None) -> str:
+    rows = []
+    for seed, curve in enumerate(curves):
+        diagnostics = {"critic_loss": critic or [math.nan] + [0.5] * (len(curve) - 1)}
+        rows += run_rows("rail", "expert", seed, curve, diagnostics=diagnostics)
+    return claims_by_key(table(rows))["g"].verdict.verdict
+
+
+def test_convergence_claim():
+    flat = [[0.0] * 5 + [0.9] * 15] * 3
+    assert _convergence(flat) == SUPPORTED
+    rising = [[0.0] * 15 + [0.9] * 5] * 3  # last 5 minus the 5 before = +0.9
+    assert _convergence(rising) == NOT_SUPPORTED
+    diverged = [math.nan] + [0.5] * 10 + [math.inf] + [0.5] * 8  # missing first, then inf
+    assert _convergence(flat, critic=diverged) == NOT_SUPPORTED
+    assert _convergence(flat[:2]) == INCONCLUSIVE  # two seeds
+
+
+# --- leaderboard ---------------------------------------------------------------------------
+
+
+def test_leaderboard_ranks_by_iqm_over_levels_and_seeds():
+    frame = table(final_runs("gail", "expert", [0.5, 0.6, 0.7]),
+                  final_runs("rail", "expert", BAD), final_runs("rail", "poor", BAD),
+                  final_runs("bc", "expert", GOOD), final_runs("bc", "poor", [0.8, 0.8, 0.8]),
+                  final_runs("ddpg-her", None, [0.0, 0.0, 0.0]))
+    inputs = inputs_of(frame, planned=[("Push", "rail-no-disc", "expert")])
+    entries = leaderboard_entries(inputs.cells, inputs.grid, seed=0, reps=REPS)
+    assert [e.method for e in entries] == ["bc", "gail", "rail", "ddpg-her", "rail-no-disc"]
+    bc = entries[0]
+    # 6 runs pooled, one cut at each end: mean of 0.8, 0.8, 0.9, 0.95.
+    assert bc.iqm.point == pytest.approx(0.8625) and bc.runs == 6
+    assert bc.levels == ("expert", "poor")
+    rows = leaderboard_table(entries, "Push").rows
+    assert [row[0] for row in rows] == ["1", "2", "3", "4", "-"]
+    assert rows[-1][1:3] == ("rail-no-disc", "no runs")
+
+
+# --- the whole paper -----------------------------------------------------------------------
+
+
+def synthetic_study() -> pd.DataFrame:
+    rng = np.random.default_rng(5)
+    runs = []
+    for method, base in (("rail", 0.9), ("rail-no-hc", 0.8), ("gail", 0.4)):
+        for level in ("expert", "poor"):
+            for seed in range(3):
+                curve = np.clip(np.linspace(0.05, base, 12) + rng.normal(0, 0.05, 12), 0, 1)
+                diagnostics = None
+                if method.startswith("rail"):
+                    diagnostics = {"d_expert": np.linspace(0.5, 0.7, 12),
+                                   "d_agent": np.linspace(0.5, 0.3, 12),
+                                   "imitation_weight": np.linspace(1, 0.3, 12),
+                                   "critic_loss": rng.random(12),
+                                   "discriminator_loss": rng.random(12),
+                                   "q_mean": np.linspace(0, 10, 12)}
+                runs.append(run_rows(method, level, seed, np.round(curve * 20) / 20,
+                                     diagnostics=diagnostics))
+    runs.append(final_runs("bc", "expert", [0.3, 0.2, 0.25], budget=0))
+    runs.append(final_runs("ddpg-her", None, [0.1, 0.05, 0.1]))
+    return table(*runs)
+
+
+def test_same_results_give_byte_identical_outputs(tmp_path):
+    frame = synthetic_study()
+    written = {}
+    for name in ("first", "second"):
+        inputs = prepare(frame.sample(frac=1.0, random_state=1 if name == "first" else 2),
+                         source="a synthetic table", planned=[("Push", "rail", "good")])
+        paths = write_paper(inputs, tmp_path / name, reps=REPS, curve_reps=100)
+        written[name] = {p.relative_to(tmp_path / name): p.read_bytes() for p in paths}
+    assert written["first"] == written["second"]  # row order does not matter either
+    names = {str(p) for p in written["first"]}
+    assert {"tables/final_success_Push.md", "tables/final_success_Push.tex",
+            "tables/claims.md", "tables/ablation_Push.md", "tables/leaderboard.md",
+            "figures/curves_Push.png", "figures/curves_Push.pdf",
+            "figures/robustness_Push.png", "figures/diagnostics_Push.pdf"} <= names
+    claims = written["first"][Path("tables/claims.md")].decode()
+    assert "| inconclusive (no runs of rail-no-vr; no runs of rail-fixed-w) |" in claims
+    assert b"CreationDate" not in written["first"][Path("figures/curves_Push.pdf")]
+    ablation = written["first"][Path("tables/ablation_Push.md")].decode()
+    assert "| rail-no-disc | the discriminator" in ablation and "no runs" in ablation
+
+
+def test_cli_paper_and_leaderboard(tmp_path, capsys):
+    results = tmp_path / "results.parquet"
+    synthetic_study().to_parquet(results, index=False)
+    assert main(["paper", "--results", str(results), "--out", str(tmp_path / "paper"),
+                 "--spec", "none", "--reps", "200"]) == 0
+    printed = capsys.readouterr().out
+    assert "tables/claims.md" in printed and "figures/curves_Push.png" in printed
+    board = tmp_path / "leaderboard.md"
+    assert main(["leaderboard", "--results", str(results), "--out", str(board),
+                 "--reps", "200"]) == 0
+    text = board.read_text()
+    assert text.startswith("# Leaderboard\n") and "`railbench leaderboard`" in text
+    assert f"`{results.as_posix()}` (sha256 " in text
+    assert main(["paper", "--results", str(tmp_path / "missing.parquet")]) == 2
+    assert "no results table" in capsys.readouterr().err
+
+
+def test_a_spec_adds_its_planned_cells(tmp_path):
+    results = tmp_path / "results.parquet"
+    synthetic_study().to_parquet(results, index=False)
+    from benchmark.report.paper import read_inputs
+
+    inputs = read_inputs(results, spec="reduced")
+    assert ("Push", "rail", "good") in inputs.grid  # reduced plans rail at every level
+    assert ("Push", "rail-no-vr-no-hc", "expert") in inputs.grid
+    assert ("Push", "ddpg-her", "none") in inputs.grid
+    assert inputs.spec_label == "`ablations/reduced.toml`"
+    path = write_leaderboard(inputs, tmp_path / "board.md", reps=200)
+    assert "| - | rail-no-vr-no-hc | no runs |" in path.read_text()
