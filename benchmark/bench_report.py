@@ -24,7 +24,7 @@ from tasks import provenance
 from tasks.bench_report import report_command
 from tasks.fileio import atomic_write_text
 
-GOAL_RATIO = 3.0
+GOAL_RATIOS: dict[str, float] = {"ddpg-her": 4.0, "rail": 3.0}
 """Whole-training env steps/s of ours over SB3 DDPG + HER at the same settings, at least."""
 
 OURS: tuple[str, ...] = ("ddpg-her", "rail")
@@ -128,16 +128,29 @@ def summarise(path: Path) -> dict[str, Any]:
         if precision != sb3_precision:
             continue
         best = ratio["wall"]["best"]
+        goal = GOAL_RATIOS[case]
         targets.append({
-            "target": f"{case} ({precision}): whole-training env steps/s >= {GOAL_RATIO:g}x "
+            "target": f"{case} ({precision}): whole-training env steps/s >= {goal:g}x "
                       f"SB3 DDPG+HER ({precision})",
             "measured": f"{best:.2f}x (per repetition {_range(ratio['wall']['per_rep'])}; "
                         f"per CPU-second {ratio['cpu']['best']:.2f}x)",
-            "met": best >= GOAL_RATIO,
+            "met": best >= goal,
         })
     return {"update_rates": update_rates, "update_ratios": update_ratios,
             "training_rates": training_rates, "training_ratios": training_ratios,
-            "targets": targets, "discriminator_share": d_share, "document": document}
+            "targets": targets, "discriminator_share": d_share, "document": document,
+            "profiles": load_kind(document, "profile"), "levers": load_kind(document, "lever")}
+
+
+def load_kind(document: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, Any]]:
+    """``{(case, precision): extra_info (+ median seconds)}`` of the benchmarks of a kind."""
+    found: dict[tuple[str, str], dict[str, Any]] = {}
+    for bench in document["benchmarks"]:
+        info = bench.get("extra_info", {})
+        if info.get("kind") == kind:
+            found[(info["case"], info["precision"])] = {**info,
+                                                         "median_s": bench["stats"]["median"]}
+    return found
 
 
 def _range(values: Sequence[float]) -> str:
@@ -249,7 +262,90 @@ def render(summary: dict[str, Any], json_path: Path) -> str:
                          f"{ratio['wall']['best']:.2f} | "
                          f"{', '.join(f'{v:.2f}' for v in ratio['wall']['per_rep'])} | "
                          f"{ratio['cpu']['best']:.2f} |")
+    lines += render_profiles(summary["profiles"])
+    lines += render_levers(summary["levers"])
     return "\n".join(lines) + "\n"
+
+
+def render_profiles(profiles: dict[tuple[str, str], dict[str, Any]]) -> list[str]:
+    """The profile section: ms per cycle by phase per case, and the products' limit."""
+    if not profiles:
+        return []
+    from benchmark.profile import PHASES
+
+    keys = sorted(profiles, key=_order)
+    header = " | ".join(f"{case} ({precision})" for case, precision in keys)
+    lines = ["", "## Where a cycle's time goes", "",
+             "One whole short training run per case (`benchmark.profile`: the core's phases "
+             "timed, no per-operator profiler in the timed run), ms per cycle (100 env steps, "
+             "40 critic/actor updates, RAIL's 10 discriminator updates); share of the cycle "
+             "in brackets. *Matrix products alone*: the same products (shapes counted in a "
+             "second, profiled run) timed back to back on one thread at the same precision, "
+             "the arithmetic limit of this CPU for the cycle.", "",
+             f"| phase | {header} |", "|---|" + "---|" * len(keys)]
+
+    def cell(info: dict[str, Any], ms: float) -> str:
+        return f"{ms:.1f} ({100 * ms / info['wall_ms_per_cycle']:.0f}%)"
+
+    for name, description in PHASES.items():
+        if not any(name in profiles[k]["phase_ms_per_cycle"] for k in keys):
+            continue
+        row = [cell(profiles[k], profiles[k]["phase_ms_per_cycle"].get(name, 0.0)) for k in keys]
+        lines.append(f"| `{name}`: {description} | " + " | ".join(row) + " |")
+    lines.append("| other: loop Python, bookkeeping, diagnostics | "
+                 + " | ".join(cell(profiles[k], profiles[k]["other_ms_per_cycle"]) for k in keys)
+                 + " |")
+    lines.append("| **whole cycle** | " + " | ".join(
+        f"**{profiles[k]['wall_ms_per_cycle']:.1f}**" for k in keys) + " |")
+    lines.append("| update phases (critic, actor, targets, D) | " + " | ".join(
+        cell(profiles[k], profiles[k]["update_ms_per_cycle"]) for k in keys) + " |")
+    lines.append("| their matrix products alone (the limit) | " + " | ".join(
+        cell(profiles[k], profiles[k]["gemm_peak_ms_per_cycle"]) for k in keys) + " |")
+    lines.append("| GFLOP per cycle | " + " | ".join(
+        f"{profiles[k]['gemm_gflop_per_cycle']:.1f}" for k in keys) + " |")
+    lines.append("| update phases: effective GFLOP/s | " + " | ".join(
+        f"{profiles[k]['update_gflop_s']:.0f}" for k in keys) + " |")
+    lines.append("| products alone: GFLOP/s (single-thread limit) | " + " | ".join(
+        f"{profiles[k]['gemm_peak_gflop_s']:.0f}" for k in keys) + " |")
+    lines.append("")
+    for key in keys:
+        info = profiles[key]
+        arithmetic = info["gemm_peak_ms_per_cycle"] / info["update_ms_per_cycle"]
+        lines.append(f"- {key[0]} ({key[1]}): the updates take "
+                     f"{100 * info['update_ms_per_cycle'] / info['wall_ms_per_cycle']:.0f}% of "
+                     f"the cycle; at this CPU's single-thread matmul rate their products "
+                     f"need {100 * arithmetic:.0f}% of that time, the other "
+                     f"{100 * (1 - arithmetic):.0f}% is element-wise work, memory traffic and "
+                     "operator dispatch.")
+    return lines
+
+
+LEVER_LABELS = {
+    "mlp-1": "one network (the plain path)",
+    "mlp-1-compiled": "one network, `torch.compile` (inductor)",
+}
+
+
+def render_levers(levers: dict[tuple[str, str], dict[str, Any]]) -> list[str]:
+    """The levers section: one MLP's forward + backward per seed, against the plain path."""
+    if not levers:
+        return []
+    lines = ["", "## Levers measured on one network", "",
+             "Forward + backward of a 3 x 256 ReLU MLP on 256 rows (the actor's shape), "
+             "median of 30 rounds x 5; per seed for stacked networks (K seeds' weights in one "
+             "batched matmul).", "",
+             "| lever | precision | ms per network | vs plain ieee | first call (s) |",
+             "|---|---|---|---|---|"]
+    plain = levers.get(("mlp-1", "ieee"))
+    for key in sorted(levers, key=lambda k: (k[0] == "mlp-1-compiled", k[0] != "mlp-1",
+                                             _order(k[1:]))):
+        info = levers[key]
+        per_network = info["median_s"] / max(1, int(info.get("seeds", 1)))
+        label = LEVER_LABELS.get(key[0], f"{info.get('seeds')} stacked networks (K seeds)")
+        speedup = plain["median_s"] / per_network if plain else float("nan")
+        lines.append(f"| {label} | {key[1]} | {1e3 * per_network:.3f} | {speedup:.2f}x | "
+                     f"{info['first_call_s']:.1f} |")
+    return lines
 
 
 def write_report(json_path: Path, out: Path) -> Path:

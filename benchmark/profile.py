@@ -15,6 +15,7 @@ time against that limit say how much of an update is arithmetic and how much is 
 from __future__ import annotations
 
 import dataclasses
+import statistics
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -140,7 +141,8 @@ def profile_training(train: Callable[[], Any], cycles: int) -> TrainingProfile:
 
 def gemm_peak_seconds(counts: Mapping[GemmShape, int], repeats: int = 50) -> float:
     """Seconds the products of ``counts`` take when run alone, each shape timed back to
-    back (best of ``repeats``) on contiguous operands, at the current torch settings."""
+    back on contiguous operands (median of ``repeats``, so a busy machine slows it as it
+    slows the training it is compared with), at the current torch settings."""
     generator = torch.Generator().manual_seed(0)
     total = 0.0
     for shape, count in counts.items():
@@ -149,12 +151,12 @@ def gemm_peak_seconds(counts: Mapping[GemmShape, int], repeats: int = 50) -> flo
         b = torch.randn(*size, shape.k, shape.n, generator=generator)
         product = torch.bmm if shape.batch > 1 else torch.mm
         product(a, b)
-        best = float("inf")
+        times = []
         for _ in range(repeats):
             start = time.perf_counter()
             product(a, b)
-            best = min(best, time.perf_counter() - start)
-        total += best * count
+            times.append(time.perf_counter() - start)
+        total += statistics.median(times) * count
     return total
 
 

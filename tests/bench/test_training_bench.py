@@ -28,6 +28,7 @@ file and ``benchmark.bench_report`` writes ``results/bench/training_bench.md``.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -306,3 +307,91 @@ def test_training_rate(benchmark, torch_warm, push_episodes, repetition: int, ca
         "kind": "training", "case": case, "precision": precision, "repetition": repetition,
         "task": TASK, "budget_env_steps": TRAINING_ENV_STEPS, **facts,
     })
+
+
+# ----- profile: where a cycle's time goes, against the CPU's matmul limit --------------------
+PROFILE_CASES = ("ddpg-her", "rail")
+PROFILE_ENV_STEPS = int(os.environ.get("RAILBENCH_BENCH_PROFILE_STEPS", "1000"))
+
+
+@pytest.mark.parametrize(("case", "precision"),
+                         [(case, precision) for case in PROFILE_CASES for precision in PRECISIONS],
+                         ids=[f"profile-{case}-{precision}" for case in PROFILE_CASES
+                              for precision in PRECISIONS])
+def test_training_profile(benchmark, torch_warm, push_episodes, case: str,
+                          precision: str) -> None:
+    """Phase times of a short whole training run (``benchmark.profile``) and its matrix
+    products timed alone at the same shapes and precision."""
+    from benchmark.profile import gemm_peak_seconds, profile_summary, profile_training
+
+    method = get_method(case)
+    config = dataclasses.replace(method.config_type(), matmul_precision=precision)
+    cycles = PROFILE_ENV_STEPS // (config.episodes_per_cycle * 50)
+    demos = push_episodes["demo_dicts"] if method.uses_demos else None
+    result: dict[str, Any] = {}
+
+    def target() -> None:
+        def train() -> None:
+            method.train(_env_pool(config.episodes_per_cycle + 1), demos, PROFILE_ENV_STEPS,
+                         SEED, config, evaluation=NO_EVALUATION)
+
+        profiled = profile_training(train, cycles)
+        set_torch(precision)
+        result.update(profile_summary(profiled, gemm_peak_seconds(profiled.gemm_counts)))
+
+    benchmark.group = f"profile-{case}-{precision}"
+    benchmark.pedantic(target, rounds=1, iterations=1, warmup_rounds=0)
+    benchmark.extra_info.update({"kind": "profile", "case": case, "precision": precision,
+                                 "task": TASK, "budget_env_steps": PROFILE_ENV_STEPS, **result})
+
+
+# ----- levers measured on one MLP: K stacked seeds, torch.compile ----------------------------
+LEVER_BATCH = 256
+LEVER_SEEDS = 3
+
+
+def _mlp_step(seeds: int, compiled: bool) -> Callable[[], None]:
+    """Forward + backward of a 3 x 256 ReLU MLP on a 256-row batch (28 inputs, the actor's
+    shape), for one network or ``seeds`` stacked ones (batched matmuls)."""
+    generator = torch.Generator().manual_seed(SEED)
+    sizes = [28, *REFERENCE.hidden_sizes, 4]
+    stack = (seeds,) if seeds > 1 else ()
+    weights = [torch.randn(*stack, a, b, generator=generator).mul_(a ** -0.5).requires_grad_()
+               for a, b in itertools.pairwise(sizes)]
+    x = torch.randn(*stack, LEVER_BATCH, sizes[0], generator=generator)
+
+    def loss(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+        for i, weight in enumerate(weights):
+            x = x @ weight
+            if i < len(weights) - 1:
+                x = torch.relu(x)
+        return x.square().mean()
+
+    forward = torch.compile(loss) if compiled else loss
+
+    def step() -> None:
+        forward(x, weights).backward()
+
+    return step
+
+
+LEVER_CASES = {"mlp-1": (1, False), f"mlp-stacked-{LEVER_SEEDS}": (LEVER_SEEDS, False),
+               "mlp-1-compiled": (1, True)}
+
+
+@pytest.mark.parametrize(("lever", "precision"),
+                         [(lever, precision) for lever in LEVER_CASES for precision in PRECISIONS],
+                         ids=[f"lever-{lever}-{precision}" for lever in LEVER_CASES
+                              for precision in PRECISIONS])
+def test_lever(benchmark, torch_warm, lever: str, precision: str) -> None:
+    """Seconds per forward + backward of one MLP (per seed for the stacked case)."""
+    seeds, compiled = LEVER_CASES[lever]
+    set_torch(precision)
+    step = _mlp_step(seeds, compiled)
+    start = time.perf_counter()
+    step()  # compiles, where compiled
+    first_s = time.perf_counter() - start
+    benchmark.group = f"lever-{lever}-{precision}"
+    benchmark.pedantic(step, rounds=30, iterations=5, warmup_rounds=3)
+    benchmark.extra_info.update({"kind": "lever", "case": lever, "precision": precision,
+                                 "seeds": seeds, "compiled": compiled, "first_call_s": first_s})
