@@ -74,7 +74,7 @@ def test_training_ratios_and_goal_verdicts(report_json) -> None:
 def test_report_renders_goal_tables_and_provenance(report_json, tmp_path) -> None:
     out = bench_report.write_report(report_json, tmp_path / "training_bench.md")
     text = out.read_text()
-    assert "| ddpg-her (ieee): whole-training env steps/s >= 3x SB3 DDPG+HER (ieee) | 2.50x" \
+    assert "| ddpg-her (ieee): whole-training env steps/s >= 4x SB3 DDPG+HER (ieee) | 2.50x" \
         in text
     assert "| rail (ieee) / SB3 (ieee) | 1.25 |" in text
     assert "SB3 model construction (not timed): 4.0-4.0 s" in text
