@@ -304,7 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     import tasks
 
-    parser = argparse.ArgumentParser(prog="railbench", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="railbench",
+        description="The RAIL benchmark: tasks and their demonstrations, training runs, "
+                    "studies (tasks x methods x demo levels x seeds), their results table, "
+                    "the paper's tables and figures, and the leaderboard.")
     commands = parser.add_subparsers(dest="command", required=True)
 
     play = commands.add_parser("demo-play",

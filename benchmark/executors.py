@@ -51,15 +51,40 @@ def usable_cpus() -> int:
         (os.cpu_count() or 1)
 
 
+def _stop_worker(signum: int, frame: object) -> None:
+    """SIGTERM/SIGINT in a worker: stop like Ctrl-C (the run records 'interrupted' and its
+    atomic writes remove their temp files), and ignore the signals that follow, so the
+    clean-up itself is never cut short."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def _init_local_worker() -> None:
-    """One BLAS/torch thread per worker; die with the runner (Linux)."""
+    """One BLAS/torch thread per worker; stop cleanly on SIGTERM or SIGINT; die with the
+    runner (Linux)."""
     os.environ["OMP_NUM_THREADS"] = "1"
+    signal.signal(signal.SIGTERM, _stop_worker)
+    signal.signal(signal.SIGINT, _stop_worker)
     if sys.platform.startswith("linux"):
         pr_set_pdeathsig = 1
         ctypes.CDLL(None).prctl(pr_set_pdeathsig, signal.SIGKILL)
     import torch
 
     torch.set_num_threads(1)
+
+
+def _execute_in_worker(job: RunJob) -> RunOutcome:
+    """``execute_run`` in a pool worker; a stopped worker exits once its run has recorded
+    the interruption (the pool would otherwise keep it waiting for more work)."""
+    try:
+        return execute_run(job)
+    except KeyboardInterrupt:
+        os._exit(130)
+
+
+WORKER_STOP_TIMEOUT_S = 30.0
+"""How long a stopped worker may take to record its run as interrupted."""
 
 
 class LocalExecutor:
@@ -82,7 +107,7 @@ class LocalExecutor:
 
     def submit(self, job: RunJob) -> None:
         self._attempts[job.spec.run_id] = self._attempts.get(job.spec.run_id, 0) + 1
-        self._futures[self._pool.submit(execute_run, job)] = job
+        self._futures[self._pool.submit(_execute_in_worker, job)] = job
 
     def wait(self, timeout_s: float) -> list[RunOutcome]:
         if not self._futures:
@@ -119,8 +144,11 @@ class LocalExecutor:
         if self._futures:
             # Runs still going (the runner was interrupted): stop their workers now; each
             # run keeps its last checkpoint and resumes on the next invocation.
-            for process in list(getattr(self._pool, "_processes", {}).values()):
+            processes = list(getattr(self._pool, "_processes", {}).values())
+            for process in processes:
                 process.terminate()
+            for process in processes:  # let each record 'interrupted' and clean up
+                process.join(timeout=WORKER_STOP_TIMEOUT_S)
             self._futures.clear()
         self._pool.shutdown(wait=True, cancel_futures=True)
 

@@ -92,6 +92,10 @@ class RunSpec:
         if not method.uses_demos and self.demo_level is not None:
             raise ValueError(f"method {self.method!r} uses no demonstrations; "
                              f"got demo level {self.demo_level!r}")
+        from tasks.quality import LEVELS
+
+        if self.demo_level is not None and self.demo_level not in LEVELS:
+            raise ValueError(f"unknown demo level {self.demo_level!r}; known: {list(LEVELS)}")
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
@@ -198,6 +202,22 @@ def read_curve(directory: Path) -> list[EvaluationRecord]:
     return records
 
 
+def remove_stale_temp_files(directory: Path) -> list[Path]:
+    """Delete the temp files of atomic writes a killed process left (``.<name>.<random>``
+    beside ``<name>``); only the process that claims a run calls this. The removed paths."""
+    removed = []
+    for path in directory.glob(".*.*"):
+        name = path.name[1:].rsplit(".", 1)[0]
+        if path.is_file() and (name in RUN_FILES or (directory / name).exists()):
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
+RUN_FILES = ("run.json", "curve.jsonl", "status.json", "checkpoint.pt")
+"""The files of a run directory."""
+
+
 def read_status(directory: Path) -> dict[str, Any]:
     """The run's status, or ``{"state": "pending"}`` if it never started."""
     path = Path(directory) / "status.json"
@@ -242,6 +262,7 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
 
     directory = Path(directory)
     _check_directory(directory, spec)
+    remove_stale_temp_files(directory)
     status = read_status(directory)
     if status["state"] == "done":
         return RunResult(directory, read_curve(directory), None, already_done=True)
@@ -258,6 +279,7 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
                                   final_episodes=spec.eval_final_episodes)
     records: list[EvaluationRecord] = read_curve(directory)
     bar = tqdm(total=spec.budget_env_steps, disable=not progress, unit="step",
+               initial=min(records[-1].env_steps, spec.budget_env_steps) if records else 0,
                desc=f"{spec.method} {spec.task} {spec.demo_level or ''} s{spec.seed}".strip())
 
     stopped: list[bool] = []

@@ -344,7 +344,12 @@ class _RunBars:
             return
         spec = job.spec
         label = " ".join(filter(None, (spec.method, spec.task, spec.demo_level, f"s{spec.seed}")))
+        try:  # a resumed run's bar starts where its record stands
+            done_steps = int(read_status(Path(job.directory)).get("env_steps", 0))
+        except (OSError, ValueError):
+            done_steps = 0
         self.bars[job.spec.run_id] = tqdm(total=spec.budget_env_steps, desc=label, unit="step",
+                                          initial=min(done_steps, spec.budget_env_steps),
                                           position=self.free.pop(0), leave=False)
         self.bars[job.spec.run_id].directory = Path(job.directory)  # type: ignore[attr-defined]
 

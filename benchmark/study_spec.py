@@ -26,6 +26,7 @@ unknown config field(s) ['lr']``.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import hashlib
 import json
 import tomllib
@@ -139,9 +140,14 @@ def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySp
     version = data.get("schema_version", STUDY_SCHEMA_VERSION)
     if version != STUDY_SCHEMA_VERSION:
         raise _fail(source, "schema_version", f"expected {STUDY_SCHEMA_VERSION}; got {version!r}")
+    known = {field.name for field in dataclasses.fields(StudySpec)}
     for required in ("name", "tasks", "methods", "seeds", "budget_env_steps"):
         if required not in data:
-            raise _fail(source, required, "missing (required)")
+            unknown = sorted(set(data) - known)
+            close = difflib.get_close_matches(required, unknown, n=1)
+            hint = (f"; the spec has an unknown key {close[0]!r}: a misspelling?" if close
+                    else f"; unknown key(s): {unknown}" if unknown else "")
+            raise _fail(source, required, f"missing (required){hint}")
     try:
         import_plugins(tuple(data.get("plugins", ())))
     except ImportError as error:

@@ -122,3 +122,16 @@ def test_run_id_follows_the_resolved_method_config(monkeypatch) -> None:
     monkeypatch.setattr(method, "config_type", QuieterNoise)
     assert spec.run_id != before
     assert recorded_run_id(record) == before  # the record keeps its own identity
+
+
+def test_stale_temp_files_of_atomic_writes_are_removed(tmp_path) -> None:
+    from benchmark.runs import remove_stale_temp_files
+
+    (tmp_path / "status.json").write_text("{}")
+    stale = [tmp_path / ".status.json.k3j2h1g0", tmp_path / ".curve.jsonl.abcdefgh"]
+    for path in stale:
+        path.write_text("half")
+    keep = tmp_path / ".notes.x"  # not a temp file of a run file
+    keep.write_text("mine")
+    assert sorted(remove_stale_temp_files(tmp_path)) == sorted(stale)
+    assert keep.exists() and (tmp_path / "status.json").exists()

@@ -426,6 +426,9 @@ def test_ctrl_c_or_sigterm_stops_the_study_and_the_rerun_completes(
     assert "interrupted; rerun the same command" in runner.stderr.read()
     status = study_status(out)
     assert status.counts["running"] == 0 and status.counts["done"] == 0
+    run_dirs = list((out / "runs").glob("*"))
+    assert [read_status(d)["state"] for d in run_dirs] == ["interrupted"] * 2
+    assert not [p for d in run_dirs for p in d.glob(".*")]  # no temp file left behind
     assert subprocess.run(_study_command(spec, out), cwd=REPO, env=_env(),
                           timeout=120).returncode == 0
     for records in curves(out).values():
