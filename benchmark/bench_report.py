@@ -189,7 +189,7 @@ def render(summary: dict[str, Any], json_path: Path) -> str:
         "",
         "railbench Push, one torch intra-op thread, float32 matmuls either exact (`ieee`, "
         "the default of `DDPGConfig.matmul_precision`) or with bfloat16 inputs (`bf16`; SB3 "
-        "runs under the same process-wide setting). Reference settings of DESIGN.md "
+        "runs under the same process-wide setting). Reference settings of docs/design.md "
         "section 4 for all: 3 x 256 ReLU actor and critic, Adam 1e-3, batch 256, buffer 1e6, "
         "gamma 0.98, HER 'future' k = 4, 40 updates per 100 env steps (two 50-step episodes). "
         "SB3 is `DDPG` + `HerReplayBuffer` with tau 0.05 (polyak after every gradient step, "

@@ -211,9 +211,13 @@ def _paper(args: argparse.Namespace) -> int:
     from benchmark.report.stats import DEFAULT_REPS
 
     inputs = read_inputs(args.results, spec=args.spec, study=args.study)
-    for path in write_paper(inputs, args.out or DEFAULT_OUT, seed=args.seed,
-                            reps=args.reps or DEFAULT_REPS):
+    out = args.out or DEFAULT_OUT
+    for path in write_paper(inputs, out, seed=args.seed, reps=args.reps or DEFAULT_REPS):
         print(path)
+    if args.readme is not None:
+        from benchmark.report.paper import splice_readme
+
+        print(splice_readme(args.readme, Path(out) / "tables" / "claims.md"))
     return 0
 
 
@@ -247,6 +251,9 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
         parser.add_argument("--seed", type=int, default=0, help="root seed of the bootstrap")
         parser.add_argument("--reps", type=int, default=None,
                             help="bootstrap resamples per interval (default: 50000)")
+    paper.add_argument("--readme", type=Path, default=None,
+                       help="also fill this README's generated claims block from the new "
+                            "claims table")
     paper.set_defaults(handler=_paper)
     leaderboard.set_defaults(handler=_leaderboard)
 

@@ -1,4 +1,4 @@
-"""The evaluation protocol (DESIGN.md section 5) and the seeds of a run.
+"""The evaluation protocol (docs/design.md section 5) and the seeds of a run.
 
 - Every ``every_env_steps`` training env steps (and at step 0), the current
   policy plays ``episodes`` deterministic test episodes (no exploration

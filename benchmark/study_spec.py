@@ -49,7 +49,7 @@ TUNED_DIR = ABLATIONS_DIR / "tuned"
 
 @dataclasses.dataclass(frozen=True)
 class EvaluationSpec:
-    """The evaluation protocol of every run of the study (DESIGN.md section 5)."""
+    """The evaluation protocol of every run of the study (docs/design.md section 5)."""
 
     every_env_steps: int = 5000
     """Env steps between evaluations."""

@@ -1,4 +1,4 @@
-"""Optuna tuning of a method's hyper-parameters (DESIGN.md section 5).
+"""Optuna tuning of a method's hyper-parameters (docs/design.md section 5).
 
 ``python -m benchmark.tune --method rail --task Push --demos expert`` (or ``nox -s tune --
 ...``) runs one Optuna study per (method, task, demo level):

@@ -90,7 +90,7 @@ def render_markdown(rows: Sequence[LevelRow], provenance: dict[str, Any], figure
         "# Demonstration quality ladder",
         "",
         "Measured quality of the degraded scripted demonstrator per task and level "
-        "(DESIGN.md section 3). Every episode is kept, failed ones included. Success = "
+        "(docs/design.md section 3). Every episode is kept, failed ones included. Success = "
         "success at the last of the 50 steps; the interval is the Wilson 95% score interval; "
         "return is the undiscounted sum of the sparse rewards (-1 per step away from the goal, "
         "so -50 is the worst); distance is the cube-to-goal distance after the last step; steps "

@@ -50,7 +50,7 @@ OBSERVATION_NAMES: tuple[str, ...] = (
     "grip_velp_x", "grip_velp_y", "grip_velp_z",
     "finger_vel_0", "finger_vel_1",
 )
-"""Names of the 25 observation entries, in order (DESIGN.md section 2).
+"""Names of the 25 observation entries, in order (docs/design.md section 2).
 
 finger_0/1 are our left/right finger joints and Fetch's r/l finger joints
 (its joint order); the gripper is symmetric so the two read alike.
@@ -801,7 +801,7 @@ def differences(results: dict[str, Any]) -> list[dict[str, str]]:
         f"nv {mf['nv']}, {mf['nbody']} bodies, {mf['ngeom']} geoms)",
         "yes",
         "Fetch drives its arm only through the mocap weld, its joints are never actuated; "
-        "the hand alone reproduces the controlled motion (DESIGN.md section 2)")
+        "the hand alone reproduces the controlled motion (docs/design.md section 2)")
     add("gripper orientation",
         "no rotational DoF: always pointing down", "mocap quaternion fixed to (1, 0, 1, 0) "
         "each step, held by the weld", "yes", "same downward orientation; ours cannot tilt")

@@ -16,7 +16,7 @@ A quality level is a named ``Degradation`` per task, read from
 ``ablations/demo_levels.toml`` and validated with errors that name the file
 and the field. Levels ``expert``, ``good``, ``medium`` and ``poor`` are
 calibrated so that their measured success rates fall near 100%, 75%, 50% and
-25% (DESIGN.md section 3). Failed episodes are part of a level: quality is
+25% (docs/design.md section 3). Failed episodes are part of a level: quality is
 measured, never filtered.
 
 Randomness is explicit: ``episode_policy`` takes the episode's

@@ -1,7 +1,7 @@
 """The facts of each task, as frozen data.
 
 Every number here is a fact of the Gymnasium-Robotics Fetch tasks that our
-tasks reproduce (see DESIGN.md section 2); the task code reads them from here
+tasks reproduce (see docs/design.md section 2); the task code reads them from here
 and never hard-codes them.
 """
 

@@ -1,7 +1,7 @@
 """Typed configuration of the shared off-policy core.
 
 Every field carries its meaning and unit in its docstring. The defaults are the
-reference defaults of DESIGN.md section 4 (OpenAI baselines HER, one worker).
+reference defaults of docs/design.md section 4 (OpenAI baselines HER, one worker).
 Methods extend :class:`DDPGConfig` with their own fields (a frozen dataclass
 each), and :func:`config_from_mapping` builds any of them from a TOML table,
 with an error naming the offending field.

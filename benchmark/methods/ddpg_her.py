@@ -19,7 +19,7 @@ from benchmark.methods.registry import register_method
 if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in
     import optuna
 
-# ----- config: the core's reference defaults (DESIGN.md section 4), nothing added -------------
+# ----- config: the core's reference defaults (docs/design.md section 4), nothing added --------
 DDPGHERConfig = DDPGConfig
 
 

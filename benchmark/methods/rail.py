@@ -1,7 +1,7 @@
 """RAIL: robust adversarial imitation learning (Zuo et al. 2020) and its ablations.
 
 **Reconstruction.** The paper's full text is not available to us; this is our
-reading of its abstract (DESIGN.md section 4) on the shared DDPG + HER core.
+reading of its abstract (docs/design.md section 4) on the shared DDPG + HER core.
 
 - *Off-policy AIL.* A discriminator D(s, a, g) learns to tell demonstration
   transitions (label 1) from the agent's replayed transitions (label 0):

@@ -158,6 +158,42 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
     return written
 
 
+def _without_column(table: str, column: str) -> str:
+    """A Markdown table with one column dropped (the README leaves the rules to the file)."""
+    lines = table.strip().splitlines()
+    header = [name.strip() for name in lines[0].strip().strip("|").split(" | ")]
+    keep = [i for i, name in enumerate(header) if name != column]
+    out = []
+    for line in lines:
+        if set(line.strip()) <= set("|-: "):  # the separator row
+            out.append("|" + "---|" * len(keep))
+            continue
+        row = line.strip().strip("|").split(" | ")
+        out.append("| " + " | ".join(row[i].strip() for i in keep) + " |")
+    return "\n".join(out)
+
+
+README_BEGIN = "<!-- railbench paper: claims (generated; do not edit) -->"
+README_END = "<!-- railbench paper: end of claims -->"
+
+
+def splice_readme(readme: Path | str, claims_markdown: Path | str) -> Path:
+    """Replace the block between :data:`README_BEGIN` and :data:`README_END` of ``readme``
+    with the claims table of ``claims_markdown`` (a file ``write_paper`` wrote), so the
+    README shows the generated table, not a copy typed in."""
+    readme, claims_markdown = Path(readme), Path(claims_markdown)
+    text = readme.read_text()
+    if README_BEGIN not in text or README_END not in text:
+        raise ValueError(f"{readme}: no block {README_BEGIN!r} ... {README_END!r} to fill")
+    claims = claims_markdown.read_text()
+    table = _without_column(claims[claims.index("| claim |"):].split("\n\n")[0], "rule")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    body = (f"{README_BEGIN}\n_From `{claims_markdown.as_posix()}` "
+            f"(`railbench paper --readme {readme.name}`)._\n\n{table}\n{README_END}")
+    return atomic_write_text(readme, head + body + tail)
+
+
 def write_leaderboard(inputs: PaperInputs, out: Path | str = DEFAULT_LEADERBOARD, *,
                       seed: int = 0, reps: int = DEFAULT_REPS) -> Path:
     """The leaderboard alone, as Markdown (``results/leaderboard.md``)."""

@@ -85,7 +85,7 @@ def _sb3():
 
 
 def sb3_ddpg_her(env: gym.Env, learning_starts: int, seed: int = SEED):
-    """SB3 DDPG + HerReplayBuffer with our reference settings (DESIGN.md section 4): 3 x 256
+    """SB3 DDPG + HerReplayBuffer with our reference settings (docs/design.md section 4): 3 x 256
     ReLU actor and critic, Adam 1e-3, batch 256, buffer 1e6, gamma 0.98, tau 0.05, Gaussian
     noise 0.2, 'future' goals with k = 4, 40 gradient steps after every 100 env steps (two
     50-step episodes). Differences that remain: SB3's networks also see the achieved goal

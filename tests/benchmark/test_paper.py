@@ -333,3 +333,21 @@ def test_a_spec_adds_its_planned_cells(tmp_path):
     assert inputs.spec_label == "`ablations/reduced.toml`"
     path = write_leaderboard(inputs, tmp_path / "board.md", reps=200)
     assert "| - | rail-no-vr-no-hc | no runs |" in path.read_text()
+
+
+def test_the_readme_block_is_filled_from_the_claims_file(tmp_path) -> None:
+    from benchmark.report.paper import README_BEGIN, README_END, splice_readme
+
+    claims = tmp_path / "claims.md"
+    claims.write_text("# Claims\n\n> provenance\n\n| claim | verdict |\n|---|---|\n| a | ok |\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{README_BEGIN}\nold\n{README_END}\nrest\n")
+    splice_readme(readme, claims)
+    text = readme.read_text()
+    assert text.startswith("intro\n") and text.endswith(f"{README_END}\nrest\n")
+    assert "| a | ok |" in text and "old" not in text and "provenance" not in text
+    splice_readme(readme, claims)
+    assert readme.read_text() == text  # idempotent
+    readme.write_text("no block")
+    with pytest.raises(ValueError, match="no block"):
+        splice_readme(readme, claims)

@@ -60,7 +60,7 @@ def test_fifty_step_truncation_and_no_termination(make_env, name: str) -> None:
 
 
 def test_physics_and_scene_facts(make_env) -> None:
-    """The numbers of DESIGN.md section 2, read from the compiled model."""
+    """The numbers of docs/design.md section 2, read from the compiled model."""
     env = make_env("PickAndPlace")
     env.reset(seed=0)
     model, data = env.unwrapped.physics.model.ptr, env.unwrapped.physics.data.ptr

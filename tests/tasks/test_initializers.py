@@ -10,7 +10,7 @@ from tasks import initializers
 from tasks.spec import OBJECT_REST_Z, PICK_AND_PLACE, PUSH, REACH
 
 GOAL_Z = 0.425
-"""Table top 0.4 + cube half-size 0.025 (DESIGN.md section 2)."""
+"""Table top 0.4 + cube half-size 0.025 (docs/design.md section 2)."""
 
 
 class ScriptedSource:

@@ -18,7 +18,7 @@ from tasks.demonstrator import expert_policy
 from tests.tasks.geometry import euler_xyz_matrix, matrix_to_quat
 
 CONTROL_DT_S = 0.04
-"""0.002 s x 20 substeps (DESIGN.md section 2)."""
+"""0.002 s x 20 substeps (docs/design.md section 2)."""
 OBJECT_TASKS = ("Push", "PickAndPlace")
 
 
@@ -76,7 +76,7 @@ def test_reach_achieved_goal_is_the_grip_position(make_env) -> None:
 
 @pytest.mark.parametrize(
     ("name", "expected"),
-    # DESIGN.md section 2: about (1.363, 0.749, 0.416) for Push, 0.2 m higher
+    # docs/design.md section 2: about (1.363, 0.749, 0.416) for Push, 0.2 m higher
     # (about (1.342, 0.749, 0.535)) when the goal may be in the air.
     [("Push", (1.363, 0.749, 0.416)), ("PickAndPlace", (1.342, 0.749, 0.535)),
      ("Reach", (1.342, 0.749, 0.535))],
