@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -132,7 +133,8 @@ def _train(args: argparse.Namespace) -> int:
                    eval_final_episodes=args.final_eval_episodes)
     directory = args.out or default_run_directory(spec)
     print(f"run {spec.run_id} -> {directory}")
-    result = train_run(spec, directory, progress=not args.quiet, command=sys.argv)
+    result = train_run(spec, directory, progress=not args.quiet, command=sys.argv,
+                       allow_dirty=args.allow_dirty or None)
     if result.already_done:
         print(f"already done: {directory}")
     elif result.resumed_from_env_steps is not None:
@@ -163,7 +165,10 @@ def _study_run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt  # SIGTERM (schedulers, `kill`): stop as Ctrl-C does
 
     signal.signal(signal.SIGTERM, stop)
+    if args.allow_dirty:  # the workers inherit it
+        from benchmark.runs import ALLOW_DIRTY_ENV
 
+        os.environ[ALLOW_DIRTY_ENV] = "1"
     report = run_study(args.spec, args.out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
@@ -285,6 +290,9 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                      help="start nothing after this long; running runs stop at their next "
                           "evaluation, resumable")
     run.add_argument("--retry-failed", action="store_true", help="run failed runs again")
+    run.add_argument("--allow-dirty", action="store_true",
+                     help="record runs even though the code differs from the commit (each "
+                          "run records the diff's hash)")
     run.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
                      help="run only these methods' runs this time")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -350,6 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run directory (default: "
                             "runs/<task>/<method>[-<level>]/seed<k>-<steps>)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.add_argument("--allow-dirty", action="store_true",
+                       help="record the run even though the code differs from the commit")
     train.set_defaults(handler=_train)
 
     runs_parser = commands.add_parser("runs", help="reports rebuilt from run directories")

@@ -57,6 +57,10 @@ def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict
         "run_directory": str(directory.relative_to(root) if root else directory),
         "git_commit": provenance.get("git", {}).get("commit"),
         "git_dirty": provenance.get("git", {}).get("dirty"),
+        "code_sha256": provenance.get("code_sha256"),
+        "segments": len(run.get("segments") or [provenance]),
+        "dirty_segments": sum(bool(segment["provenance"].get("git", {}).get("dirty"))
+                              for segment in run.get("segments") or [{"provenance": provenance}]),
         "packages": json.dumps(packages, sort_keys=True),
         "torch_version": packages.get("torch"), "mujoco_version": packages.get("mujoco"),
         "host": provenance.get("host", {}).get("hostname"),

@@ -18,6 +18,7 @@ import hashlib
 import inspect
 import json
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -250,14 +251,61 @@ def load_demos(spec: RunSpec, progress: bool = False) -> tuple[Any, dict[str, An
     return result.dataset, quality
 
 
+ALLOW_DIRTY_ENV = "RAILBENCH_ALLOW_DIRTY"
+"""Set to 1 to record runs from code that differs from a commit (``--allow-dirty``)."""
+
+
+class UncommittedCodeError(RuntimeError):
+    """A run would be recorded from code that no commit holds."""
+
+
+def check_code_committed(allow_dirty: bool | None = None) -> None:
+    """Refuse (``UncommittedCodeError``) when the code that decides a run's numbers differs
+    from the checkout's commit, unless allowed (``allow_dirty``, or the environment's
+    :data:`ALLOW_DIRTY_ENV` when None). Outside a git checkout nothing is refused: the run
+    still records its code identity."""
+    from tasks import provenance
+
+    if allow_dirty is None:
+        allow_dirty = os.environ.get(ALLOW_DIRTY_ENV, "") not in ("", "0")
+    if allow_dirty:
+        return
+    changed = provenance.uncommitted_code()
+    if changed:
+        shown = ", ".join(changed[:5]) + (f" and {len(changed) - 5} more" if len(changed) > 5
+                                          else "")
+        raise UncommittedCodeError(
+            f"the code that decides a run's numbers differs from the commit ({shown}); "
+            "commit it first so the run can be reproduced, or pass --allow-dirty (or set "
+            f"{ALLOW_DIRTY_ENV}=1; the run "
+            "then records the diff's hash and the tables mark it)")
+
+
+def _segments(directory: Path, provenance_now: dict[str, Any],
+              records: Sequence[EvaluationRecord]) -> list[dict[str, Any]]:
+    """The run's segments so far plus this one: each (re)start's provenance, the env step
+    and the run's wall time it started from (a resumed run keeps every segment's code)."""
+    previous: list[dict[str, Any]] = []
+    run_file = directory / "run.json"
+    if records and run_file.exists():
+        recorded = json.loads(run_file.read_text())
+        previous = recorded.get("segments") or [
+            {"provenance": recorded["provenance"], "from_env_steps": 0, "from_wall_s": 0.0}]
+    return [*previous, {"provenance": provenance_now,
+                        "from_env_steps": records[-1].env_steps if records else 0,
+                        "from_wall_s": records[-1].wall_s if records else 0.0}]
+
+
 def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
               command: Sequence[str] | None = None,
-              on_record: Callable[[EvaluationRecord], bool] | None = None) -> RunResult:
+              on_record: Callable[[EvaluationRecord], bool] | None = None,
+              allow_dirty: bool | None = None) -> RunResult:
     """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one.
 
     ``on_record`` sees each evaluation record once it is written; returning True stops the
     training after that evaluation (its checkpoint is saved: rerunning continues). A run
-    stopped that way keeps the state "running" (it is not done)."""
+    stopped that way keeps the state "running" (it is not done). Code that differs from
+    the commit is refused unless ``allow_dirty`` (:func:`check_code_committed`)."""
     from tasks import provenance
 
     directory = Path(directory)
@@ -266,13 +314,15 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     status = read_status(directory)
     if status["state"] == "done":
         return RunResult(directory, read_curve(directory), None, already_done=True)
+    check_code_committed(allow_dirty)
     method = get_method(spec.method)
     config = spec.method_config()
     demos, demo_quality = load_demos(spec, progress=progress)
+    segments = _segments(directory, provenance.collect(command), read_curve(directory))
     atomic_write_json(directory / "run.json", {
         "schema_version": RUN_SCHEMA_VERSION, "run_id": spec.run_id, "spec": spec.to_dict(),
         "method_config": config_to_dict(config), "demonstrations": demo_quality,
-        "provenance": provenance.collect(command),
+        "provenance": segments[0]["provenance"], "segments": segments,
     })
     evaluation = EvaluationConfig(every_env_steps=spec.eval_every_env_steps,
                                   episodes=spec.eval_episodes,

@@ -31,7 +31,14 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from benchmark.runs import RunSpec, atomic_write_json, read_status, recorded_run_id, train_run
+from benchmark.runs import (
+    RunSpec,
+    atomic_write_json,
+    check_code_committed,
+    read_status,
+    recorded_run_id,
+    train_run,
+)
 from benchmark.study_spec import (
     STUDY_SCHEMA_VERSION,
     PlannedRun,
@@ -291,6 +298,7 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
 
     spec_path = resolve_spec_path(spec_file)
     spec = load_study_spec(spec_path)
+    check_code_committed()  # before any run starts (each worker checks again)
     planned = {p.run_id: p for p in expand_runs(spec)}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -72,6 +72,20 @@ CODE_PATTERNS: tuple[str, ...] = ("tasks/**/*.py", "benchmark/**/*.py", "ablatio
 tuned parameters, and the dependency pins (not the README, tests or results)."""
 
 
+CODE_PATHS: tuple[str, ...] = ("tasks", "benchmark", "ablations", "pyproject.toml",
+                                "constraints.txt")
+"""The paths of :data:`CODE_PATTERNS`, for asking git about them."""
+
+
+def uncommitted_code() -> list[str] | None:
+    """Code files (:data:`CODE_PATHS`) that differ from the checkout's commit, untracked
+    ones included; None where git cannot tell (not a checkout, no git)."""
+    status = _git("status", "--porcelain", "--untracked-files=all", "--", *CODE_PATHS)
+    if status is None:
+        return None
+    return sorted(line[3:] for line in status.splitlines() if line.strip())
+
+
 def code_identity(root: Path = REPO_ROOT) -> str | None:
     """SHA-256 over the paths and contents of the :data:`CODE_PATTERNS` files as they are on
     disk: equal for two checkouts with the same code whatever their commits, docs or results

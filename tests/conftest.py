@@ -11,3 +11,5 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "disable")
+# Tests record runs from whatever tree they run in; the refusal itself has its own test.
+os.environ.setdefault("RAILBENCH_ALLOW_DIRTY", "1")

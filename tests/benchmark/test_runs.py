@@ -135,3 +135,45 @@ def test_stale_temp_files_of_atomic_writes_are_removed(tmp_path) -> None:
     keep.write_text("mine")
     assert sorted(remove_stale_temp_files(tmp_path)) == sorted(stale)
     assert keep.exists() and (tmp_path / "status.json").exists()
+
+
+def test_uncommitted_code_is_refused_unless_allowed(tmp_path: Path, monkeypatch) -> None:
+    from tasks import provenance
+
+    monkeypatch.delenv(runs.ALLOW_DIRTY_ENV, raising=False)
+    monkeypatch.setattr(provenance, "uncommitted_code", lambda: ["benchmark/core/ddpg.py"])
+    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=100,
+                        config_overrides=SMALL, eval_every_env_steps=100, eval_episodes=1)
+    with pytest.raises(runs.UncommittedCodeError, match=r"ddpg\.py.*--allow-dirty"):
+        runs.train_run(spec, tmp_path, progress=False)
+    assert not (tmp_path / "run.json").exists()  # nothing recorded
+    assert not runs.train_run(spec, tmp_path, progress=False, allow_dirty=True).already_done
+    monkeypatch.setattr(provenance, "uncommitted_code", lambda: [])
+    runs.check_code_committed()  # a clean tree passes
+    monkeypatch.setattr(provenance, "uncommitted_code", lambda: None)
+    runs.check_code_committed()  # no git: nothing to compare, nothing refused
+
+
+def test_a_resumed_run_keeps_each_segments_provenance(tmp_path: Path, monkeypatch) -> None:
+    from tasks import provenance
+
+    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=1000,
+                        config_overrides=SMALL, eval_every_env_steps=500, eval_episodes=1)
+    commits = iter(["first", "second"])
+    real_collect = provenance.collect
+
+    def collect(command=None):
+        facts = real_collect(command)
+        facts["git"] = {"commit": next(commits), "dirty": False}
+        return facts
+
+    monkeypatch.setattr(provenance, "collect", collect)
+    runs.train_run(spec, tmp_path, progress=False, on_record=lambda r: r.env_steps >= 500)
+    runs.train_run(spec, tmp_path, progress=False)
+    recorded = json.loads((tmp_path / "run.json").read_text())
+    segments = recorded["segments"]
+    assert [s["provenance"]["git"]["commit"] for s in segments] == ["first", "second"]
+    assert [s["from_env_steps"] for s in segments] == [0, 500]
+    assert segments[1]["from_wall_s"] > 0.0
+    assert recorded["provenance"]["git"]["commit"] == "first"
+    assert runs.read_status(tmp_path)["state"] == "done"
