@@ -1,4 +1,4 @@
-"""nox sessions: tests, lint, ablation (the study), tune, parity, bench, paper.
+"""nox sessions: tests, lint, ablation (the study), paper, leaderboard, tune, parity, bench.
 
 Every session installs the project with the exact pins of constraints.txt.
 """
@@ -59,6 +59,23 @@ def ablation(session: nox.Session) -> None:
     env = {"MUJOCO_GL": "disable"}
     session.run("railbench", "study", "run", profile, *args, env=env)
     session.run("railbench", "results", "build", out, env=env)
+
+
+@nox.session(python=PYTHON)
+def leaderboard(session: nox.Session) -> None:
+    """Rank a method on the leaderboard: ``nox -s leaderboard -- --method NAME [--plugin
+    MODULE]`` trains it under the reduced profile's protocol (resumable, into
+    results/studies/leaderboard/NAME/) and rebuilds results/leaderboard.md with the reduced
+    study's methods; with no ``--method`` it only rebuilds the table. Install a method from
+    another package into this session with ``-- --install PATH``."""
+    args = list(session.posargs)
+    install_project(session, "dev")
+    if "--install" in args:
+        at = args.index("--install")
+        session.install(*CONSTRAINTS, args[at + 1])
+        del args[at:at + 2]
+    session.run("railbench", "leaderboard", "--out", "results/leaderboard.md", *args,
+                env={"MUJOCO_GL": "disable", "MPLBACKEND": "Agg"})
 
 
 @nox.session(python=PYTHON)

@@ -227,10 +227,23 @@ def _paper(args: argparse.Namespace) -> int:
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
+    from benchmark import leaderboard
     from benchmark.report.paper import DEFAULT_LEADERBOARD, read_inputs, write_leaderboard
     from benchmark.report.stats import DEFAULT_REPS
 
-    inputs = read_inputs(args.results, spec=args.spec, study=args.study)
+    if args.method is not None:
+        table = leaderboard.run_entry(args.method, args.plugin, profile=args.profile,
+                                      root=args.entries, workers=args.workers,
+                                      progress=not args.quiet)
+        print(f"{args.method}: {table}")
+    if args.method is not None or args.results is None:
+        from benchmark.report.paper import DEFAULT_RESULTS
+
+        base = args.results or DEFAULT_RESULTS
+        inputs = leaderboard.leaderboard_inputs(
+            [base, *leaderboard.entry_tables(args.entries)], study=args.study)
+    else:
+        inputs = read_inputs(args.results, spec=args.spec, study=args.study)
     print(write_leaderboard(inputs, args.out or DEFAULT_LEADERBOARD, seed=args.seed,
                             reps=args.reps or DEFAULT_REPS))
     return 0
@@ -259,6 +272,19 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
     paper.add_argument("--readme", type=Path, default=None,
                        help="also fill this README's generated claims block from the new "
                             "claims table")
+    leaderboard.add_argument("--method", default=None,
+                             help="first run this registered method under the protocol "
+                                  "(resumable) into ENTRIES/<method>/, then rank it")
+    leaderboard.add_argument("--plugin", action="append", default=[],
+                             help="a module to import that registers the method (repeatable; "
+                                  "entry points of group railbench.methods need none)")
+    leaderboard.add_argument("--profile", default="reduced",
+                             help="the study profile whose protocol entries run under")
+    leaderboard.add_argument("--entries", type=Path, default=Path("results/studies/leaderboard"),
+                             help="where entries' studies live (default: %(default)s)")
+    leaderboard.add_argument("--workers", type=int, default=None,
+                             help="runs at once (default: the usable CPUs)")
+    leaderboard.add_argument("--quiet", action="store_true", help="no progress bars")
     paper.set_defaults(handler=_paper)
     leaderboard.set_defaults(handler=_leaderboard)
 

@@ -298,3 +298,44 @@ def spec_digest(spec: StudySpec) -> str:
     runs."""
     ids = sorted(run.run_id for run in expand_runs(spec))
     return hashlib.sha256(json.dumps([spec.name, ids]).encode()).hexdigest()[:12]
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string is a JSON string
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(item) for item in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}"
+                               for k, v in value.items()) + "}"
+    raise TypeError(f"no TOML form for {value!r}")
+
+
+def study_spec_toml(spec: StudySpec, header: str = "") -> str:
+    """A spec file that :func:`load_study_spec` reads back as ``spec`` (for studies made
+    in code, e.g. a method joining the leaderboard under a profile's protocol)."""
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    top = {"schema_version": spec.schema_version, "name": spec.name,
+           "description": spec.description, "tasks": spec.tasks,
+           "demo_levels": spec.demo_levels, "seeds": spec.seeds,
+           "budget_env_steps": dict(spec.budget_env_steps),
+           "demo_episodes": spec.demo_episodes, "demo_seed": spec.demo_seed,
+           "plugins": spec.plugins}
+    lines += [f"{key} = {_toml_value(value)}" for key, value in top.items()]
+    evaluation = {k: v for k, v in dataclasses.asdict(spec.evaluation).items() if v is not None}
+    lines += ["", "[evaluation]", *(f"{k} = {_toml_value(v)}" for k, v in evaluation.items())]
+    for name, entry in spec.methods.items():
+        lines += ["", f"[methods.{json.dumps(name)}]"]
+        for field in dataclasses.fields(MethodEntry):
+            value = getattr(entry, field.name)
+            if value is None or value == field.default or (
+                    field.name == "overrides" and not value):
+                continue
+            if field.name == "evaluation":
+                value = {k: v for k, v in dataclasses.asdict(value).items() if v is not None}
+            lines.append(f"{field.name} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"

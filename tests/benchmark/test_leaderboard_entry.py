@@ -1,0 +1,77 @@
+"""The README's "Add your method" worked example: a method in its own package, registered
+through the ``railbench.methods`` entry point, runs under a protocol and is ranked."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from benchmark import leaderboard
+from benchmark.study_spec import load_study_spec, parse_study_spec, study_spec_toml
+
+REPO = Path(__file__).resolve().parents[2]
+EXAMPLE = REPO / "examples" / "small-method"
+TINY_PROFILE = """\
+schema_version = 1
+name = "tiny"
+tasks = ["Reach"]
+demo_levels = ["expert", "poor"]
+seeds = [0]
+budget_env_steps = 200
+demo_episodes = 5
+[evaluation]
+every_env_steps = 100
+episodes = 2
+final_episodes = 3
+[methods.ddpg-her]
+overrides = {hidden_sizes = [16, 16], updates_per_cycle = 2}
+"""
+
+
+def test_a_spec_written_in_code_reads_back_equal(tmp_path: Path) -> None:
+    import tomllib
+
+    spec = parse_study_spec(tomllib.loads(TINY_PROFILE), "tiny")
+    path = tmp_path / "again.toml"
+    path.write_text(study_spec_toml(spec, "a header\nof two lines"))
+    assert load_study_spec(path) == spec
+    assert path.read_text().startswith("# a header\n# of two lines\n")
+
+
+def test_an_entry_runs_the_profile_protocol_with_its_method_only(tmp_path: Path) -> None:
+    profile = tmp_path / "tiny.toml"
+    profile.write_text(TINY_PROFILE)
+    spec = leaderboard.entry_spec("ddpg-her", profile=profile)
+    base = load_study_spec(profile)
+    assert list(spec.methods) == ["ddpg-her"] and spec.name == base.name
+    assert (spec.tasks, spec.seeds, spec.budget_env_steps, spec.evaluation) == \
+        (base.tasks, base.seeds, base.budget_env_steps, base.evaluation)
+
+
+@pytest.mark.slow
+def test_a_method_from_another_package_joins_the_leaderboard(tmp_path: Path) -> None:
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                    "--no-build-isolation", "--target", str(site), str(EXAMPLE)],
+                   check=True, capture_output=True, timeout=300)
+    profile = tmp_path / "tiny.toml"
+    profile.write_text(TINY_PROFILE)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(REPO)]),
+           "MUJOCO_GL": "disable", "MPLBACKEND": "Agg"}
+    out = tmp_path / "leaderboard.md"
+    command = [sys.executable, "-m", "benchmark.cli", "leaderboard", "--method",
+               "small-ddpg-her", "--profile", str(profile), "--entries", str(tmp_path / "e"),
+               "--results", str(tmp_path / "no-reference.parquet"), "--out", str(out),
+               "--workers", "1", "--quiet", "--reps", "200"]
+    subprocess.run(command, cwd=tmp_path, env=env, check=True, timeout=600)
+    text = out.read_text()
+    assert "| 1 | small-ddpg-her |" in text and "Reach" in text
+    study = tmp_path / "e" / "small-ddpg-her"
+    assert (study / "spec.toml").exists() and (study / "results.parquet").exists()
+    # Rerunning resumes: every run is done, nothing is trained again, the table is the same.
+    subprocess.run(command, cwd=tmp_path, env=env, check=True, timeout=600)
+    assert out.read_text() == text
