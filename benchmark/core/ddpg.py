@@ -128,11 +128,20 @@ def exploration_actions(greedy: np.ndarray, noise_std: float, random_action_prob
     """Baselines HER exploration: Gaussian noise (std ``noise_std * max_action``), clip,
     then each row replaced by a uniform random action with probability
     ``random_action_probability``."""
+    return exploration_actions_and_sources(greedy, noise_std, random_action_probability,
+                                           max_action, rng)[0]
+
+
+def exploration_actions_and_sources(greedy: np.ndarray, noise_std: float,
+                                    random_action_probability: float, max_action: float,
+                                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`exploration_actions` and, per row, whether it is a uniform random action
+    (the same draws, so both give the same actions)."""
     actions = greedy + noise_std * max_action * rng.standard_normal(greedy.shape)
     actions = np.clip(actions, -max_action, max_action)
     random_actions = rng.uniform(-max_action, max_action, size=greedy.shape)
     use_random = rng.random(greedy.shape[0]) < random_action_probability
-    return np.where(use_random[:, None], random_actions, actions).astype(np.float32)
+    return np.where(use_random[:, None], random_actions, actions).astype(np.float32), use_random
 
 
 class DDPGAgent:
@@ -221,16 +230,24 @@ class DDPGAgent:
     def act(self, obs: np.ndarray, goal: np.ndarray, rng: np.random.Generator | None = None,
             explore: bool = False) -> np.ndarray:
         """Actions [n, A] for observations [n, O] and goals [n, G]; exploratory needs ``rng``."""
-        if self._policy_updates != self.updates:
-            self.refresh_policy()
-        greedy = self._policy(self.normalized_inputs(obs, goal))
         if not explore:
-            return greedy.astype(np.float32)
+            return self._greedy(obs, goal)
         if rng is None:
             raise ValueError("exploration needs an explicit numpy Generator")
+        return self.explore(obs, goal, rng)[0]
+
+    def explore(self, obs: np.ndarray, goal: np.ndarray,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Exploratory actions [n, A] and which rows are uniform random actions [n]."""
         c = self.config
-        return exploration_actions(greedy, c.noise_std, c.random_action_probability,
-                                   self.dims.max_action, rng)
+        return exploration_actions_and_sources(self._greedy(obs, goal), c.noise_std,
+                                               c.random_action_probability,
+                                               self.dims.max_action, rng)
+
+    def _greedy(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        if self._policy_updates != self.updates:
+            self.refresh_policy()
+        return self._policy(self.normalized_inputs(obs, goal)).astype(np.float32)
 
     # ----- learning -----------------------------------------------------------------------
     def train_step(self, batch: TransitionBatch, reward_hook: RewardHook | None = None,

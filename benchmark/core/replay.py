@@ -38,18 +38,23 @@ class EpisodeArrays:
     """A stack of N equal-length episodes (T steps), float32.
 
     ``observations`` [N, T+1, O], ``achieved_goals`` [N, T+1, G],
-    ``desired_goals`` [N, T, G], ``actions`` [N, T, A].
+    ``desired_goals`` [N, T, G], ``actions`` [N, T, A]; optionally ``random_actions``
+    [N, T] bool, where exploration replaced the policy's action by a uniform random one
+    (None: no such actions, e.g. demonstrations).
     """
 
     observations: np.ndarray
     achieved_goals: np.ndarray
     desired_goals: np.ndarray
     actions: np.ndarray
+    random_actions: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n, t_plus_1 = self.observations.shape[:2]
         expected = {"achieved_goals": (n, t_plus_1), "desired_goals": (n, t_plus_1 - 1),
                     "actions": (n, t_plus_1 - 1)}
+        if self.random_actions is not None:
+            expected["random_actions"] = (n, t_plus_1 - 1)
         for name, shape in expected.items():
             if getattr(self, name).shape[:2] != shape:
                 raise ValueError(f"episode arrays: {name} has leading shape "
@@ -101,7 +106,8 @@ class TransitionBatch:
 
     ``goal`` is the goal used for training (hindsight or original) and ``reward``
     the task reward ``compute_reward(next_achieved_goal, goal)``; ``relabelled``
-    marks hindsight goals and ``is_demo`` transitions from demonstration episodes.
+    marks hindsight goals, ``is_demo`` transitions from demonstration episodes and
+    ``random_action`` actions that exploration drew uniformly at random.
     """
 
     obs: np.ndarray
@@ -115,6 +121,7 @@ class TransitionBatch:
     is_demo: np.ndarray
     episode_index: np.ndarray
     step: np.ndarray
+    random_action: np.ndarray
 
     def __len__(self) -> int:
         return int(self.reward.shape[0])
@@ -181,6 +188,8 @@ def gather_transitions(episodes: EpisodeArrays, indices: HindsightIndices,
         is_demo=is_demo,
         episode_index=ep,
         step=t,
+        random_action=(np.zeros(len(ep), dtype=bool) if episodes.random_actions is None
+                       else episodes.random_actions[ep, t]),
     )
 
 
@@ -218,6 +227,7 @@ class EpisodeReplayBuffer:
             achieved_goals=np.zeros((capacity_episodes, horizon + 1, goal_size), np.float32),
             desired_goals=np.zeros((capacity_episodes, horizon, goal_size), np.float32),
             actions=np.zeros((capacity_episodes, horizon, action_size), np.float32),
+            random_actions=np.zeros((capacity_episodes, horizon), bool),
         )
         self._is_demo = np.zeros(capacity_episodes, dtype=bool)
         self._size = 0
@@ -241,7 +251,7 @@ class EpisodeReplayBuffer:
         s = self._storage
         n = self._size
         return EpisodeArrays(s.observations[:n], s.achieved_goals[:n], s.desired_goals[:n],
-                             s.actions[:n])
+                             s.actions[:n], s.random_actions[:n])
 
     @property
     def is_demo(self) -> np.ndarray:
@@ -275,6 +285,8 @@ class EpisodeReplayBuffer:
         s.achieved_goals[slots] = episodes.achieved_goals
         s.desired_goals[slots] = episodes.desired_goals
         s.actions[slots] = episodes.actions
+        s.random_actions[slots] = False if episodes.random_actions is None \
+            else episodes.random_actions
         self._is_demo[slots] = is_demo
         self._size = min(self.capacity_episodes, max(self._size, int(slots.max()) + 1))
         self.episodes_stored += n
@@ -287,7 +299,7 @@ class EpisodeReplayBuffer:
             "observations": s.observations[:n].copy(),
             "achieved_goals": s.achieved_goals[:n].copy(),
             "desired_goals": s.desired_goals[:n].copy(),
-            "actions": s.actions[:n].copy(),
+            "actions": s.actions[:n].copy(), "random_actions": s.random_actions[:n].copy(),
             "is_demo": self._is_demo[:n].copy(), "size": n, "n_permanent": self._n_permanent,
             "next": self._next, "episodes_stored": self.episodes_stored,
         }
@@ -301,6 +313,8 @@ class EpisodeReplayBuffer:
         s = self._storage
         for name in ("observations", "achieved_goals", "desired_goals", "actions"):
             getattr(s, name)[:n] = state[name]
+        # Checkpoints before action sources were stored have none: unknown counts as policy.
+        s.random_actions[:n] = state.get("random_actions", False)
         self._is_demo[:n] = state["is_demo"]
         self._size = n
         self._n_permanent = int(state["n_permanent"])  # type: ignore[arg-type]

@@ -211,6 +211,7 @@ class OffPolicyRun:
         achieved = np.zeros((n, horizon + 1, dims.goal_size), np.float32)
         desired = np.zeros((n, horizon, dims.goal_size), np.float32)
         actions = np.zeros((n, horizon, dims.action_size), np.float32)
+        random_actions = np.zeros((n, horizon), bool)
         obs_now = np.zeros((n, dims.obs_size))
         goal_now = np.zeros((n, dims.goal_size))
         successes = np.zeros(n, dtype=bool)
@@ -220,7 +221,8 @@ class OffPolicyRun:
             obs_now[i], goal_now[i] = obs["observation"], obs["desired_goal"]
         for t in range(horizon):
             with phase("rollout.act"):
-                action = self.agent.act(obs_now, goal_now, self.exploration_rng, explore=True)
+                action, random_actions[:, t] = self.agent.explore(obs_now, goal_now,
+                                                                  self.exploration_rng)
             actions[:, t] = action
             desired[:, t] = goal_now
             for i, env in enumerate(self.envs):
@@ -233,7 +235,7 @@ class OffPolicyRun:
                     obs["achieved_goal"]
                 obs_now[i], goal_now[i] = obs["observation"], obs["desired_goal"]
                 successes[i] = info["is_success"]
-        episodes = EpisodeArrays(observations, achieved, desired, actions)
+        episodes = EpisodeArrays(observations, achieved, desired, actions, random_actions)
         self.buffer.store(episodes)
         with phase("normalizer.update"):
             self.feed_normalizers(episodes)

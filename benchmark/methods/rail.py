@@ -246,6 +246,21 @@ class VariableRewardSchedule:
         self.weight = float(state["weight"])
 
 
+def source_split_outputs(probabilities: np.ndarray, batch: TransitionBatch,
+                         prefix: str) -> dict[str, float]:
+    """D's mean output on a batch's rows split by goal source (``_relabelled``: hindsight
+    goals, ``_original_goal``) and, for agent rows, by action source (``_random_action``:
+    exploration's uniform random actions, ``_policy_action``: the policy's, with its
+    Gaussian noise). A subset without rows gives no entry. These show whether D tells
+    demonstrations from agent rows by how goals were drawn or by exploration noise rather
+    than by behaviour."""
+    splits = {"relabelled": batch.relabelled, "original_goal": ~batch.relabelled}
+    if not batch.is_demo.all():
+        splits.update(random_action=batch.random_action, policy_action=~batch.random_action)
+    return {f"{prefix}_{name}": float(probabilities[mask].mean())
+            for name, mask in splits.items() if mask.any()}
+
+
 # ----- update step ---------------------------------------------------------------------------
 def discriminator_batch_inputs(agent: DDPGAgent, batch: TransitionBatch) -> torch.Tensor:
     """D's input rows ``[s_norm, g_norm, a / max_action]`` of a sampled batch, normalised
@@ -284,11 +299,18 @@ class RAILLearner:
                                self.config.variable_reward)
 
     def discriminator_step(self) -> dict[str, float]:
-        """One D update: demonstration rows (hindsight copies with HC) against agent rows."""
+        """One D update: demonstration rows (hindsight copies with HC) against agent rows;
+        its diagnostics add D's mean output on the rows of each goal and action source."""
         expert = discriminator_demo_batch(self.demo_buffer, self.config, self.rng)
         agent = self.agent_buffer.sample(self.config.discriminator.batch_size, self.rng)
-        return self.trainer.train_step(discriminator_batch_inputs(self.agent, expert),
-                                       discriminator_batch_inputs(self.agent, agent))
+        expert_inputs = discriminator_batch_inputs(self.agent, expert)
+        agent_inputs = discriminator_batch_inputs(self.agent, agent)
+        diagnostics = self.trainer.train_step(expert_inputs, agent_inputs)
+        diagnostics.update(source_split_outputs(
+            self.trainer.discriminator.probability(expert_inputs).numpy(), expert, "d_expert"))
+        diagnostics.update(source_split_outputs(
+            self.trainer.discriminator.probability(agent_inputs).numpy(), agent, "d_agent"))
+        return diagnostics
 
     def critic_step(self) -> dict[str, float]:
         """One critic and actor update on the agent's batch (plus original demos with HC)."""

@@ -64,6 +64,7 @@ def _batch(rng: np.random.Generator, size: int = 32) -> TransitionBatch:
         next_achieved_goal=f(3), goal=f(3), reward=-np.ones(size, np.float32),
         relabelled=np.zeros(size, bool), is_demo=np.zeros(size, bool),
         episode_index=np.zeros(size, np.int64), step=np.zeros(size, np.int64),
+        random_action=np.zeros(size, bool),
     )
 
 
@@ -143,3 +144,15 @@ def test_acting_follows_the_latest_weights() -> None:
     assert not np.allclose(before, after)
     with pytest.raises(ValueError, match="Generator"):
         agent.act(obs, goal, explore=True)
+
+
+def test_exploration_sources_mark_the_random_rows() -> None:
+    from benchmark.core.ddpg import exploration_actions, exploration_actions_and_sources
+
+    greedy = np.full((200, 2), 0.9, np.float32)
+    plain = exploration_actions(greedy, 0.0, 0.3, 1.0, np.random.default_rng(3))
+    actions, random_rows = exploration_actions_and_sources(greedy, 0.0, 0.3, 1.0,
+                                                           np.random.default_rng(3))
+    np.testing.assert_array_equal(actions, plain)  # the same draws, the same actions
+    np.testing.assert_array_equal(actions[~random_rows], np.float32(0.9))  # the policy's own
+    assert (actions[random_rows] != np.float32(0.9)).all() and 30 < random_rows.sum() < 90

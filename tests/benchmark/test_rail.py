@@ -257,3 +257,19 @@ def test_rail_learns_reach_from_ten_expert_demos() -> None:
     # D separates demos from the agent, and VR lowered w as the agent began to succeed.
     assert diagnostics["d_expert"] > diagnostics["d_agent"]
     assert diagnostics["imitation_weight"] < 1.0
+
+
+def test_discriminator_outputs_split_by_goal_and_action_source() -> None:
+    batch = sample_her_transitions(_tagged_demos(2), 6, 0.5, _never_reached,
+                                   np.random.default_rng(0))
+    batch = dataclasses.replace(batch, relabelled=np.array([1, 1, 0, 0, 0, 1], bool),
+                                random_action=np.array([1, 0, 0, 0, 1, 0], bool))
+    d = np.array([0.9, 0.8, 0.1, 0.2, 0.3, 0.7])
+    split = rail.source_split_outputs(d, batch, "d_agent")
+    assert split == pytest.approx({"d_agent_relabelled": 0.8, "d_agent_original_goal": 0.2,
+                                   "d_agent_random_action": 0.6,
+                                   "d_agent_policy_action": 0.45})
+    demo = dataclasses.replace(batch, is_demo=np.ones(6, bool),
+                               relabelled=np.ones(6, bool))
+    assert rail.source_split_outputs(d, demo, "d_expert") == pytest.approx(
+        {"d_expert_relabelled": d.mean()})  # demos have no exploration, no original goal here

@@ -169,3 +169,24 @@ def test_stacking_run_episode_dicts_drops_the_last_desired_goal() -> None:
                                           for k in ("observations", "achieved_goals",
                                                     "desired_goals", "actions")})
     np.testing.assert_array_equal(stacked.desired_goals, arrays.desired_goals)
+
+
+def test_random_action_flags_are_stored_sampled_and_checkpointed() -> None:
+    n, horizon = 3, 4
+    observations = np.zeros((n, horizon + 1, 2), np.float32)
+    flags = np.zeros((n, horizon), bool)
+    flags[1, 2] = True
+    episodes = EpisodeArrays(observations, np.zeros((n, horizon + 1, 1), np.float32),
+                             np.zeros((n, horizon, 1), np.float32),
+                             np.zeros((n, horizon, 1), np.float32), flags)
+    buffer = EpisodeReplayBuffer(5, horizon, 2, 1, 1, lambda a, d: np.zeros(len(a)), 0.0)
+    buffer.store(episodes)
+    batch = buffer.sample(400, np.random.default_rng(0))
+    np.testing.assert_array_equal(batch.random_action,
+                                  (batch.episode_index == 1) & (batch.step == 2))
+    restored = EpisodeReplayBuffer(5, horizon, 2, 1, 1, lambda a, d: np.zeros(len(a)), 0.0)
+    restored.load_state_dict(buffer.state_dict())
+    np.testing.assert_array_equal(restored.episodes.random_actions, flags)
+    old = {k: v for k, v in buffer.state_dict().items() if k != "random_actions"}
+    restored.load_state_dict(old)  # a checkpoint from before the flags: none random
+    assert not restored.episodes.random_actions.any()
