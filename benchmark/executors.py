@@ -24,7 +24,7 @@ import sys
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from benchmark.study import RunJob, RunOutcome, execute_run
+from benchmark.study_jobs import RunJob, RunOutcome, execute_run
 
 DEFAULT_MAX_ATTEMPTS = 3
 """Attempts at a run whose worker process dies, before it is marked failed."""

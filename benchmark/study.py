@@ -17,137 +17,41 @@ run at the same time, and a run whose trainer died is simply taken up again.
 from __future__ import annotations
 
 import collections
-import contextlib
 import dataclasses
-import fcntl
 import json
-import os
-import platform
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from tqdm.auto import tqdm
 
 from benchmark.runs import (
-    RunSpec,
     atomic_write_json,
     check_code_committed,
     read_status,
     recorded_run_id,
-    train_run,
+)
+from benchmark.study_jobs import (
+    RunJob,
+    RunOutcome,
+    claim_run,
+    execute_run,
+    is_claimed,
 )
 from benchmark.study_spec import (
     STUDY_SCHEMA_VERSION,
     PlannedRun,
     StudySpec,
     expand_runs,
-    import_plugins,
     load_study_spec,
     resolve_spec_path,
     spec_digest,
 )
 
-CLAIM_FILE = "claim.lock"
 LOCKED_RETRY_S = 5.0
 """Seconds before a run claimed by another process is looked at again."""
-
-
-# ----- one run, in a worker ---------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class RunJob:
-    """What a worker needs to train one run (picklable, executor-independent)."""
-
-    spec: RunSpec
-    directory: str
-    deadline_unix_s: float | None = None
-    """Stop (after a checkpointed evaluation) once the clock passes this (``--max-hours``)."""
-    retry_failed: bool = False
-    """Train a run that failed before, instead of reporting its failure."""
-    plugins: tuple[str, ...] = ()
-    """Modules to import first (third-party methods)."""
-    command: tuple[str, ...] = ()
-    """The study command line (recorded in the run's provenance)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class RunOutcome:
-    """How one attempt at a run ended."""
-
-    run_id: str
-    state: str
-    """done | failed | stopped (time budget) | locked (another process trains it)."""
-    reason: str | None = None
-    host: str = ""
-    seconds: float = 0.0
-
-
-@contextlib.contextmanager
-def claim_run(directory: Path) -> Iterator[bool]:
-    """Hold the run's claim while the block runs; yields False if another process holds it."""
-    directory.mkdir(parents=True, exist_ok=True)
-    descriptor = os.open(directory / CLAIM_FILE, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
-        os.ftruncate(descriptor, 0)
-        os.write(descriptor, f"{platform.node()} pid {os.getpid()} since "
-                             f"{time.strftime('%Y-%m-%dT%H:%M:%S')}\n".encode())
-        try:
-            yield True
-        finally:
-            fcntl.flock(descriptor, fcntl.LOCK_UN)
-    finally:
-        os.close(descriptor)
-
-
-def is_claimed(directory: Path) -> bool:
-    """Whether some process holds the run's claim now."""
-    path = directory / CLAIM_FILE
-    if not path.exists():
-        return False
-    descriptor = os.open(path, os.O_RDONLY)
-    try:
-        fcntl.flock(descriptor, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(descriptor)
-    return False
-
-
-def execute_run(job: RunJob) -> RunOutcome:
-    """Claim, train (or resume) and release one run; never raises for a failing run."""
-    import_plugins(job.plugins)
-    directory = Path(job.directory)
-    start = time.perf_counter()
-    host = platform.node()
-    with claim_run(directory) as claimed:
-        if not claimed:
-            return RunOutcome(job.spec.run_id, "locked", host=host)
-        status = read_status(directory)
-        if status["state"] == "done":
-            return RunOutcome(job.spec.run_id, "done", host=host)
-        if status["state"] == "failed" and not job.retry_failed:
-            return RunOutcome(job.spec.run_id, "failed", status.get("reason"), host=host)
-
-        def past_deadline(_record: Any) -> bool:
-            return job.deadline_unix_s is not None and time.time() >= job.deadline_unix_s
-
-        try:
-            result = train_run(job.spec, directory, progress=False,
-                               command=list(job.command) or None, on_record=past_deadline)
-        except Exception as error:  # recorded in status.json by train_run
-            return RunOutcome(job.spec.run_id, "failed", f"{type(error).__name__}: {error}",
-                              host, time.perf_counter() - start)
-        state = "stopped" if result.stopped_early else "done"
-        return RunOutcome(job.spec.run_id, state, host=host,
-                          seconds=time.perf_counter() - start)
 
 
 # ----- the study directory ----------------------------------------------------------------

@@ -1,0 +1,118 @@
+"""One run of a study: the job a worker gets, the claim that keeps two processes off the
+same run, and its execution (train or resume, failures recorded, never raised).
+
+The executors (``benchmark.executors``) run :func:`execute_run` in their workers; the
+runner (``benchmark.study``) plans the jobs. Neither imports the other's internals.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import os
+import platform
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from benchmark.runs import RunSpec, read_status, train_run
+from benchmark.study_spec import import_plugins
+
+CLAIM_FILE = "claim.lock"
+
+
+# ----- one run, in a worker ---------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class RunJob:
+    """What a worker needs to train one run (picklable, executor-independent)."""
+
+    spec: RunSpec
+    directory: str
+    deadline_unix_s: float | None = None
+    """Stop (after a checkpointed evaluation) once the clock passes this (``--max-hours``)."""
+    retry_failed: bool = False
+    """Train a run that failed before, instead of reporting its failure."""
+    plugins: tuple[str, ...] = ()
+    """Modules to import first (third-party methods)."""
+    command: tuple[str, ...] = ()
+    """The study command line (recorded in the run's provenance)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOutcome:
+    """How one attempt at a run ended."""
+
+    run_id: str
+    state: str
+    """done | failed | stopped (time budget) | locked (another process trains it)."""
+    reason: str | None = None
+    host: str = ""
+    seconds: float = 0.0
+
+
+@contextlib.contextmanager
+def claim_run(directory: Path) -> Iterator[bool]:
+    """Hold the run's claim while the block runs; yields False if another process holds it."""
+    directory.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(directory / CLAIM_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, f"{platform.node()} pid {os.getpid()} since "
+                             f"{time.strftime('%Y-%m-%dT%H:%M:%S')}\n".encode())
+        try:
+            yield True
+        finally:
+            fcntl.flock(descriptor, fcntl.LOCK_UN)
+    finally:
+        os.close(descriptor)
+
+
+def is_claimed(directory: Path) -> bool:
+    """Whether some process holds the run's claim now."""
+    path = directory / CLAIM_FILE
+    if not path.exists():
+        return False
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(descriptor)
+    return False
+
+
+def execute_run(job: RunJob) -> RunOutcome:
+    """Claim, train (or resume) and release one run; never raises for a failing run."""
+    import_plugins(job.plugins)
+    directory = Path(job.directory)
+    start = time.perf_counter()
+    host = platform.node()
+    with claim_run(directory) as claimed:
+        if not claimed:
+            return RunOutcome(job.spec.run_id, "locked", host=host)
+        status = read_status(directory)
+        if status["state"] == "done":
+            return RunOutcome(job.spec.run_id, "done", host=host)
+        if status["state"] == "failed" and not job.retry_failed:
+            return RunOutcome(job.spec.run_id, "failed", status.get("reason"), host=host)
+
+        def past_deadline(_record: Any) -> bool:
+            return job.deadline_unix_s is not None and time.time() >= job.deadline_unix_s
+
+        try:
+            result = train_run(job.spec, directory, progress=False,
+                               command=list(job.command) or None, on_record=past_deadline)
+        except Exception as error:  # recorded in status.json by train_run
+            return RunOutcome(job.spec.run_id, "failed", f"{type(error).__name__}: {error}",
+                              host, time.perf_counter() - start)
+        state = "stopped" if result.stopped_early else "done"
+        return RunOutcome(job.spec.run_id, state, host=host,
+                          seconds=time.perf_counter() - start)
