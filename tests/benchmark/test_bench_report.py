@@ -79,3 +79,31 @@ def test_report_renders_goal_tables_and_provenance(report_json, tmp_path) -> Non
     assert "| rail (ieee) / SB3 (ieee) | 1.25 |" in text
     assert "SB3 model construction (not timed): 4.0-4.0 s" in text
     assert "`abc` (with uncommitted changes)" in text and "torch 2.13" in text
+
+
+def test_profile_and_lever_sections(tmp_path) -> None:
+    profile = {"kind": "profile", "case": "rail", "precision": "ieee",
+               "wall_ms_per_cycle": 400.0, "update_ms_per_cycle": 300.0,
+               "phase_ms_per_cycle": {"rollout.env_step": 50.0, "ddpg.backward": 200.0,
+                                      "ddpg.target": 100.0},
+               "other_ms_per_cycle": 50.0, "gemm_peak_ms_per_cycle": 75.0,
+               "gemm_gflop_per_cycle": 12.0, "update_gflop_s": 40.0,
+               "gemm_peak_gflop_s": 160.0}
+    levers = [{"kind": "lever", "case": case, "precision": "ieee", "seeds": seeds,
+               "compiled": False, "first_call_s": 0.0}
+              for case, seeds in (("mlp-1", 1), ("mlp-stacked-3", 3))]
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps({
+        "benchmarks": [{"name": "p", "stats": {"data": [1.0], "median": 1.0},
+                        "extra_info": profile},
+                       {"name": "l1", "stats": {"data": [0.002], "median": 0.002},
+                        "extra_info": levers[0]},
+                       {"name": "l3", "stats": {"data": [0.003], "median": 0.003},
+                        "extra_info": levers[1]}],
+        "machine_info": {}, "commit_info": {}, "datetime": "now", "version": "5"}))
+    text = (bench_report.write_report(path, tmp_path / "out.md")).read_text()
+    assert "| `ddpg.backward`: backward pass of critic and actor losses | 200.0 (50%) |" in text
+    assert "| other: loop Python, bookkeeping, diagnostics | 50.0 (12%) |" in text
+    # The updates' products alone take 75 of the updates' 300 ms: a quarter is arithmetic.
+    assert "their products need 25% of that time, the other 75%" in text
+    assert "| 3 stacked networks (K seeds) | ieee | 1.000 | 2.00x | 0.0 |" in text
