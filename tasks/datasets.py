@@ -33,7 +33,6 @@ import json
 import math
 import os
 import platform
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -47,6 +46,7 @@ import tasks
 from tasks import provenance, quality
 from tasks import spec as task_spec
 from tasks.demonstrator import run_episode
+from tasks.fileio import atomic_output
 
 FORMAT_NAME = "railbench-demos"
 """Value of ``metadata["format"]``."""
@@ -312,18 +312,8 @@ def save_dataset(dataset: DemoDataset, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     metadata_text = json.dumps(dataset.metadata, sort_keys=True, indent=1, ensure_ascii=True,
                                allow_nan=False) + "\n"
-    file_descriptor, temp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
-                                                  suffix=".tmp")
-    try:
-        with os.fdopen(file_descriptor, "wb") as file:
-            _write_npz(file, dataset.arrays, metadata_text, dataset.checksum)
-            file.flush()
-            os.fsync(file.fileno())
-        os.chmod(temp_name, 0o644)
-        os.replace(temp_name, path)
-    except BaseException:
-        Path(temp_name).unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as temp, open(temp, "wb") as file:
+        _write_npz(file, dataset.arrays, metadata_text, dataset.checksum)
     return path
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from tasks import datasets, quality
+from tasks.fileio import atomic_output, atomic_write_text
 
 DEFAULT_OUT_DIR = Path("results") / "demos"
 """Where ``write_quality_report`` writes by default (relative to the working directory)."""
@@ -225,11 +226,10 @@ def write_quality_report(task_names: Sequence[str] = REPORT_TASKS, episodes: int
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figure = out / "quality.png"
-    temp_figure = out / ".quality.png.tmp"
-    plot_quality(rows, temp_figure)
-    os.replace(temp_figure, figure)
-    markdown = _write_text(out / "quality.md", render_markdown(rows, facts, figure.name))
-    table = _write_text(out / "quality.json", json.dumps(
+    with atomic_output(figure) as temp_figure:
+        plot_quality(rows, temp_figure)
+    markdown = atomic_write_text(out / "quality.md", render_markdown(rows, facts, figure.name))
+    table = atomic_write_text(out / "quality.json", json.dumps(
         {"provenance": facts,
          "rows": [dataclasses.asdict(row) | {"dataset_path": Path(row.dataset_path).name}
                   for row in rows]},
@@ -245,8 +245,3 @@ def _relative_to_repo(path: Path) -> str:
         return str(path)
 
 
-def _write_text(path: Path, text: str) -> Path:
-    temp = path.with_name(f".{path.name}.tmp")
-    temp.write_text(text)
-    os.replace(temp, path)
-    return path

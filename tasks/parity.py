@@ -19,9 +19,7 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -35,6 +33,7 @@ import tasks
 from tasks import provenance, throughput
 from tasks import spec as task_spec
 from tasks.demonstrator import expert_policy
+from tasks.fileio import atomic_write_text
 
 FETCH_IDS: dict[str, str] = {"Push": "FetchPush-v4", "PickAndPlace": "FetchPickAndPlace-v4"}
 """The Gymnasium-Robotics env each of our tasks reimplements."""
@@ -1208,20 +1207,12 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as tmp:
-        tmp.write(text)
-    os.chmod(tmp.name, 0o644)  # NamedTemporaryFile creates 0600; results are shared files
-    os.replace(tmp.name, path)
-
-
 def write_report(results: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
     """Write ``report.md`` and ``parity.json`` into ``out_dir`` (atomically); their paths."""
     out_dir = Path(out_dir)
     report, raw = out_dir / "report.md", out_dir / "parity.json"
-    _write_atomic(raw, json.dumps(_jsonable(results), indent=1) + "\n")
-    _write_atomic(report, render_report(results))
+    atomic_write_text(raw, json.dumps(_jsonable(results), indent=1) + "\n")
+    atomic_write_text(report, render_report(results))
     return report, raw
 
 
