@@ -39,8 +39,9 @@ def lint(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def ablation(session: nox.Session) -> None:
-    """The study: ``railbench study run`` of a profile of ablations/ into
-    results/studies/<profile>, then its results table (results.parquet). Default profile
+    """The study: ``railbench study run`` of a profile of ablations/ into runs/studies/<profile>
+    (untracked; the committed runs of results/studies/<profile> are reused, not trained
+    again), then its results table (results.parquet). Default profile
     ``reduced`` (a 2-core laptop, hours; rerun to resume); ``-- --profile smoke`` (minutes)
     or ``-- --profile paper`` (a cluster: add ``--executor ray --address ...``). Other
     arguments go to ``railbench study run`` (``--workers``, ``--max-hours``, ``--out``)."""
@@ -50,7 +51,10 @@ def ablation(session: nox.Session) -> None:
         at = args.index("--profile")
         profile = args[at + 1]
         del args[at:at + 2]
-    out = f"results/studies/{profile}"
+    # Outside the committed record by default (runs/ is not tracked); the committed runs of
+    # results/studies/<profile> are reused read-only. `-- --out results/studies/<profile>`
+    # adds to the record itself (what the maintainers commit).
+    out = f"runs/studies/{profile}"
     if "--out" in args:
         out = args[args.index("--out") + 1]
     else:

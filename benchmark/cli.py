@@ -169,10 +169,18 @@ def _study_run(args: argparse.Namespace) -> int:
         from benchmark.runs import ALLOW_DIRTY_ENV
 
         os.environ[ALLOW_DIRTY_ENV] = "1"
-    report = run_study(args.spec, args.out, executor=args.executor, workers=args.workers,
+    from benchmark.study_spec import load_study_spec, resolve_spec_path
+
+    name = load_study_spec(resolve_spec_path(args.spec)).name
+    out = args.out or Path("runs") / "studies" / name
+    reuse = args.reuse if args.reuse is not None else [Path("results") / "studies" / name]
+    if args.out is None:
+        print(f"study directory: {out} (the committed record is reused, not written: "
+              f"{', '.join(map(str, reuse))})")
+    report = run_study(args.spec, out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
-                       command=sys.argv, methods=args.methods)
+                       command=sys.argv, methods=args.methods, reuse=reuse)
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")
@@ -306,7 +314,13 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     run = actions.add_parser("run", help="run every run of SPEC not yet done into --out "
                                          "(rerun to resume)")
     run.add_argument("spec", help="a spec file, or a profile name: smoke, reduced, paper")
-    run.add_argument("--out", type=Path, required=True, help="study directory")
+    run.add_argument("--out", type=Path, default=None,
+                     help="study directory (default: runs/studies/<study name>, outside the "
+                          "committed record; give results/studies/<name> to add to it)")
+    run.add_argument("--reuse", type=Path, action="append", default=None,
+                     help="a study directory whose finished runs of this grid are copied in "
+                          "rather than trained again (repeatable; default: "
+                          "results/studies/<study name>, the committed record)")
     run.add_argument("--executor", choices=("local", "ray"), default="local")
     run.add_argument("--address", default=None,
                      help="Ray cluster address (ray executor; default: start a local one)")

@@ -202,7 +202,6 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
 
     spec_path = resolve_spec_path(spec_file)
     spec = load_study_spec(spec_path)
-    check_code_committed()  # before any run starts (each worker checks again)
     planned = {p.run_id: p for p in expand_runs(spec)}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -295,22 +294,29 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
               workers: int | None = None, address: str | None = None,
               max_hours: float | None = None, retry_failed: bool = False,
               progress: bool = True, command: Sequence[str] | None = None,
-              methods: Sequence[str] | None = None) -> StudyReport:
+              methods: Sequence[str] | None = None,
+              reuse: Sequence[Path | str] = ()) -> StudyReport:
     """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
 
     ``executor``: "local" (a process pool of ``workers`` processes, default: the usable
     CPUs) or "ray" (``address`` of a cluster; None starts a local one). ``max_hours``:
     start no run after that time, and stop running ones at their next evaluation (their
     checkpoint is kept: rerunning continues them). ``methods``: run only the runs of these
-    methods this time (the index and status cover the whole grid)."""
+    methods this time (the index and status cover the whole grid). ``reuse``: study
+    directories (e.g. the committed record) whose finished runs of this grid are copied in
+    (:func:`adopt_runs`) instead of trained again; they are only read."""
     from benchmark.executors import make_executor
 
     spec_path = resolve_spec_path(spec_file)
     spec = load_study_spec(spec_path)
+    check_code_committed()  # before any run starts (each worker checks again)
     out_dir = Path(out_dir)
     planned = expand_runs(spec)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_index(out_dir, spec, spec_path, planned)
+    for source in reuse:
+        if Path(source).resolve() != out_dir.resolve() and Path(source).exists():
+            adopt_runs(spec_path, out_dir, source)
     if methods is not None:
         unknown = sorted(set(methods) - set(spec.methods))
         if unknown:

@@ -168,6 +168,22 @@ def test_missing_field_and_bad_toml(tmp_path: Path) -> None:
 
 
 # ----- the runner ---------------------------------------------------------------------------
+def test_a_new_study_directory_reuses_the_committed_runs_read_only(tmp_path: Path) -> None:
+    log = tmp_path / "trains.log"
+    record = tmp_path / "results" / "fake"
+    run_study(fake_spec(tmp_path, seeds=(0, 1), log_file=str(log)), record, workers=1,
+              progress=False)
+    before = {p: p.read_bytes() for p in record.rglob("*") if p.is_file()}
+    spec = fake_spec(tmp_path, seeds=(0, 1, 2), log_file=str(log))  # one seed more
+    work = tmp_path / "runs" / "fake"
+    report = run_study(spec, work, workers=1, progress=False, reuse=[record])
+    assert [o.state for o in report.outcomes] == ["done"]  # only the new seed is trained
+    assert len(log.read_text().splitlines()) == 3
+    assert report.status.counts["done"] == 3
+    assert set(curves(work)) >= set(curves(record))
+    assert {p: p.read_bytes() for p in record.rglob("*") if p.is_file()} == before
+
+
 def test_runs_once_then_skips_and_records_status(tmp_path: Path) -> None:
     log = tmp_path / "trains.log"
     spec = fake_spec(tmp_path, log_file=str(log))
