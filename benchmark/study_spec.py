@@ -300,7 +300,8 @@ def spec_digest(spec: StudySpec) -> str:
     return hashlib.sha256(json.dumps([spec.name, ids]).encode()).hexdigest()[:12]
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """A TOML value (inline tables for mappings) of a plain Python value."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int | float):
@@ -308,9 +309,9 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, str):
         return json.dumps(value)  # a TOML basic string is a JSON string
     if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(item) for item in value) + "]"
+        return "[" + ", ".join(toml_value(item) for item in value) + "]"
     if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}"
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_value(v)}"
                                for k, v in value.items()) + "}"
     raise TypeError(f"no TOML form for {value!r}")
 
@@ -325,9 +326,9 @@ def study_spec_toml(spec: StudySpec, header: str = "") -> str:
            "budget_env_steps": dict(spec.budget_env_steps),
            "demo_episodes": spec.demo_episodes, "demo_seed": spec.demo_seed,
            "plugins": spec.plugins}
-    lines += [f"{key} = {_toml_value(value)}" for key, value in top.items()]
+    lines += [f"{key} = {toml_value(value)}" for key, value in top.items()]
     evaluation = {k: v for k, v in dataclasses.asdict(spec.evaluation).items() if v is not None}
-    lines += ["", "[evaluation]", *(f"{k} = {_toml_value(v)}" for k, v in evaluation.items())]
+    lines += ["", "[evaluation]", *(f"{k} = {toml_value(v)}" for k, v in evaluation.items())]
     for name, entry in spec.methods.items():
         lines += ["", f"[methods.{json.dumps(name)}]"]
         for field in dataclasses.fields(MethodEntry):
@@ -337,5 +338,5 @@ def study_spec_toml(spec: StudySpec, header: str = "") -> str:
                 continue
             if field.name == "evaluation":
                 value = {k: v for k, v in dataclasses.asdict(value).items() if v is not None}
-            lines.append(f"{field.name} = {_toml_value(value)}")
+            lines.append(f"{field.name} = {toml_value(value)}")
     return "\n".join(lines) + "\n"
