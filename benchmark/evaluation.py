@@ -33,6 +33,10 @@ SEED_STREAMS: dict[str, int] = {
 """Spawn key of each random stream of a run (a new purpose takes a new key; never reuse)."""
 
 
+TUNING_SEED_MIN = 10_000
+"""Run seeds from here on belong to tuning; evaluation studies use seeds below it."""
+
+
 def _stream_key(stream: str) -> int:
     try:
         return SEED_STREAMS[stream]

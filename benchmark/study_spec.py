@@ -34,14 +34,15 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import ablations
 import tasks
 from benchmark.core.config import config_from_mapping
+from benchmark.evaluation import TUNING_SEED_MIN
 from benchmark.methods.registry import get_method
 from benchmark.runs import RunSpec, merge_tables
-from benchmark.tune import TUNING_SEED_MIN
 
 STUDY_SCHEMA_VERSION = 1
-ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
+ABLATIONS_DIR = ablations.ABLATIONS_DIR
 """Where profiles (``<profile>.toml``) live."""
 TUNED_DIR = ABLATIONS_DIR / "tuned"
 """Tuned hyper-parameters (``<task>/<method>[-<level>].toml``, written by benchmark.tune)."""

@@ -55,8 +55,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from benchmark.core.config import _require
-from benchmark.evaluation import EvaluationRecord
+from benchmark.core.config import require
+from benchmark.evaluation import TUNING_SEED_MIN, EvaluationRecord
 from benchmark.methods.registry import get_method
 from benchmark.runs import NonFiniteLossError, RunSpec, train_run
 from tasks.fileio import atomic_write_bytes, atomic_write_text
@@ -64,8 +64,6 @@ from tasks.fileio import atomic_write_bytes, atomic_write_text
 if TYPE_CHECKING:
     import optuna
 
-TUNING_SEED_MIN = 10_000
-"""Tuning seeds are >= this; evaluation studies use seeds below it (0, 1, ... 99)."""
 DEFAULT_TRIALS = 20
 """Trials per study, the same for every method (finished ones: complete or pruned)."""
 DEFAULT_BUDGET_ENV_STEPS = 50_000
@@ -151,24 +149,24 @@ class TuneConfig:
         object.__setattr__(self, "out_dir", Path(self.out_dir))
         object.__setattr__(self, "tuned_root", Path(self.tuned_root))
         object.__setattr__(self, "base_overrides", dict(self.base_overrides))
-        _require(self.trials >= 1, "trials", f"must be >= 1; got {self.trials}")
-        _require(self.budget_env_steps >= 0, "budget_env_steps",
+        require(self.trials >= 1, "trials", f"must be >= 1; got {self.trials}")
+        require(self.budget_env_steps >= 0, "budget_env_steps",
                  f"must be >= 0; got {self.budget_env_steps}")
         for name in ("eval_every_env_steps", "eval_episodes", "demo_episodes",
                      "objective_last_evaluations"):
-            _require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
+            require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
         for name in ("sampler_startup_trials", "pruner_startup_trials",
                      "pruner_warmup_evaluations"):
-            _require(getattr(self, name) >= 0, name, f"must be >= 0; got {getattr(self, name)}")
-        _require(len(self.seeds) > 0, "seeds", "need at least one tuning seed")
-        _require(all(isinstance(s, int) and not isinstance(s, bool) for s in self.seeds),
+            require(getattr(self, name) >= 0, name, f"must be >= 0; got {getattr(self, name)}")
+        require(len(self.seeds) > 0, "seeds", "need at least one tuning seed")
+        require(all(isinstance(s, int) and not isinstance(s, bool) for s in self.seeds),
                  "seeds", f"need integers; got {list(self.seeds)}")
-        _require(len(set(self.seeds)) == len(self.seeds), "seeds",
+        require(len(set(self.seeds)) == len(self.seeds), "seeds",
                  f"need distinct seeds; got {list(self.seeds)}")
         low = sorted(s for s in self.seeds if s < TUNING_SEED_MIN)
-        _require(not low, "seeds", f"tuning seeds must be >= {TUNING_SEED_MIN}, disjoint from "
+        require(not low, "seeds", f"tuning seeds must be >= {TUNING_SEED_MIN}, disjoint from "
                  f"the evaluation studies' seeds (0, 1, ...); got {low}")
-        _require(self.study_name is None or bool(_STUDY_NAME.match(self.study_name)),
+        require(self.study_name is None or bool(_STUDY_NAME.match(self.study_name)),
                  "study_name", f"need letters, digits, '_', '.', '-' (it names a folder); "
                  f"got {self.study_name!r}")
         # Method, task, demo level and the fixed overrides, before a study is created.

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from ablations import ABLATIONS_DIR
 from tasks import spec as task_spec
 from tasks.demonstrator import DEFAULT_PARAMS, Observation, Policy, ScriptParams, expert_policy
 from tasks.task import ACTION_SIZE
@@ -44,7 +45,7 @@ from tasks.task import ACTION_SIZE
 LEVELS: tuple[str, ...] = ("expert", "good", "medium", "poor")
 """The quality ladder, best first."""
 
-DEFAULT_LEVELS_PATH = Path(__file__).resolve().parents[1] / "ablations" / "demo_levels.toml"
+DEFAULT_LEVELS_PATH = ABLATIONS_DIR / "demo_levels.toml"
 """The levels file of the package: ``ablations/demo_levels.toml``."""
 
 LEVELS_SCHEMA_VERSION = 1

@@ -18,7 +18,8 @@ from typing import Any, Literal, TypeVar
 ConfigT = TypeVar("ConfigT")
 
 
-def _require(condition: bool, field: str, message: str) -> None:
+def require(condition: bool, field: str, message: str) -> None:
+    """Raise ``ValueError("config field <field>: <message>")`` unless ``condition``."""
     if not condition:
         raise ValueError(f"config field {field!r}: {message}")
 
@@ -75,24 +76,24 @@ class DDPGConfig:
     AMX, ~0.25% relative error per product). Set process-wide at the start of a run."""
 
     def __post_init__(self) -> None:
-        _require(len(self.hidden_sizes) > 0 and all(w > 0 for w in self.hidden_sizes),
+        require(len(self.hidden_sizes) > 0 and all(w > 0 for w in self.hidden_sizes),
                  "hidden_sizes", f"need positive widths; got {self.hidden_sizes}")
         for name in ("actor_lr", "critic_lr", "norm_clip", "norm_eps", "obs_clip"):
-            _require(getattr(self, name) > 0, name, f"must be > 0; got {getattr(self, name)}")
+            require(getattr(self, name) > 0, name, f"must be > 0; got {getattr(self, name)}")
         for name in ("batch_size", "buffer_transitions", "episodes_per_cycle",
                      "cycles_per_epoch", "torch_threads"):
-            _require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
+            require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
         for name in ("updates_per_cycle", "normalizer_transitions_per_cycle", "replay_k"):
-            _require(getattr(self, name) >= 0, name, f"must be >= 0; got {getattr(self, name)}")
-        _require(0.0 <= self.polyak <= 1.0, "polyak", f"must be in [0, 1]; got {self.polyak}")
-        _require(0.0 <= self.gamma < 1.0, "gamma", f"must be in [0, 1); got {self.gamma}")
-        _require(self.action_l2 >= 0, "action_l2", f"must be >= 0; got {self.action_l2}")
-        _require(self.noise_std >= 0, "noise_std", f"must be >= 0; got {self.noise_std}")
-        _require(0.0 <= self.random_action_probability <= 1.0, "random_action_probability",
+            require(getattr(self, name) >= 0, name, f"must be >= 0; got {getattr(self, name)}")
+        require(0.0 <= self.polyak <= 1.0, "polyak", f"must be in [0, 1]; got {self.polyak}")
+        require(0.0 <= self.gamma < 1.0, "gamma", f"must be in [0, 1); got {self.gamma}")
+        require(self.action_l2 >= 0, "action_l2", f"must be >= 0; got {self.action_l2}")
+        require(self.noise_std >= 0, "noise_std", f"must be >= 0; got {self.noise_std}")
+        require(0.0 <= self.random_action_probability <= 1.0, "random_action_probability",
                  f"must be in [0, 1]; got {self.random_action_probability}")
-        _require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
+        require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
                  f"must be 'ieee' or 'bf16'; got {self.matmul_precision!r}")
-        _require(self.relabel_strategy in ("future", "none"), "relabel_strategy",
+        require(self.relabel_strategy in ("future", "none"), "relabel_strategy",
                  f"must be 'future' or 'none'; got {self.relabel_strategy!r}")
 
     @property
@@ -124,13 +125,13 @@ class DiscriminatorConfig:
     """Weight of the gradient penalty in the discriminator loss."""
 
     def __post_init__(self) -> None:
-        _require(all(w > 0 for w in self.hidden_sizes), "hidden_sizes",
+        require(all(w > 0 for w in self.hidden_sizes), "hidden_sizes",
                  f"need positive widths; got {self.hidden_sizes}")
-        _require(self.lr > 0, "lr", f"must be > 0; got {self.lr}")
-        _require(self.batch_size >= 1, "batch_size", f"must be >= 1; got {self.batch_size}")
-        _require(self.gradient_penalty in ("wgan-gp", "r1", "none"), "gradient_penalty",
+        require(self.lr > 0, "lr", f"must be > 0; got {self.lr}")
+        require(self.batch_size >= 1, "batch_size", f"must be >= 1; got {self.batch_size}")
+        require(self.gradient_penalty in ("wgan-gp", "r1", "none"), "gradient_penalty",
                  f"must be 'wgan-gp', 'r1' or 'none'; got {self.gradient_penalty!r}")
-        _require(self.gradient_penalty_coef >= 0, "gradient_penalty_coef",
+        require(self.gradient_penalty_coef >= 0, "gradient_penalty_coef",
                  f"must be >= 0; got {self.gradient_penalty_coef}")
 
 

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import torch
 
-from benchmark.core.config import _require
+from benchmark.core.config import require
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.networks import Actor
 from benchmark.core.normalizer import ObsGoalNormalizer
@@ -80,17 +80,17 @@ class BCConfig:
     """float32 matrix products on CPU (as DDPGConfig.matmul_precision); set process-wide."""
 
     def __post_init__(self) -> None:
-        _require(len(self.hidden_sizes) > 0 and all(w > 0 for w in self.hidden_sizes),
+        require(len(self.hidden_sizes) > 0 and all(w > 0 for w in self.hidden_sizes),
                  "hidden_sizes", f"need positive widths; got {self.hidden_sizes}")
         for name in ("learning_rate", "norm_clip", "norm_eps", "obs_clip"):
-            _require(getattr(self, name) > 0, name, f"must be > 0; got {getattr(self, name)}")
+            require(getattr(self, name) > 0, name, f"must be > 0; got {getattr(self, name)}")
         for name in ("batch_size", "max_epochs", "patience", "torch_threads"):
-            _require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
-        _require(self.min_improvement >= 0, "min_improvement",
+            require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
+        require(self.min_improvement >= 0, "min_improvement",
                  f"must be >= 0; got {self.min_improvement}")
-        _require(0.0 < self.validation_fraction < 1.0, "validation_fraction",
+        require(0.0 < self.validation_fraction < 1.0, "validation_fraction",
                  f"must be in (0, 1); got {self.validation_fraction}")
-        _require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
+        require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
                  f"must be 'ieee' or 'bf16'; got {self.matmul_precision!r}")
 
 

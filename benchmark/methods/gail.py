@@ -45,7 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from benchmark.core.config import DiscriminatorConfig, _require, config_to_dict
+from benchmark.core.config import DiscriminatorConfig, config_to_dict, require
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
 from benchmark.core.networks import MLP
@@ -150,26 +150,26 @@ class GAILConfig:
     """float32 matrix products on CPU (as DDPGConfig.matmul_precision); set process-wide."""
 
     def __post_init__(self) -> None:
-        _require(len(self.hidden_sizes) > 0 and all(w > 0 for w in self.hidden_sizes),
+        require(len(self.hidden_sizes) > 0 and all(w > 0 for w in self.hidden_sizes),
                  "hidden_sizes", f"need positive widths; got {self.hidden_sizes}")
         for name in ("num_envs", "episodes_per_env", "update_epochs", "minibatch_size",
                      "torch_threads"):
-            _require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
+            require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
         for name in ("learning_rate", "adam_eps", "clip_coef", "max_grad_norm", "norm_clip",
                      "norm_eps", "obs_clip", "max_imitation_reward"):
-            _require(getattr(self, name) > 0, name, f"must be > 0; got {getattr(self, name)}")
+            require(getattr(self, name) > 0, name, f"must be > 0; got {getattr(self, name)}")
         for name in ("value_coef", "entropy_coef", "discriminator_updates_per_rollout"):
-            _require(getattr(self, name) >= 0, name, f"must be >= 0; got {getattr(self, name)}")
-        _require(0.0 <= self.gamma < 1.0, "gamma", f"must be in [0, 1); got {self.gamma}")
-        _require(0.0 <= self.gae_lambda <= 1.0, "gae_lambda",
+            require(getattr(self, name) >= 0, name, f"must be >= 0; got {getattr(self, name)}")
+        require(0.0 <= self.gamma < 1.0, "gamma", f"must be in [0, 1); got {self.gamma}")
+        require(0.0 <= self.gae_lambda <= 1.0, "gae_lambda",
                  f"must be in [0, 1]; got {self.gae_lambda}")
-        _require(self.target_kl is None or self.target_kl > 0, "target_kl",
+        require(self.target_kl is None or self.target_kl > 0, "target_kl",
                  f"must be > 0 or None; got {self.target_kl}")
-        _require(self.min_log_std <= self.initial_log_std, "min_log_std",
+        require(self.min_log_std <= self.initial_log_std, "min_log_std",
                  f"must be <= initial_log_std ({self.initial_log_std}); got {self.min_log_std}")
-        _require(0.0 <= self.demo_relabel_probability <= 1.0, "demo_relabel_probability",
+        require(0.0 <= self.demo_relabel_probability <= 1.0, "demo_relabel_probability",
                  f"must be in [0, 1]; got {self.demo_relabel_probability}")
-        _require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
+        require(self.matmul_precision in ("ieee", "bf16"), "matmul_precision",
                  f"must be 'ieee' or 'bf16'; got {self.matmul_precision!r}")
 
 

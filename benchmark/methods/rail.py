@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 import torch
 
-from benchmark.core.config import DDPGConfig, DiscriminatorConfig, _require, config_to_dict
+from benchmark.core.config import DDPGConfig, DiscriminatorConfig, config_to_dict, require
 from benchmark.core.ddpg import DDPGAgent, TorchBatch
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
 from benchmark.core.replay import EpisodeReplayBuffer, TransitionBatch
@@ -103,24 +103,24 @@ class RAILConfig(DDPGConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _require(self.discriminator_updates_per_cycle >= 0, "discriminator_updates_per_cycle",
+        require(self.discriminator_updates_per_cycle >= 0, "discriminator_updates_per_cycle",
                  f"must be >= 0; got {self.discriminator_updates_per_cycle}")
-        _require(0.0 <= self.imitation_weight_min <= self.imitation_weight_max,
+        require(0.0 <= self.imitation_weight_min <= self.imitation_weight_max,
                  "imitation_weight_min", "need 0 <= imitation_weight_min <= "
                  f"imitation_weight_max; got {self.imitation_weight_min}, "
                  f"{self.imitation_weight_max}")
-        _require(self.fixed_imitation_weight >= 0, "fixed_imitation_weight",
+        require(self.fixed_imitation_weight >= 0, "fixed_imitation_weight",
                  f"must be >= 0; got {self.fixed_imitation_weight}")
-        _require(0.0 <= self.success_smoothing < 1.0, "success_smoothing",
+        require(0.0 <= self.success_smoothing < 1.0, "success_smoothing",
                  f"must be in [0, 1); got {self.success_smoothing}")
-        _require(self.max_imitation_reward > 0, "max_imitation_reward",
+        require(self.max_imitation_reward > 0, "max_imitation_reward",
                  f"must be > 0; got {self.max_imitation_reward}")
-        _require(self.demo_batch_size >= 1, "demo_batch_size",
+        require(self.demo_batch_size >= 1, "demo_batch_size",
                  f"must be >= 1; got {self.demo_batch_size}")
-        _require(self.adversarial or self.variable_reward, "adversarial",
+        require(self.adversarial or self.variable_reward, "adversarial",
                  "adversarial = false needs variable_reward = true (the task reward is then "
                  "the whole reward; without it the reward would be 0)")
-        _require(0.0 <= self.discriminator_demo_relabel_probability <= 1.0,
+        require(0.0 <= self.discriminator_demo_relabel_probability <= 1.0,
                  "discriminator_demo_relabel_probability",
                  f"must be in [0, 1]; got {self.discriminator_demo_relabel_probability}")
 
