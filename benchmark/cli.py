@@ -62,7 +62,7 @@ def _demos_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_demos(commands: argparse._SubParsersAction) -> None:
+def _add_demos(commands: argparse._SubParsersAction) -> argparse._SubParsersAction:
     from tasks import demo_report, quality
 
     demos = commands.add_parser("demos", help="demonstration datasets at controlled quality")
@@ -97,6 +97,7 @@ def _add_demos(commands: argparse._SubParsersAction) -> None:
                         help="levels file (default: ablations/demo_levels.toml)")
     report.add_argument("--quiet", action="store_true", help="no progress bars")
     report.set_defaults(handler=_demos_report)
+    return actions
 
 
 def _methods(args: argparse.Namespace) -> int:
@@ -366,14 +367,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "the paper's tables and figures, and the leaderboard.")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    play = commands.add_parser("demo-play",
-                               help="run the scripted demonstrator and print its success rate")
-    play.add_argument("--task", required=True, choices=tasks.TASK_NAMES)
-    play.add_argument("--episodes", type=int, default=100)
-    play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    play.add_argument("--quiet", action="store_true", help="no progress bar")
-    play.set_defaults(handler=_demo_play)
-    _add_demos(commands)
+    demo_actions = _add_demos(commands)
+    # `demos play`; `demo-play` is its old name, kept so existing scripts still run.
+    for play in (demo_actions.add_parser(
+                     "play", help="run the scripted demonstrator and print its success rate"),
+                 commands.add_parser("demo-play", help="the old name of `demos play`")):
+        play.add_argument("--task", required=True, choices=tasks.TASK_NAMES,
+                          help="the task to play")
+        play.add_argument("--episodes", type=int, default=100, help="episodes to play")
+        play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+        play.add_argument("--quiet", action="store_true", help="no progress bar")
+        play.set_defaults(handler=_demo_play)
     methods = commands.add_parser("methods", help="list the registered methods, one per line")
     methods.set_defaults(handler=_methods)
 

@@ -29,3 +29,19 @@ def test_demo_play_rejects_an_unknown_task(capsys) -> None:
 def test_demo_play_rejects_zero_episodes(capsys) -> None:
     assert main(["demo-play", "--task", "Reach", "--episodes", "0", "--quiet"]) == 2
     assert "episodes must be >= 1" in capsys.readouterr().err
+
+
+def test_demos_play_is_the_same_command(capsys) -> None:
+    assert main(["demos", "play", "--task", "Reach", "--episodes", "2", "--quiet"]) == 0
+    new = capsys.readouterr().out
+    assert main(["demo-play", "--task", "Reach", "--episodes", "2", "--quiet"]) == 0
+    assert capsys.readouterr().out == new and "scripted demonstrator success" in new
+
+
+def test_help_is_plain_text(capsys) -> None:
+    import pytest
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    assert "``" not in text and "railbench" in text
