@@ -60,9 +60,10 @@ def train_command(spec: dict, steps: int, out: Path) -> list[str]:
 
 
 def _comparable(record) -> dict:
+    """A record's fields without wall times (``wall_s``, ``fit_wall_s``, ...): the only
+    numbers a deterministic run does not repeat."""
     row = record.to_dict() if hasattr(record, "to_dict") else dict(record)
-    row.pop("wall_s", None)
-    return row
+    return {name: value for name, value in row.items() if not name.endswith("wall_s")}
 
 
 def verify_run(directory: Path | str, steps: int) -> Verification:
@@ -113,7 +114,8 @@ def render(results: Sequence[Verification], steps: int) -> str:
              f"Each run's spec trained for its first {steps} env steps (unless its row says "
              "otherwise) with the code of the "
              "commit it records (a scratch git worktree), then every field of its first "
-             "evaluation records but wall time compared exactly with the recorded curve.", "",
+             "evaluation records but wall times compared exactly with the recorded curve.",
+             "",
              "| run | commit | tree was dirty | env steps replayed | records compared | "
              "reproduced | detail |", "|---|---|---|---|---|---|---|"]
     for result in results:
