@@ -27,6 +27,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from benchmark.core.config import config_to_dict
 from benchmark.runs import (
     atomic_write_json,
     check_code_committed,
@@ -192,28 +193,40 @@ def prepare_demos(planned: Sequence[PlannedRun], progress: bool) -> None:
         get_or_generate(task, level, episodes, seed, progress=progress)
 
 
+def equivalence_key(spec: dict[str, Any], method_config: dict[str, Any]) -> str:
+    """What decides a run's numbers, however its config was written: the spec without its
+    ``config_overrides``, and the resolved method config. A run trained with an override
+    that equals today's default is the same run as one planned without it."""
+    reduced = {name: value for name, value in spec.items() if name != "config_overrides"}
+    return json.dumps({"spec": reduced, "method_config": method_config}, sort_keys=True)
+
+
 def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -> list[Path]:
     """Copy the finished run directories under ``source`` that are runs of the study (the
-    same run id: the same spec, so the same numbers) into the study directory, where it has
-    none yet; the run's own files and provenance are kept, its checkpoint is not. Returns
-    the new run directories."""
+    same spec and resolved config, so the same numbers: :func:`equivalence_key`) into the
+    study directory, where it has none yet; the run's own files and provenance are kept,
+    its checkpoint is not. A run whose overrides were written differently gets the planned
+    spec and keeps the one it was trained with under ``adopted_from``. Returns the new run
+    directories."""
     import shutil
     import tempfile
 
     spec_path = resolve_spec_path(spec_file)
     spec = load_study_spec(spec_path)
-    planned = {p.run_id: p for p in expand_runs(spec)}
+    plan = expand_runs(spec)
+    by_key = {equivalence_key(p.spec.to_dict(), config_to_dict(p.spec.method_config())): p
+              for p in plan}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_index(out_dir, spec, spec_path, list(planned.values()))
+    write_index(out_dir, spec, spec_path, plan)
     adopted = []
     for run_file in sorted(Path(source).rglob("run.json")):
         directory = run_file.parent
         record = json.loads(run_file.read_text())
-        run_id = recorded_run_id(record)
-        if run_id not in planned or read_status(directory)["state"] != "done":
+        planned = by_key.get(equivalence_key(record["spec"], record["method_config"]))
+        if planned is None or read_status(directory)["state"] != "done":
             continue
-        target = run_directory(out_dir, planned[run_id])
+        target = run_directory(out_dir, planned)
         if target.exists() and read_status(target)["state"] != "pending":
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -221,7 +234,12 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
         for name in ("curve.jsonl", "status.json"):
             shutil.copy2(directory / name, staging / name)
         # The record as it was, with its identity under the current scheme.
-        atomic_write_json(staging / "run.json", {**record, "run_id": run_id})
+        adopted_record = {**record, "run_id": planned.run_id}
+        if record["spec"] != planned.spec.to_dict():
+            adopted_record["spec"] = planned.spec.to_dict()
+            adopted_record["adopted_from"] = {"spec": record["spec"],
+                                              "run_id": recorded_run_id(record)}
+        atomic_write_json(staging / "run.json", adopted_record)
         if target.exists():
             shutil.rmtree(target)
         staging.rename(target)

@@ -409,6 +409,32 @@ def test_adopted_runs_are_not_trained_again(tmp_path: Path) -> None:
     assert report.status.counts["done"] == 2
 
 
+def test_a_run_whose_override_equals_the_default_is_adopted(tmp_path: Path) -> None:
+    import dataclasses
+
+    from benchmark.runs import read_status, recorded_run_id, train_run
+    from benchmark.study import adopt_runs
+
+    spec = fake_spec(tmp_path, seeds=(0,))
+    (planned,) = [p.spec for p in expand_runs(load_study_spec(spec))]
+    # The same run, its default written out as an override (as a comparison study does).
+    explicit = dataclasses.replace(planned, config_overrides={
+        **planned.config_overrides, "steps_per_cycle": 50})
+    assert explicit.run_id != planned.run_id
+    train_run(explicit, tmp_path / "elsewhere" / "run", progress=False)
+    changed = dataclasses.replace(planned, config_overrides={
+        **planned.config_overrides, "steps_per_cycle": 25})
+    train_run(changed, tmp_path / "other" / "run", progress=False)
+    out = tmp_path / "study"
+    assert adopt_runs(spec, out, tmp_path / "other") == []  # another config: not this run
+    (adopted,) = adopt_runs(spec, out, tmp_path / "elsewhere")
+    record = json.loads((adopted / "run.json").read_text())
+    assert recorded_run_id(record) == planned.run_id == record["run_id"]
+    assert record["adopted_from"]["run_id"] == explicit.run_id
+    assert record["adopted_from"]["spec"]["config_overrides"]["steps_per_cycle"] == 50
+    assert read_status(adopted)["state"] == "done"
+
+
 def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
     from benchmark.study import adopt_runs, estimate_remaining
 
