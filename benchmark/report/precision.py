@@ -113,8 +113,8 @@ def render_table(cells: pd.DataFrame, reference_label: str, candidate_label: str
             f"{'pass' if row.final_rule else 'FAIL'} | {'pass' if row.curve_rule else 'FAIL'} | "
             f"{'**pass**' if row.passes else '**FAIL**'} |")
     verdict = "passes" if len(cells) and bool(cells["passes"].all()) else "does not pass"
-    lines += ["", f"Verdict: the change {verdict} in {int(cells['passes'].sum())} of "
-              f"{len(cells)} cells."]
+    lines += ["", f"Verdict: the change {verdict} ({int(cells['passes'].sum())} of "
+              f"{len(cells)} cells pass; it becomes a default only if every cell does)."]
     return "\n".join(lines) + "\n"
 
 
