@@ -250,7 +250,7 @@ def _leaderboard(args: argparse.Namespace) -> int:
 
         base = args.results or DEFAULT_RESULTS
         inputs = leaderboard.leaderboard_inputs(
-            [base, *leaderboard.entry_tables(args.entries)], study=args.study)
+            [base, *leaderboard.entry_tables(args.entries)], study=args.study, spec=args.spec)
     else:
         inputs = read_inputs(args.results, spec=args.spec, study=args.study)
     print(write_leaderboard(inputs, args.out or DEFAULT_LEADERBOARD, seed=args.seed,

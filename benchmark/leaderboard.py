@@ -87,13 +87,15 @@ def entry_tables(root: Path | str = DEFAULT_ROOT) -> list[Path]:
     return sorted(Path(root).glob("*/results.parquet"))
 
 
-def leaderboard_inputs(paths: Sequence[Path | str], study: str | None = None):
+def leaderboard_inputs(paths: Sequence[Path | str], study: str | None = None,
+                       spec: str | None = "auto"):
     """The paper module's inputs from several tables of one protocol (the profile's study
-    and the entries'), their files and checksums named in the provenance."""
+    and the entries'), their files and checksums named in the provenance; ``spec``'s
+    planned cells join the grid as ``no runs`` (see ``paper.planned_cells``)."""
     import hashlib
 
     from benchmark.report import cells
-    from benchmark.report.paper import prepare
+    from benchmark.report.paper import planned_cells, prepare
 
     present = [Path(path) for path in paths if Path(path).exists()]
     results = combined_results(present)
@@ -102,4 +104,5 @@ def leaderboard_inputs(paths: Sequence[Path | str], study: str | None = None):
     source = ", ".join(f"`{path.as_posix()}` (sha256 "
                        f"{hashlib.sha256(path.read_bytes()).hexdigest()[:16]})"
                        for path in present)
-    return prepare(selected, source=source)
+    planned, label = planned_cells(spec, selected)
+    return prepare(selected, source=source, planned=planned, spec_label=label)

@@ -223,12 +223,14 @@ def read_inputs(results_path: Path | str | None = None, *, spec: str | None = AU
     results = read_results_table(path)
     cells_module.check_columns(results)
     selected = cells_module.select_study(results, study)
-    planned, label = _planned_cells(spec, selected)
+    planned, label = planned_cells(spec, selected)
     return prepare(selected, source=f"`{path.as_posix()}` (sha256 {digest[:16]})",
                    planned=planned, spec_label=label)
 
 
-def _planned_cells(spec: str | None, results: pd.DataFrame) -> tuple[list[CellKey], str | None]:
+def planned_cells(spec: str | None, results: pd.DataFrame) -> tuple[list[CellKey], str | None]:
+    """The cells a spec plans (for ``no runs`` rows) and the spec's label; ``auto``: the
+    profile named like the table's study, if ``ablations/`` has one."""
     from benchmark.study_spec import ABLATIONS_DIR, load_study_spec, resolve_spec_path
 
     if spec is None or spec == NO_SPEC:
