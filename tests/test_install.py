@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -9,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+# Build with this environment's setuptools where it has one (fast, offline); otherwise in
+# pip's isolated build environment (fetches setuptools from the index).
+BUILD_FLAGS = ("--no-build-isolation",) if importlib.util.find_spec("setuptools") else ()
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -16,7 +20,7 @@ REPO = Path(__file__).resolve().parent.parent
 def test_a_non_editable_install_generates_a_dataset(tmp_path: Path) -> None:
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                    "--no-build-isolation", "--target", str(site), str(REPO)],
+                    *BUILD_FLAGS, "--target", str(site), str(REPO)],
                    check=True, capture_output=True, timeout=600)
     assert (site / "ablations" / "demo_levels.toml").is_file()
     assert (site / "ablations" / "reduced.toml").is_file()

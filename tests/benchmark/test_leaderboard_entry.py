@@ -3,6 +3,7 @@ through the ``railbench.methods`` entry point, runs under a protocol and is rank
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -13,6 +14,9 @@ import pytest
 from benchmark import leaderboard
 from benchmark.study_spec import load_study_spec, parse_study_spec, study_spec_toml
 
+# Build with this environment's setuptools where it has one (fast, offline); otherwise in
+# pip's isolated build environment (fetches setuptools from the index).
+BUILD_FLAGS = ("--no-build-isolation",) if importlib.util.find_spec("setuptools") else ()
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "small-method"
 TINY_PROFILE = """\
@@ -56,7 +60,7 @@ def test_an_entry_runs_the_profile_protocol_with_its_method_only(tmp_path: Path)
 def test_a_method_from_another_package_joins_the_leaderboard(tmp_path: Path) -> None:
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                    "--no-build-isolation", "--target", str(site), str(EXAMPLE)],
+                    *BUILD_FLAGS, "--target", str(site), str(EXAMPLE)],
                    check=True, capture_output=True, timeout=300)
     profile = tmp_path / "tiny.toml"
     profile.write_text(TINY_PROFILE)
