@@ -39,13 +39,13 @@ def test_smoke_profile_local_and_ray_give_identical_tables(tmp_path: Path, local
     local = run_study("smoke", tmp_path / "local", executor="local", workers=2, progress=False)
     on_ray = run_study("smoke", tmp_path / "ray", executor="ray", workers=2, progress=False)
     assert local.status.counts["done"] == on_ray.status.counts["done"] == local.status.total
-    assert local.status.total == 15
+    assert local.status.total == 19  # 9 methods with demos x 2 levels, and ddpg-her
     local_table = collect_results(tmp_path / "local")
     ray_table = collect_results(tmp_path / "ray")
-    assert len(local_table) == len(ray_table) > 15
+    assert len(local_table) == len(ray_table) > 19
     assert set(local_table["method"]) == {"rail", "rail-no-vr", "rail-no-hc",
-                                          "rail-no-vr-no-hc", "ddpg-her", "ddpg-her-bc", "gail",
-                                          "bc"}
+                                          "rail-no-vr-no-hc", "rail-fixed-w", "rail-no-disc",
+                                          "ddpg-her", "ddpg-her-bc", "gail", "bc"}
     assert comparable(local_table).equals(comparable(ray_table))
 
 
