@@ -42,11 +42,25 @@ OPTIONAL_SPEC_FIELDS = ("eval_final_episodes",)
 """RunSpec fields recorded only when set (None is their default and is not recorded)."""
 
 
+IDENTITY_NEUTRAL_FIELDS: dict[str, Any] = {"discriminator_agent_actions": "all"}
+"""Method config fields added after runs were recorded, each with the value that computes
+what those runs computed. At that value a field is left out of a run's identity, so adding
+an option does not orphan every finished run; any other value is part of it."""
+
+
+def identity_config(method_config: Mapping[str, Any]) -> dict[str, Any]:
+    """The method config as a run's identity sees it (:data:`IDENTITY_NEUTRAL_FIELDS`
+    at their neutral value left out)."""
+    return {name: value for name, value in method_config.items()
+            if name not in IDENTITY_NEUTRAL_FIELDS or value != IDENTITY_NEUTRAL_FIELDS[name]}
+
+
 def run_id_of(spec: Mapping[str, Any], method_config: Mapping[str, Any]) -> str:
-    """Short hash of a run's spec (``RunSpec.to_dict()``) and its full method config (as
-    recorded in run.json): what :attr:`RunSpec.run_id` is, and what a recorded run is."""
-    canonical = json.dumps({"spec": spec, "method_config": method_config}, sort_keys=True,
-                           separators=(",", ":"))
+    """Short hash of a run's spec (``RunSpec.to_dict()``) and its method config (as
+    recorded in run.json, :func:`identity_config`): what :attr:`RunSpec.run_id` is, and
+    what a recorded run is."""
+    canonical = json.dumps({"spec": spec, "method_config": identity_config(method_config)},
+                           sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()[:12]
 
 

@@ -31,6 +31,7 @@ from benchmark.core.config import config_to_dict
 from benchmark.runs import (
     atomic_write_json,
     check_code_committed,
+    identity_config,
     read_status,
     recorded_run_id,
 )
@@ -198,7 +199,8 @@ def equivalence_key(spec: dict[str, Any], method_config: dict[str, Any]) -> str:
     ``config_overrides``, and the resolved method config. A run trained with an override
     that equals today's default is the same run as one planned without it."""
     reduced = {name: value for name, value in spec.items() if name != "config_overrides"}
-    return json.dumps({"spec": reduced, "method_config": method_config}, sort_keys=True)
+    return json.dumps({"spec": reduced, "method_config": identity_config(method_config)},
+                      sort_keys=True)
 
 
 def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -> list[Path]:

@@ -134,6 +134,13 @@ class TransitionBatch:
             for field in dataclasses.fields(TransitionBatch)
         })
 
+    def rows(self, mask_or_index: np.ndarray) -> TransitionBatch:
+        """The rows a boolean mask or an index array selects, in order."""
+        return TransitionBatch(**{
+            field.name: getattr(self, field.name)[mask_or_index]
+            for field in dataclasses.fields(TransitionBatch)
+        })
+
 
 @dataclasses.dataclass(frozen=True)
 class HindsightIndices:

@@ -38,7 +38,7 @@ from ``rail``:
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -97,6 +97,10 @@ class RAILConfig(DDPGConfig):
     """HC: fraction of D's demo rows given a hindsight goal achieved later in the demo."""
     clip_positive_returns: bool = False
     """r_D >= 0, so TD targets may be positive (only the -1/(1-gamma) floor is kept)."""
+    discriminator_agent_actions: Literal["all", "policy"] = "all"
+    """Which of the agent's replayed transitions D sees as its agent rows: 'all', or
+    'policy': only those whose action came from the policy (with its Gaussian noise), not
+    exploration's uniform random actions (a diagnosis of what D separates)."""
     bound_positive_returns: bool = False
     """Clip TD targets above at the largest return the reward allows,
     ``w * max_imitation_reward / (1 - gamma)`` (False: unbounded above)."""
@@ -120,6 +124,12 @@ class RAILConfig(DDPGConfig):
         require(self.adversarial or self.variable_reward, "adversarial",
                  "adversarial = false needs variable_reward = true (the task reward is then "
                  "the whole reward; without it the reward would be 0)")
+        require(self.discriminator_agent_actions in ("all", "policy"),
+                 "discriminator_agent_actions",
+                 f"must be 'all' or 'policy'; got {self.discriminator_agent_actions!r}")
+        require(self.discriminator_agent_actions == "all" or self.random_action_probability < 1,
+                 "discriminator_agent_actions",
+                 "'policy' needs random_action_probability < 1 (no policy actions otherwise)")
         require(0.0 <= self.discriminator_demo_relabel_probability <= 1.0,
                  "discriminator_demo_relabel_probability",
                  f"must be in [0, 1]; got {self.discriminator_demo_relabel_probability}")
@@ -209,6 +219,27 @@ def discriminator_demo_batch(demo_buffer: EpisodeReplayBuffer, config: RAILConfi
     """The demonstration side of a D update: hindsight copies with HC, originals without."""
     return demo_buffer.sample(config.discriminator.batch_size, rng,
                               relabel_probability=discriminator_demo_relabel_probability(config))
+
+
+def discriminator_agent_batch(agent_buffer: EpisodeReplayBuffer, config: RAILConfig,
+                              rng: np.random.Generator) -> TransitionBatch:
+    """The agent side of a D update: ``discriminator.batch_size`` replayed rows; with
+    ``discriminator_agent_actions = 'policy'`` only rows whose action was the policy's
+    (batches are drawn until enough such rows are found, then cut to size)."""
+    size = config.discriminator.batch_size
+    if config.discriminator_agent_actions == "all":
+        return agent_buffer.sample(size, rng)
+    kept: list[TransitionBatch] = []
+    found = 0
+    for _ in range(64):
+        batch = agent_buffer.sample(size, rng)
+        policy_rows = batch.rows(~batch.random_action)
+        kept.append(policy_rows)
+        found += len(policy_rows)
+        if found >= size:
+            return TransitionBatch.concatenate(kept).rows(np.arange(size))
+    raise RuntimeError("discriminator_agent_actions = 'policy': the agent's replay holds "
+                       "too few policy actions (random_action_probability near 1?)")
 
 
 def critic_batch(agent_batch: TransitionBatch, demo_buffer: EpisodeReplayBuffer,
@@ -302,7 +333,7 @@ class RAILLearner:
         """One D update: demonstration rows (hindsight copies with HC) against agent rows;
         its diagnostics add D's mean output on the rows of each goal and action source."""
         expert = discriminator_demo_batch(self.demo_buffer, self.config, self.rng)
-        agent = self.agent_buffer.sample(self.config.discriminator.batch_size, self.rng)
+        agent = discriminator_agent_batch(self.agent_buffer, self.config, self.rng)
         expert_inputs = discriminator_batch_inputs(self.agent, expert)
         agent_inputs = discriminator_batch_inputs(self.agent, agent)
         diagnostics = self.trainer.train_step(expert_inputs, agent_inputs)

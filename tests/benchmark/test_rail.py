@@ -273,3 +273,32 @@ def test_discriminator_outputs_split_by_goal_and_action_source() -> None:
                                relabelled=np.ones(6, bool))
     assert rail.source_split_outputs(d, demo, "d_expert") == pytest.approx(
         {"d_expert_relabelled": d.mean()})  # demos have no exploration, no original goal here
+
+
+def test_discriminator_sees_only_policy_actions_when_asked() -> None:
+    demos = _tagged_demos(4)
+    random_actions = np.zeros((4, HORIZON), bool)
+    random_actions[:, ::2] = True  # half the agent's actions were uniform random draws
+    buffer = EpisodeReplayBuffer(4, HORIZON, 6, 3, 4, _never_reached, 0.8)
+    buffer.store(dataclasses.replace(demos, random_actions=random_actions), is_demo=False)
+    base = rail.RAILConfig(discriminator=rail.DiscriminatorConfig(batch_size=16))
+    policy_only = dataclasses.replace(base, discriminator_agent_actions="policy")
+
+    everything = rail.discriminator_agent_batch(buffer, base, np.random.default_rng(3))
+    assert everything.random_action.any()  # the default keeps exploration's rows
+
+    batch = rail.discriminator_agent_batch(buffer, policy_only, np.random.default_rng(3))
+    assert len(batch) == 16 and not batch.random_action.any()
+    # The rows are the policy rows of successive ordinary draws, in order.
+    rng = np.random.default_rng(3)
+    draws = [buffer.sample(16, rng) for _ in range(3)]
+    expected = np.concatenate([d.step[~d.random_action] for d in draws])[:16]
+    np.testing.assert_array_equal(batch.step, expected)
+    assert np.all(batch.step % 2 == 1)
+
+
+def test_policy_only_discriminator_rows_need_policy_actions() -> None:
+    with pytest.raises(ValueError, match="discriminator_agent_actions"):
+        rail.RAILConfig(discriminator_agent_actions="policy", random_action_probability=1.0)
+    with pytest.raises(ValueError, match="discriminator_agent_actions"):
+        rail.RAILConfig(discriminator_agent_actions="noise")

@@ -177,3 +177,21 @@ def test_a_resumed_run_keeps_each_segments_provenance(tmp_path: Path, monkeypatc
     assert segments[1]["from_wall_s"] > 0.0
     assert recorded["provenance"]["git"]["commit"] == "first"
     assert runs.read_status(tmp_path)["state"] == "done"
+
+
+def test_an_option_added_at_its_neutral_value_keeps_recorded_runs_identity() -> None:
+    """A record written before ``discriminator_agent_actions`` existed is the run today's
+    default config plans; the option set to anything else is another run."""
+    from benchmark.runs import RunSpec, config_to_dict, recorded_run_id
+
+    spec = RunSpec(method="rail", task="Push", seed=0, budget_env_steps=100,
+                   demo_level="expert")
+    config = config_to_dict(spec.method_config())
+    assert config["discriminator_agent_actions"] == "all"
+    older = {name: value for name, value in config.items()
+             if name != "discriminator_agent_actions"}
+    assert recorded_run_id({"spec": spec.to_dict(), "method_config": older}) == spec.run_id
+    policy = RunSpec(method="rail", task="Push", seed=0, budget_env_steps=100,
+                     demo_level="expert",
+                     config_overrides={"discriminator_agent_actions": "policy"})
+    assert policy.run_id != spec.run_id

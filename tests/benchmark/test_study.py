@@ -453,7 +453,7 @@ def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_or_sigterm_stops_the_study_and_the_rerun_completes(
         tmp_path: Path, stop_signal: signal.Signals) -> None:
-    spec = fake_spec(tmp_path, seeds=(0, 1), budget=5000, sleep_per_cycle_s=0.05)
+    spec = fake_spec(tmp_path, seeds=(0, 1), budget=5000, sleep_per_cycle_s=0.2)
     out = tmp_path / "study"
     runner = subprocess.Popen(_study_command(spec, out, "--workers", "2"), cwd=REPO, env=_env(),
                               stderr=subprocess.PIPE, text=True)
