@@ -86,10 +86,10 @@ def leaderboard(session: nox.Session) -> None:
 def parity(session: nox.Session) -> None:
     """Compare our tasks with Gymnasium-Robotics FetchPush-v4/FetchPickAndPlace-v4 (a few
     minutes on one core); writes results/parity/report.md and parity.json. Extra
-    arguments go to ``python -m tasks.parity`` (e.g. ``-- --quick``)."""
+    arguments go to ``python -m benchmark.measure.parity`` (e.g. ``-- --quick``)."""
     install_project(session, "fetch")
-    session.run("python", "-m", "tasks.parity", "--out", "results/parity", *session.posargs,
-                env={"MUJOCO_GL": "disable"})
+    session.run("python", "-m", "benchmark.measure.parity", "--out", "results/parity",
+                *session.posargs, env={"MUJOCO_GL": "disable"})
 
 
 @nox.session(python=PYTHON)
@@ -102,8 +102,9 @@ def bench(session: nox.Session) -> None:
     env = {"MUJOCO_GL": "disable"}
     os.makedirs("results/bench", exist_ok=True)
     # pyproject's addopts skip benchmarks (--benchmark-skip); --benchmark-only overrides it.
-    runs = (("env_bench", "tests/bench/test_env_steps.py", "tasks.bench_report"),
-            ("training_bench", "tests/bench/test_training_bench.py", "benchmark.bench_report"))
+    runs = (("env_bench", "tests/bench/test_env_steps.py", "benchmark.measure.env_bench_report"),
+            ("training_bench", "tests/bench/test_training_bench.py",
+             "benchmark.measure.training_bench_report"))
     for name, tests, report in runs:
         json_path = f"results/bench/{name}.json"
         session.run("pytest", tests, "--benchmark-only", f"--benchmark-json={json_path}",

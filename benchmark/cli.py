@@ -12,7 +12,7 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _demo_play(args: argparse.Namespace) -> int:
-    from tasks.playback import play_demonstrator
+    from benchmark.demos.playback import play_demonstrator
 
     summary = play_demonstrator(args.task, episodes=args.episodes, seed=args.seed,
                                 progress=not args.quiet)
@@ -23,7 +23,7 @@ def _demo_play(args: argparse.Namespace) -> int:
 
 
 def _demos_generate(args: argparse.Namespace) -> int:
-    from tasks import datasets
+    from benchmark.demos import datasets
 
     path = args.out or datasets.default_path(args.task, args.level, args.episodes, args.seed)
     dataset = datasets.generate_dataset(args.task, args.level, args.episodes, args.seed,
@@ -40,14 +40,14 @@ def _demos_generate(args: argparse.Namespace) -> int:
 
 
 def _demos_info(args: argparse.Namespace) -> int:
-    from tasks import datasets
+    from benchmark.demos import datasets
 
     print(datasets.describe(datasets.load_dataset(args.path, expected_task=args.task)))
     return 0
 
 
 def _demos_report(args: argparse.Namespace) -> int:
-    from tasks import demo_report
+    from benchmark.demos import report as demo_report
 
     command = "railbench " + " ".join(args.argv)
     files = demo_report.write_quality_report(args.tasks, episodes=args.episodes, seed=args.seed,
@@ -63,7 +63,8 @@ def _demos_report(args: argparse.Namespace) -> int:
 
 
 def _add_demos(commands: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    from tasks import demo_report, quality
+    from benchmark.demos import quality
+    from benchmark.demos import report as demo_report
 
     demos = commands.add_parser("demos", help="demonstration datasets at controlled quality")
     actions = demos.add_subparsers(dest="demos_command", required=True)
@@ -170,7 +171,7 @@ def _study_run(args: argparse.Namespace) -> int:
         from benchmark.runs import ALLOW_DIRTY_ENV
 
         os.environ[ALLOW_DIRTY_ENV] = "1"
-    from benchmark.study_spec import load_study_spec, resolve_spec_path
+    from benchmark.study.spec import load_study_spec, resolve_spec_path
 
     name = load_study_spec(resolve_spec_path(args.spec)).name
     out = args.out or Path("runs") / "studies" / name
@@ -196,8 +197,8 @@ def _print_status(out_dir: Path, status) -> None:
 
 
 def _study_status(args: argparse.Namespace) -> int:
-    from benchmark.executors import usable_cpus
     from benchmark.study import estimate_remaining, study_status
+    from benchmark.study.executors import usable_cpus
 
     _print_status(args.out, study_status(args.out))
     estimate = estimate_remaining(args.out)
@@ -359,6 +360,7 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     import tasks
+    from benchmark.evaluation import DEFAULT_EVAL_EPISODES, DEFAULT_EVAL_EVERY_ENV_STEPS
 
     parser = argparse.ArgumentParser(
         prog="railbench",
@@ -391,8 +393,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--demo-seed", type=int, default=0)
     train.add_argument("--steps", type=int, default=200_000, help="env-step budget")
     train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--eval-every", type=int, default=5000, help="env steps between evals")
-    train.add_argument("--eval-episodes", type=int, default=20)
+    train.add_argument("--eval-every", type=int, default=DEFAULT_EVAL_EVERY_ENV_STEPS,
+                       help=f"env steps between evals (default {DEFAULT_EVAL_EVERY_ENV_STEPS})")
+    train.add_argument("--eval-episodes", type=int, default=DEFAULT_EVAL_EPISODES,
+                       help=f"test episodes per evaluation (default {DEFAULT_EVAL_EPISODES})")
     train.add_argument("--final-eval-episodes", type=int, default=None,
                        help="test episodes of the evaluation at the end of the budget "
                             "(default: --eval-episodes)")

@@ -1,15 +1,15 @@
-"""The evaluation protocol (docs/design.md section 5) and the seeds of a run.
+"""The evaluation protocol (docs/design.md section 5).
 
 - Every ``every_env_steps`` training env steps (and at step 0), the current
   policy plays ``episodes`` deterministic test episodes (no exploration
-  noise); success is ``info["is_success"]`` at the episode's last step.
+  noise); success is ``info["is_success"]`` at the episode's last step. The
+  protocol's defaults, :data:`DEFAULT_EVAL_EVERY_ENV_STEPS` and
+  :data:`DEFAULT_EVAL_EPISODES`, are defined here once; run specs, study specs,
+  tuning and the command line take them from here.
 - The test episodes are the same at every evaluation of a run (lower-variance
   curves) and depend only on the run seed, so every method meets the same
-  test episodes for a given seed.
-- All seeds of a run derive from its root seed with ``numpy.random.SeedSequence``
-  spawn keys (one stream per purpose, then one key per episode), so they do
-  not depend on execution order. Training episode seeds are even and test
-  episode seeds odd: the two sets are disjoint by construction.
+  test episodes for a given seed (:func:`benchmark.common.seeding.evaluation_seeds`;
+  all seeds of a run derive from its root seed there).
 """
 
 from __future__ import annotations
@@ -20,69 +20,22 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import torch
 
-SEED_STREAMS: dict[str, int] = {
-    "train_episodes": 0,
-    "eval_episodes": 1,
-    "network_init": 2,
-    "exploration": 3,
-    "replay": 4,
-    "method": 5,
-}
-"""Spawn key of each random stream of a run (a new purpose takes a new key; never reuse)."""
+from benchmark.common.seeding import evaluation_seeds
 
-
-TUNING_SEED_MIN = 10_000
-"""Run seeds from here on belong to tuning; evaluation studies use seeds below it."""
-
-
-def _stream_key(stream: str) -> int:
-    try:
-        return SEED_STREAMS[stream]
-    except KeyError:
-        raise ValueError(f"unknown seed stream {stream!r}; known: {sorted(SEED_STREAMS)}") \
-            from None
-
-
-def seed_sequence(run_seed: int, stream: str, *index: int) -> np.random.SeedSequence:
-    """The SeedSequence of a stream (and optional sub-index) of a run."""
-    return np.random.SeedSequence(run_seed, spawn_key=(_stream_key(stream), *index))
-
-
-def numpy_generator(run_seed: int, stream: str) -> np.random.Generator:
-    """A numpy Generator for one stream of a run."""
-    return np.random.default_rng(seed_sequence(run_seed, stream))
-
-
-def torch_generator(run_seed: int, stream: str) -> torch.Generator:
-    """A torch CPU Generator for one stream of a run."""
-    state = seed_sequence(run_seed, stream).generate_state(1, np.uint64)[0]
-    return torch.Generator().manual_seed(int(state) & 0x7FFF_FFFF_FFFF_FFFF)
-
-
-def _episode_seed(run_seed: int, stream: str, index: int, parity: int) -> int:
-    state = seed_sequence(run_seed, stream, index).generate_state(1, np.uint64)[0]
-    return (int(state) >> 2) * 2 + parity  # 62-bit, with the stream's parity
-
-
-def training_episode_seed(run_seed: int, episode_index: int) -> int:
-    """Env reset seed of the ``episode_index``-th training episode (even)."""
-    return _episode_seed(run_seed, "train_episodes", episode_index, 0)
-
-
-def evaluation_seeds(run_seed: int, episodes: int) -> list[int]:
-    """Env reset seeds of the test episodes of a run (odd, so disjoint from training)."""
-    return [_episode_seed(run_seed, "eval_episodes", i, 1) for i in range(episodes)]
+DEFAULT_EVAL_EVERY_ENV_STEPS = 5000
+"""Training env steps between evaluations (baselines: one epoch, 5000 steps)."""
+DEFAULT_EVAL_EPISODES = 20
+"""Deterministic test episodes per evaluation."""
 
 
 @dataclasses.dataclass(frozen=True)
 class EvaluationConfig:
     """When and how much to evaluate (the protocol, shared by all methods)."""
 
-    every_env_steps: int = 5000
-    """Training env steps between evaluations (baselines: one epoch, 5000 steps)."""
-    episodes: int = 20
+    every_env_steps: int = DEFAULT_EVAL_EVERY_ENV_STEPS
+    """Training env steps between evaluations."""
+    episodes: int = DEFAULT_EVAL_EPISODES
     """Deterministic test episodes per evaluation."""
     at_start: bool = True
     """Also evaluate the untrained policy at env step 0."""

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from benchmark.study_spec import (
+from benchmark.study.spec import (
     MethodEntry,
     StudySpec,
     import_plugins,
@@ -55,9 +55,9 @@ def run_entry(method: str, plugins: Sequence[str] = (), *, profile: str | Path =
               progress: bool = True, max_hours: float | None = None) -> Path:
     """Train (or resume) the method's leaderboard study and build its results table; the
     table's path."""
+    from benchmark.common.fileio import atomic_write_text
     from benchmark.results import build_results_table
     from benchmark.study import run_study
-    from tasks.fileio import atomic_write_text
 
     spec = entry_spec(method, plugins, profile)
     out = Path(root) / method

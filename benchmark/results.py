@@ -16,8 +16,8 @@ from typing import Any
 
 import pandas as pd
 
+from benchmark.common.fileio import atomic_write_bytes
 from benchmark.runs import read_curve, read_status, recorded_run_id
-from tasks.fileio import atomic_write_bytes
 
 RESULTS_SCHEMA_VERSION = 1
 KEY_COLUMNS = ["study", "task", "method", "demo_level", "seed", "env_steps"]

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import inspect
 import json
 import math
 import os
@@ -27,10 +26,15 @@ import torch
 from tqdm.auto import tqdm
 
 import tasks
+from benchmark.common.fileio import atomic_write_bytes
 from benchmark.core.config import config_from_mapping, config_to_dict
-from benchmark.evaluation import EvaluationConfig, EvaluationRecord
+from benchmark.evaluation import (
+    DEFAULT_EVAL_EPISODES,
+    DEFAULT_EVAL_EVERY_ENV_STEPS,
+    EvaluationConfig,
+    EvaluationRecord,
+)
 from benchmark.methods.registry import get_method
-from tasks.fileio import atomic_write_bytes
 
 RUN_SCHEMA_VERSION = 3
 """3: evaluation records keep their test-episode count (in 2 a diagnostic named
@@ -90,9 +94,9 @@ class RunSpec:
     """Root seed of the demonstration dataset (shared by all training seeds)."""
     config_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     """Method config fields that differ from the method's defaults."""
-    eval_every_env_steps: int = 5000
+    eval_every_env_steps: int = DEFAULT_EVAL_EVERY_ENV_STEPS
     """Env steps between evaluations."""
-    eval_episodes: int = 20
+    eval_episodes: int = DEFAULT_EVAL_EPISODES
     """Deterministic test episodes per evaluation."""
     eval_final_episodes: int | None = None
     """Test episodes of the evaluation at the end of the budget (None: ``eval_episodes``)."""
@@ -107,7 +111,7 @@ class RunSpec:
         if not method.uses_demos and self.demo_level is not None:
             raise ValueError(f"method {self.method!r} uses no demonstrations; "
                              f"got demo level {self.demo_level!r}")
-        from tasks.quality import LEVELS
+        from benchmark.demos.quality import LEVELS
 
         if self.demo_level is not None and self.demo_level not in LEVELS:
             raise ValueError(f"unknown demo level {self.demo_level!r}; known: {list(LEVELS)}")
@@ -255,7 +259,7 @@ def load_demos(spec: RunSpec, progress: bool = False) -> tuple[Any, dict[str, An
     """The run's demonstration dataset (cached) and its measured quality."""
     if spec.demo_level is None:
         return None, {}
-    from tasks.datasets import get_or_generate
+    from benchmark.demos.datasets import get_or_generate
 
     result = get_or_generate(spec.task, spec.demo_level, spec.demo_episodes, spec.demo_seed,
                              progress=progress)
@@ -278,7 +282,7 @@ def check_code_committed(allow_dirty: bool | None = None) -> None:
     from the checkout's commit, unless allowed (``allow_dirty``, or the environment's
     :data:`ALLOW_DIRTY_ENV` when None). Outside a git checkout nothing is refused: the run
     still records its code identity."""
-    from tasks import provenance
+    from benchmark.common import provenance
 
     if allow_dirty is None:
         allow_dirty = os.environ.get(ALLOW_DIRTY_ENV, "") not in ("", "0")
@@ -320,7 +324,7 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     training after that evaluation (its checkpoint is saved: rerunning continues). A run
     stopped that way keeps the state "running" (it is not done). Code that differs from
     the commit is refused unless ``allow_dirty`` (:func:`check_code_committed`)."""
-    from tasks import provenance
+    from benchmark.common import provenance
 
     directory = Path(directory)
     _check_directory(directory, spec)
@@ -366,7 +370,7 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         return stop
 
     kwargs: dict[str, Any] = {"evaluation": evaluation, "recorder": record}
-    resumable = "checkpointer" in inspect.signature(method.train).parameters
+    resumable = method.supports_checkpointing
     if resumable:
         kwargs["checkpointer"] = FileCheckpointer(directory / "checkpoint.pt")
     resumed_from = status.get("env_steps") if resumable and status["state"] != "pending" \

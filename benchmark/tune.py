@@ -55,11 +55,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
+from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import require
-from benchmark.evaluation import TUNING_SEED_MIN, EvaluationRecord
+from benchmark.evaluation import DEFAULT_EVAL_EVERY_ENV_STEPS, EvaluationRecord
 from benchmark.methods.registry import get_method
 from benchmark.runs import NonFiniteLossError, RunSpec, train_run
-from tasks.fileio import atomic_write_bytes, atomic_write_text
 
 if TYPE_CHECKING:
     import optuna
@@ -68,6 +69,10 @@ DEFAULT_TRIALS = 20
 """Trials per study, the same for every method (finished ones: complete or pruned)."""
 DEFAULT_BUDGET_ENV_STEPS = 50_000
 """Training env steps of each tuning run, the same for every method."""
+TUNING_EVAL_EPISODES = 10
+"""Test episodes per evaluation of a tuning run: fewer than the protocol's
+(``benchmark.evaluation.DEFAULT_EVAL_EPISODES``), as a trial ranks configurations and is not
+a result; evaluations come as often as in the protocol (``DEFAULT_EVAL_EVERY_ENV_STEPS``)."""
 DEFAULT_SEEDS: tuple[int, ...] = (10_000, 10_001)
 """Run seeds of every trial."""
 DEFAULT_OUT_DIR = Path("runs/tuning")
@@ -111,9 +116,9 @@ class TuneConfig:
     """Finished trials (complete or pruned) the study should hold; a rerun adds the rest."""
     budget_env_steps: int = DEFAULT_BUDGET_ENV_STEPS
     """Training env steps of each run."""
-    eval_every_env_steps: int = 5000
+    eval_every_env_steps: int = DEFAULT_EVAL_EVERY_ENV_STEPS
     """Env steps between evaluations (each one is reported to the pruner)."""
-    eval_episodes: int = 10
+    eval_episodes: int = TUNING_EVAL_EPISODES
     """Deterministic test episodes per evaluation."""
     seeds: tuple[int, ...] = DEFAULT_SEEDS
     """Run seeds of every trial (each >= TUNING_SEED_MIN: never an evaluation seed)."""
@@ -172,7 +177,7 @@ class TuneConfig:
         # Method, task, demo level and the fixed overrides, before a study is created.
         self.run_spec(self.seeds[0], {}).method_config()
         if self.demo_level is not None:
-            from tasks import quality
+            from benchmark.demos import quality
 
             quality.get_level(self.task, self.demo_level)
 
@@ -487,7 +492,7 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
     (nothing when no trial completed); the summary either way."""
     from optuna.trial import TrialState
 
-    from tasks import provenance
+    from benchmark.common import provenance
 
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     pruned = study.get_trials(deepcopy=False, states=(TrialState.PRUNED,))
@@ -638,11 +643,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", dest="budget_env_steps", type=int,
                         default=DEFAULT_BUDGET_ENV_STEPS, metavar="S",
                         help=f"env steps per run (default {DEFAULT_BUDGET_ENV_STEPS})")
-    parser.add_argument("--eval-every", dest="eval_every_env_steps", type=int, default=5000,
-                        metavar="S",
-                        help="env steps between evaluations (default 5000)")
-    parser.add_argument("--eval-episodes", type=int, default=10, metavar="N",
-                        help="test episodes per evaluation (default 10)")
+    parser.add_argument("--eval-every", dest="eval_every_env_steps", type=int,
+                        default=DEFAULT_EVAL_EVERY_ENV_STEPS, metavar="S",
+                        help="env steps between evaluations "
+                             f"(default {DEFAULT_EVAL_EVERY_ENV_STEPS})")
+    parser.add_argument("--eval-episodes", type=int, default=TUNING_EVAL_EPISODES, metavar="N",
+                        help=f"test episodes per evaluation (default {TUNING_EVAL_EPISODES})")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS),
                         metavar="SEED",
                         help=f"tuning run seeds, each >= {TUNING_SEED_MIN} (default "

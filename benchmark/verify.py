@@ -23,10 +23,10 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from benchmark.common import provenance
+from benchmark.common.fileio import atomic_write_text
 from benchmark.runs import read_curve
-from benchmark.study_spec import toml_value
-from tasks import provenance
-from tasks.fileio import atomic_write_text
+from benchmark.study.spec import toml_value
 
 
 @dataclasses.dataclass(frozen=True)

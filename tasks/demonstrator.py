@@ -1,7 +1,7 @@
 """Scripted demonstrators: proportional controllers over the goal observation.
 
 Each is a stateless function of the current Dict observation, so it can be
-degraded step by step (``tasks.quality``) and replayed deterministically.
+degraded step by step (``benchmark.demos.quality``) and replayed deterministically.
 
 - PickAndPlace follows the three phases of the OpenAI baselines data script:
   move above the cube with the fingers open, descend and close, carry to the
@@ -45,12 +45,12 @@ class ScriptParams:
     above 0 the grasp is shallow (a pinch of the cube's top edge), and from about
     0.04 (the fingertips reach 1.5 cm below the grip site, the cube's top is 2.5 cm
     above its centre) the fingers close above the cube and miss it. A flaw that
-    ``tasks.quality`` switches on per episode (PickAndPlace)."""
+    ``benchmark.demos.quality`` switches on per episode (PickAndPlace)."""
     push_lateral_offset_m: float = 0.0
     """Sideways offset of the push line from the cube centre (m). 0 for the expert;
     above 0 the contact is off-line (the cube turns and drifts off the line), and
     beyond about 0.035 (cube half-width plus the finger's half-depth) the gripper
-    slides past the cube. A flaw that ``tasks.quality`` switches on per episode (Push)."""
+    slides past the cube. A flaw that ``benchmark.demos.quality`` switches on per episode (Push)."""
 
 
 DEFAULT_PARAMS = ScriptParams()

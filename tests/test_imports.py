@@ -1,4 +1,6 @@
-"""The package has no import cycles (module-level or inside functions)."""
+"""The import structure: no cycles (module-level or inside functions), the stages import
+downwards only (``tasks`` never imports ``benchmark``), and no module imports another's
+private names."""
 
 from __future__ import annotations
 
@@ -6,7 +8,8 @@ import ast
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-PACKAGES = ("tasks", "benchmark")
+PACKAGES = ("tasks", "benchmark", "ablations")
+"""The railbench packages (what ``pyproject.toml`` ships)."""
 
 
 def _modules() -> dict[str, Path]:
@@ -76,5 +79,41 @@ def test_the_cycle_finder_finds_a_cycle() -> None:
 
 def test_no_import_cycles() -> None:
     graph = import_graph()
-    assert "benchmark.study" in graph and graph["benchmark.executors"]
+    for package in ("benchmark.common", "benchmark.demos", "benchmark.measure",
+                    "benchmark.study"):  # the scan reaches every package of the pipeline
+        assert package in graph and any(name.startswith(f"{package}.") for name in graph)
+    assert graph["benchmark.study"] and graph["benchmark.study.executors"]
     assert cycles(graph) == []
+
+
+def test_the_tasks_import_nothing_of_the_benchmark() -> None:
+    """``tasks`` is the first stage: the environments and their demonstrator only."""
+    importing = {name: sorted(target for target in targets if not target.startswith("tasks"))
+                 for name, targets in import_graph().items() if name.startswith("tasks")}
+    assert {name: targets for name, targets in importing.items() if targets} == {}
+
+
+def private_imports(path: Path) -> list[tuple[int, str, str]]:
+    """``from X import _name`` in a file, where X is a railbench module: (line, X, _name)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if (isinstance(node, ast.ImportFrom) and node.module and node.level == 0
+                and node.module.split(".")[0] in PACKAGES):
+            found += [(node.lineno, node.module, alias.name) for alias in node.names
+                      if alias.name.startswith("_")]
+    return found
+
+
+def test_the_private_import_finder_finds_one(tmp_path: Path) -> None:
+    source = tmp_path / "example.py"
+    source.write_text("from __future__ import annotations\nfrom os import _exit\n"
+                      "from benchmark.runs import RunSpec, _check_directory\n")
+    assert private_imports(source) == [(3, "benchmark.runs", "_check_directory")]
+
+
+def test_no_module_imports_another_modules_private_names() -> None:
+    """A name a module shares is public: no ``from benchmark.x import _helper``."""
+    found = [f"{path.relative_to(REPO)}:{line}: from {module} import {name}"
+             for package in PACKAGES for path in sorted((REPO / package).rglob("*.py"))
+             for line, module, name in private_imports(path)]
+    assert found == []

@@ -35,7 +35,7 @@ def test_a_non_editable_install_generates_a_dataset(tmp_path: Path) -> None:
                     "Push", "--level", "poor", "--episodes", "3", "--seed", "0", "--out",
                     str(out), "--quiet"], cwd=tmp_path, env=env, check=True, timeout=300)
     assert out.stat().st_size > 0
-    profile = subprocess.run([sys.executable, "-c", "from benchmark.study_spec import "
+    profile = subprocess.run([sys.executable, "-c", "from benchmark.study.spec import "
                               "load_study_spec, resolve_spec_path; "
                               "path = resolve_spec_path('reduced'); "
                               "print(path); print(load_study_spec(path).name)"],

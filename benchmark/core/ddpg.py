@@ -255,7 +255,7 @@ class DDPGAgent:
                    target_max: float | None = None) -> dict[str, float]:
         """One critic and one actor Adam step on ``batch``; returns diagnostics.
         ``target_max`` bounds TD targets above where ``clip_positive_returns`` is off."""
-        # The phases are what benchmark.profile times (nothing is timed outside a profile).
+        # The phases are what benchmark.measure.profile times (nothing is timed outside a profile).
         c = self.config
         with phase("ddpg.inputs"):
             t = self.to_torch(batch)

@@ -72,7 +72,7 @@ class EpisodeArrays:
 
     @classmethod
     def from_stacked(cls, arrays: Mapping[str, np.ndarray]) -> EpisodeArrays:
-        """From stacked arrays with the names of ``tasks.datasets`` (``observations``,
+        """From stacked arrays with the names of ``benchmark.demos.datasets`` (``observations``,
         ``achieved_goals``, ``desired_goals`` (T or T+1 steps), ``actions``); other
         arrays are ignored."""
         horizon = np.asarray(arrays["actions"]).shape[1]

@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from benchmark.common.seeding import numpy_generator, torch_generator, training_episode_seed
 from benchmark.core.config import DDPGConfig
 from benchmark.core.ddpg import DDPGAgent, EnvDims
 from benchmark.core.phases import phase
@@ -44,16 +45,13 @@ from benchmark.evaluation import (
     Evaluator,
     MeanAccumulator,
     Recorder,
-    numpy_generator,
-    torch_generator,
-    training_episode_seed,
 )
 
 EnvFactory = Callable[[], gym.Env]
 """Makes a fresh goal env (with its 50-step time limit), e.g. ``lambda: tasks.make("Push")``."""
 Demos = EpisodeArrays | Mapping[str, np.ndarray] | Sequence[Mapping[str, np.ndarray]] | Any
 """Demonstrations: :class:`EpisodeArrays`; a mapping of stacked arrays, or an object with
-such an ``arrays`` mapping (``tasks.datasets.DemoDataset``); or per-episode dicts as
+such an ``arrays`` mapping (``benchmark.demos.datasets.DemoDataset``); or per-episode dicts as
 ``tasks.demonstrator.run_episode`` returns them."""
 
 

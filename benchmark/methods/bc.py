@@ -28,20 +28,14 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import torch
 
+from benchmark.common.seeding import numpy_generator, torch_generator
 from benchmark.core.config import require
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.networks import Actor
 from benchmark.core.normalizer import ObsGoalNormalizer
 from benchmark.core.replay import EpisodeArrays
 from benchmark.core.training import Demos, EnvFactory, as_episode_arrays
-from benchmark.evaluation import (
-    EvaluationConfig,
-    EvaluationRecord,
-    Evaluator,
-    Recorder,
-    numpy_generator,
-    torch_generator,
-)
+from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Evaluator, Recorder
 from benchmark.methods.registry import register_method
 
 if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in
@@ -170,6 +164,7 @@ class BC:
     name = "bc"
     config_type = BCConfig
     uses_demos = True
+    supports_checkpointing = False  # no checkpoint: an interrupted fit starts again
     search_space = staticmethod(search_space)
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,

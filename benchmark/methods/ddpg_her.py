@@ -46,6 +46,7 @@ class DDPGHER:
     name = "ddpg-her"
     config_type = DDPGHERConfig
     uses_demos = False
+    supports_checkpointing = True
     search_space = staticmethod(search_space)
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,

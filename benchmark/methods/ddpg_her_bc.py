@@ -119,6 +119,7 @@ class DDPGHERBC:
     name = "ddpg-her-bc"
     config_type = DDPGHERBCConfig
     uses_demos = True
+    supports_checkpointing = True
     search_space = staticmethod(search_space)
 
     def train(self, env_factory: EnvFactory, demos: Demos | None, budget_env_steps: int,

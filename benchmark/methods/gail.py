@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from benchmark.common.seeding import numpy_generator, torch_generator, training_episode_seed
 from benchmark.core.config import DiscriminatorConfig, config_to_dict, require
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
@@ -71,9 +72,6 @@ from benchmark.evaluation import (
     Evaluator,
     MeanAccumulator,
     Recorder,
-    numpy_generator,
-    torch_generator,
-    training_episode_seed,
 )
 from benchmark.methods.registry import register_method
 
@@ -408,6 +406,7 @@ class GAIL:
     name = "gail"
     config_type: type[GAILConfig] = GAILConfig
     uses_demos = True
+    supports_checkpointing = True
 
     def search_space(self, trial: Any) -> dict[str, object]:
         """Optuna space (benchmark.tune): PPO's learning rate, ratio clip and entropy bonus

@@ -363,6 +363,7 @@ class RAIL:
 
     config_type = RAILConfig
     uses_demos = True
+    supports_checkpointing = True
     default_switches: ClassVar[dict[str, bool]] = {
         "variable_reward": True, "hindsight_copy": True, "weight_schedule": True,
         "adversarial": True}

@@ -5,8 +5,13 @@ A method is an object with
 - ``name``: its registry name (set by registration);
 - ``config_type``: a frozen config dataclass (defaults = the reference setting);
 - ``uses_demos``: whether ``train`` needs demonstrations;
+- ``supports_checkpointing``: whether ``train`` takes a ``checkpointer`` and resumes from it
+  (the run directory then passes one and an interrupted run continues from its last
+  evaluation; without it a run starts again from scratch). Declared by the class; a method
+  that does not declare it is registered with :data:`DEFAULT_SUPPORTS_CHECKPOINTING`;
 - ``train(env_factory, demos, budget_env_steps, seed, config=None, *, evaluation=None,
-  recorder=None) -> list[EvaluationRecord]``.
+  recorder=None, checkpointer=None) -> list[EvaluationRecord]`` (``checkpointer`` only where
+  ``supports_checkpointing``).
 
 It joins the registry in one of two ways:
 
@@ -41,6 +46,9 @@ BUILTIN_MODULES: tuple[str, ...] = (
     "benchmark.methods.bc",
 )
 """Modules whose import registers the built-in methods (a new built-in adds its module here)."""
+DEFAULT_SUPPORTS_CHECKPOINTING = True
+"""``supports_checkpointing`` of a method that does not declare it: the interface's ``train``
+takes a ``checkpointer`` (README, "Add your method"); a method without one says False."""
 
 
 @runtime_checkable
@@ -50,11 +58,16 @@ class Method(Protocol):
     name: str
     config_type: type
     uses_demos: bool
+    supports_checkpointing: bool
+    """True: ``train`` takes ``checkpointer=`` (a ``benchmark.core.training.Checkpointer``),
+    saves its state after each evaluation and resumes from a saved state."""
 
     def train(self, env_factory: Callable[[], Any], demos: Any, budget_env_steps: int,
               seed: int, config: Any = None, *, evaluation: EvaluationConfig | None = None,
-              recorder: Recorder | None = None) -> list[EvaluationRecord]:
-        """Train from scratch under the protocol; the evaluation records, in order."""
+              recorder: Recorder | None = None,
+              checkpointer: Any = None) -> list[EvaluationRecord]:
+        """Train from scratch under the protocol, or resume from ``checkpointer`` (passed only
+        to a method that ``supports_checkpointing``); the evaluation records, in order."""
         ...
 
 
@@ -73,6 +86,9 @@ def _check_method(name: str, method: Any) -> None:
                         f"got {config_type!r}")
     if not isinstance(getattr(method, "uses_demos", None), bool):
         raise TypeError(f"method {name!r}: uses_demos must be a bool")
+    if not isinstance(getattr(method, "supports_checkpointing",
+                              DEFAULT_SUPPORTS_CHECKPOINTING), bool):
+        raise TypeError(f"method {name!r}: supports_checkpointing must be a bool")
 
 
 def _same_definition(a: Any, b: Any) -> bool:
@@ -89,6 +105,8 @@ def _add(name: str, target: Any) -> Method:
         raise ValueError(f"method name {name!r} is already registered by "
                          f"{type(existing).__module__}.{type(existing).__qualname__}")
     method.name = name
+    if not hasattr(method, "supports_checkpointing"):
+        method.supports_checkpointing = DEFAULT_SUPPORTS_CHECKPOINTING
     _REGISTRY[name] = method
     return method
 

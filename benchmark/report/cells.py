@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 
 import tasks
+from benchmark.demos.quality import LEVELS
 from benchmark.report.stats import Interval, interval_estimate, keyed_generator
-from tasks.quality import LEVELS
 
 REQUIRED_COLUMNS = ("study", "task", "method", "demo_level", "seed", "env_steps",
                     "success_rate", "run_state")
@@ -203,7 +203,7 @@ def cells(finals: pd.DataFrame) -> dict[CellKey, Cell]:
 
 
 def spec_cells(spec: object) -> list[CellKey]:
-    """The cells a study spec (:class:`benchmark.study_spec.StudySpec`) plans: per task and
+    """The cells a study spec (:class:`benchmark.study.spec.StudySpec`) plans: per task and
     method, its demo levels, or ``none`` for a method without demos."""
     from benchmark.methods.registry import get_method
 

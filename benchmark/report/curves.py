@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from benchmark.common.fileio import atomic_output, atomic_write_bytes
 from benchmark.evaluation import EvaluationRecord
 from benchmark.runs import read_curve, read_status
-from tasks.fileio import atomic_write_bytes
 
 LAST_EVALUATIONS = 5
 """Evaluations averaged for the 'last-k mean' (single evaluations are noisy)."""
@@ -149,11 +149,9 @@ def plot_curves(runs: list[RunRecord], path: Path) -> Path:
                  ylabel="success rate", ylim=(-0.02, 1.02))
         axis.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(path)
     return path
 
 

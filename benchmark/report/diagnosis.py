@@ -14,8 +14,8 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
+from benchmark.common.fileio import atomic_write_text
 from benchmark.runs import read_curve
-from tasks.fileio import atomic_write_text
 
 COLUMNS: dict[str, str] = {
     "d_expert": "D demo",

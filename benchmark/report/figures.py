@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from benchmark.common.fileio import atomic_write_bytes
 from benchmark.report.cells import (
     NO_DEMOS,
     Cell,
@@ -28,7 +29,6 @@ from benchmark.report.cells import (
 )
 from benchmark.report.stats import DEFAULT_PROFILE_REPS, curve_interval, iqm, keyed_generator
 from benchmark.report.tables import DIAGNOSTICS, RAIL_FAMILY_PREFIX
-from tasks.fileio import atomic_write_bytes
 
 RC_PARAMS: Mapping[str, Any] = {
     "font.family": "DejaVu Sans",  # ships with matplotlib: the same glyphs everywhere

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from benchmark.common.fileio import atomic_write_text
 from benchmark.report import cells as cells_module
 from benchmark.report.cells import Cell, CellKey, CellSummary, task_sort_key
 from benchmark.report.claims import claims_table, evaluate_claims
@@ -33,7 +34,6 @@ from benchmark.report.tables import (
     to_latex,
     to_markdown,
 )
-from tasks.fileio import atomic_write_text
 
 DEFAULT_RESULTS = Path("results/studies/reduced/results.parquet")
 DEFAULT_OUT = Path("paper")
@@ -231,7 +231,7 @@ def read_inputs(results_path: Path | str | None = None, *, spec: str | None = AU
 def planned_cells(spec: str | None, results: pd.DataFrame) -> tuple[list[CellKey], str | None]:
     """The cells a spec plans (for ``no runs`` rows) and the spec's label; ``auto``: the
     profile named like the table's study, if ``ablations/`` has one."""
-    from benchmark.study_spec import ABLATIONS_DIR, load_study_spec, resolve_spec_path
+    from benchmark.study.spec import ABLATIONS_DIR, load_study_spec, resolve_spec_path
 
     if spec is None or spec == NO_SPEC:
         return [], None

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.results import run_rows
-from tasks.fileio import atomic_write_bytes, atomic_write_text
 
 LAST_EVALUATIONS = 5
 CURVE_FROM_ENV_STEPS = 50_000

@@ -1,11 +1,11 @@
 """An example third-party method: DDPG + HER with 2 x 64 hidden units.
 
 Everything a method needs is the class below: a frozen config dataclass, whether it
-uses demonstrations, and ``train``, which returns the evaluation records. The shared
-``OffPolicyRun`` brings the envs, seeds, replay, evaluation protocol and checkpoints, so
-the loop is the whole algorithm. The package's ``pyproject.toml`` registers it under the
-``railbench.methods`` entry point; ``railbench leaderboard --method small-ddpg-her`` then
-trains it under the standard protocol and ranks it.
+uses demonstrations, whether it resumes from a checkpoint, and ``train``, which returns the
+evaluation records. The shared ``OffPolicyRun`` brings the envs, seeds, replay, evaluation
+protocol and checkpoints, so the loop is the whole algorithm. The package's
+``pyproject.toml`` registers it under the ``railbench.methods`` entry point; ``railbench
+leaderboard --method small-ddpg-her`` then trains it under the standard protocol and ranks it.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ class SmallDDPGHER:
 
     config_type = SmallDDPGHERConfig
     uses_demos = False
+    supports_checkpointing = True
 
     def train(self, env_factory, demos, budget_env_steps, seed, config=None, *,
               evaluation=None, recorder=None, checkpointer=None):

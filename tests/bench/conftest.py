@@ -1,8 +1,8 @@
 """Fixtures of the benchmarks: envs built once per session, shared actions.
 
 Provenance (package versions, the command line, git state) is added to the
-pytest-benchmark JSON's ``machine_info`` so ``tasks.bench_report`` and
-``benchmark.bench_report`` can cite it.
+pytest-benchmark JSON's ``machine_info`` so ``benchmark.measure.env_bench_report`` and
+``benchmark.measure.training_bench_report`` can cite it.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import gymnasium as gym
 import pytest
 
 import tasks
-from tasks import provenance
+from benchmark.common import provenance
 
 BENCH_PACKAGES: tuple[str, ...] = ("stable-baselines3",)
 """Distributions the benchmarks compare with, beyond ``provenance.PACKAGES``."""

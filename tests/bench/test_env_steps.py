@@ -3,9 +3,9 @@
 One benchmark round is one 50-step episode of uniform random actions from a
 seeded reset (the reset itself untimed), so every case sees the same state
 distribution; 'raw' replays the controls our env wrote in that episode with
-bare ``mj_step(nstep=20)`` (``tasks.throughput``). The cases of a repetition
+bare ``mj_step(nstep=20)`` (``benchmark.measure.env_throughput``). The cases of a repetition
 run back to back and repetitions are interleaved, so ratios are taken between
-neighbours in time. ``nox -s bench`` runs them and ``tasks.bench_report``
+neighbours in time. ``nox -s bench`` runs them and ``benchmark.measure.env_bench_report``
 turns the JSON into ``results/bench/env_bench.md``.
 """
 
@@ -16,7 +16,7 @@ import itertools
 import numpy as np
 import pytest
 
-from tasks import throughput
+from benchmark.measure import env_throughput
 from tests.bench.conftest import FETCH_IDS
 
 EPISODE_STEPS = 50
@@ -25,7 +25,7 @@ ROUNDS = 20
 REPETITIONS = 5
 """Interleaved repetitions of the whole set of step cases."""
 ACTION_SEED = 20240601
-ACTIONS = throughput.random_actions(ACTION_SEED, ROUNDS, EPISODE_STEPS)
+ACTIONS = env_throughput.random_actions(ACTION_SEED, ROUNDS, EPISODE_STEPS)
 SEEDS = list(range(1000, 1000 + ROUNDS))
 
 STEP_CASES: list[tuple[str, str]] = [
@@ -41,13 +41,13 @@ calls the bare env's step, 'raw' replays the episode's controls with mj_step."""
 def _episode_rounds(env, mode: str):
     """(setup, target) for pedantic: setup resets to the next seed, target runs 50 steps."""
     rounds = itertools.count()
-    substeps = throughput.n_substeps(env)
-    model, data = throughput.raw_model_data(env)
+    substeps = env_throughput.n_substeps(env)
+    model, data = env_throughput.raw_model_data(env)
     if mode == "raw":
-        traces = [throughput.record_controls(env, ACTIONS[i], SEEDS[i]) for i in range(ROUNDS)]
+        traces = [env_throughput.record_controls(env, ACTIONS[i], SEEDS[i]) for i in range(ROUNDS)]
     # One untimed episode instead of pytest-benchmark's warm-up rounds, which
     # would shift the round -> episode mapping the report relies on.
-    throughput.time_env_episode(env, ACTIONS[0], SEEDS[0])
+    env_throughput.time_env_episode(env, ACTIONS[0], SEEDS[0])
 
     def setup():
         i = next(rounds) % ROUNDS
@@ -57,14 +57,14 @@ def _episode_rounds(env, mode: str):
         return (ACTIONS[i],), {}
 
     if mode == "raw":
-        def target(trace: throughput.ControlTrace) -> None:
-            throughput.replay_controls(model, data, trace, substeps)
+        def target(trace: env_throughput.ControlTrace) -> None:
+            env_throughput.replay_controls(model, data, trace, substeps)
     elif mode == "unwrapped":
         def target(actions: np.ndarray) -> None:
-            throughput.run_actions(env.unwrapped, actions)
+            env_throughput.run_actions(env.unwrapped, actions)
     else:
         def target(actions: np.ndarray) -> None:
-            throughput.run_actions(env, actions)
+            env_throughput.run_actions(env, actions)
     return setup, target
 
 
@@ -80,7 +80,7 @@ def test_step_rate(benchmark, bench_envs, repetition: int, name: str, mode: str)
     benchmark.group = f"{name}-{mode}"
     benchmark.extra_info.update({
         "env": name, "mode": mode, "repetition": repetition, "steps_per_round": EPISODE_STEPS,
-        "substeps": throughput.n_substeps(env), "kind": "step",
+        "substeps": env_throughput.n_substeps(env), "kind": "step",
     })
     benchmark.pedantic(target, setup=setup, rounds=ROUNDS, iterations=1, warmup_rounds=0)
 
@@ -95,7 +95,7 @@ def test_reset_rate(benchmark, bench_envs, name: str) -> None:
     rounds = itertools.count()
 
     def setup() -> None:
-        throughput.run_actions(env, ACTIONS[next(rounds) % ROUNDS])
+        env_throughput.run_actions(env, ACTIONS[next(rounds) % ROUNDS])
 
     seeds = itertools.count()
     benchmark.group = f"{name}-reset"
@@ -110,8 +110,8 @@ def test_reset_rate(benchmark, bench_envs, name: str) -> None:
 def test_raw_replay_reproduces_the_env(bench_envs, name: str) -> None:
     """The 'raw' case simulates exactly the env's episode (so the ratio compares like with like)."""
     env = bench_envs(name)
-    model, data = throughput.raw_model_data(env)
-    trace = throughput.record_controls(env, ACTIONS[0], SEEDS[0])
+    model, data = env_throughput.raw_model_data(env)
+    trace = env_throughput.record_controls(env, ACTIONS[0], SEEDS[0])
     env.reset(seed=SEEDS[0])
-    throughput.replay_controls(model, data, trace, throughput.n_substeps(env))
+    env_throughput.replay_controls(model, data, trace, env_throughput.n_substeps(env))
     np.testing.assert_array_equal(data.qpos, trace.final_qpos)

@@ -22,7 +22,7 @@ and one intra-op thread, as ours.
 
 Repetitions are interleaved (all cases of repetition 0, then of 1, ...) so that ratios
 are taken between neighbours in time on a shared machine. ``nox -s bench`` runs this
-file and ``benchmark.bench_report`` writes ``results/bench/training_bench.md``.
+file and ``benchmark.measure.training_bench_report`` writes ``results/bench/training_bench.md``.
 """
 
 from __future__ import annotations
@@ -40,12 +40,13 @@ import pytest
 import torch
 
 import tasks
+from benchmark.common.seeding import numpy_generator, torch_generator
 from benchmark.core.config import DDPGConfig
 from benchmark.core.ddpg import DDPGAgent, EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer
 from benchmark.core.replay import EpisodeArrays, EpisodeReplayBuffer, env_reward_function
 from benchmark.core.training import configure_torch
-from benchmark.evaluation import EvaluationConfig, numpy_generator, torch_generator
+from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import get_method
 from benchmark.methods.rail import RAILConfig, RAILLearner, VariableRewardSchedule
 from tasks.demonstrator import expert_policy, run_episode
@@ -320,9 +321,9 @@ PROFILE_ENV_STEPS = int(os.environ.get("RAILBENCH_BENCH_PROFILE_STEPS", "1000"))
                               for precision in PRECISIONS])
 def test_training_profile(benchmark, torch_warm, push_episodes, case: str,
                           precision: str) -> None:
-    """Phase times of a short whole training run (``benchmark.profile``) and its matrix
+    """Phase times of a short whole training run (``benchmark.measure.profile``) and its matrix
     products timed alone at the same shapes and precision."""
-    from benchmark.profile import gemm_peak_seconds, profile_summary, profile_training
+    from benchmark.measure.profile import gemm_peak_seconds, profile_summary, profile_training
 
     method = get_method(case)
     config = dataclasses.replace(method.config_type(), matmul_precision=precision)

@@ -1,4 +1,4 @@
-"""Seeds of a run and the evaluation protocol."""
+"""The evaluation protocol (the seeds it uses: tests/common/test_seeding.py)."""
 
 from __future__ import annotations
 
@@ -8,38 +8,9 @@ import numpy as np
 import pytest
 
 import tasks
-from benchmark.evaluation import (
-    EvaluationConfig,
-    Evaluator,
-    MeanAccumulator,
-    evaluation_seeds,
-    numpy_generator,
-    run_test_episodes,
-    training_episode_seed,
-)
+from benchmark.common.seeding import evaluation_seeds
+from benchmark.evaluation import EvaluationConfig, Evaluator, MeanAccumulator, run_test_episodes
 from tasks.demonstrator import expert_policy
-
-
-def test_training_and_evaluation_seeds_are_disjoint_and_reproducible() -> None:
-    train = {training_episode_seed(3, i) for i in range(5000)}
-    test = set(evaluation_seeds(3, 200))
-    assert len(train) == 5000 and len(test) == 200
-    assert not train & test
-    assert all(seed % 2 == 0 for seed in train) and all(seed % 2 == 1 for seed in test)
-    assert evaluation_seeds(3, 5) == evaluation_seeds(3, 20)[:5]  # prefix-stable
-    assert evaluation_seeds(3, 5) != evaluation_seeds(4, 5)
-    assert training_episode_seed(3, 7) == training_episode_seed(3, 7)
-    # ... and across run seeds: no training seed of run 4 is a test seed of run 3
-    assert not {training_episode_seed(4, i) for i in range(5000)} & test
-
-
-def test_streams_are_independent_of_each_other() -> None:
-    a = numpy_generator(0, "replay").random(4)
-    b = numpy_generator(0, "exploration").random(4)
-    assert not np.allclose(a, b)
-    np.testing.assert_array_equal(a, numpy_generator(0, "replay").random(4))
-    with pytest.raises(ValueError, match="unknown seed stream"):
-        numpy_generator(0, "nope")
 
 
 def test_test_episodes_score_the_expert_and_the_idle_policy() -> None:

@@ -17,12 +17,13 @@ import torch
 
 import tasks
 from benchmark import runs
+from benchmark.common.seeding import training_episode_seed
 from benchmark.core.config import DiscriminatorConfig, config_from_mapping
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer, imitation_reward_from_logits
 from benchmark.core.normalizer import ObsGoalNormalizer
 from benchmark.core.onpolicy import gae_advantages
-from benchmark.evaluation import EvaluationConfig, training_episode_seed
+from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import gail
 from benchmark.methods.registry import get_method, method_names
 from tasks.demonstrator import expert_policy, run_episode

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from benchmark import leaderboard
-from benchmark.study_spec import load_study_spec, parse_study_spec, study_spec_toml
+from benchmark.study.spec import load_study_spec, parse_study_spec, study_spec_toml
 
 # Build with this environment's setuptools where it has one (fast, offline); otherwise in
 # pip's isolated build environment (fetches setuptools from the index).

@@ -24,6 +24,7 @@ class ToyMethod:
 
     config_type = ToyConfig
     uses_demos = False
+    supports_checkpointing = False
 
     def train(self, env_factory, demos, budget_env_steps, seed, config=None, *,
               evaluation=None, recorder=None):
@@ -68,6 +69,36 @@ def test_invalid_methods_are_refused(clean_registry) -> None:
 
     with pytest.raises(TypeError, match="config_type"):
         register_method("broken")(NoConfig)
+
+    class VagueCheckpoints(ToyMethod):
+        supports_checkpointing = "yes"
+
+    with pytest.raises(TypeError, match="supports_checkpointing must be a bool"):
+        register_method("vague")(VagueCheckpoints)
+
+
+def test_every_method_says_whether_it_takes_a_checkpointer(clean_registry) -> None:
+    """What a run directory passes a method follows ``supports_checkpointing``, declared by
+    the built-ins (``bc`` fits offline and takes none) and defaulted for the others."""
+    import inspect
+
+    for name in method_names():
+        method = get_method(name)
+        takes = "checkpointer" in inspect.signature(method.train).parameters
+        assert method.supports_checkpointing is takes, name
+    assert get_method("bc").supports_checkpointing is False
+
+    class Undeclared:
+        config_type = ToyConfig
+        uses_demos = False
+
+        def train(self, env_factory, demos, budget_env_steps, seed, config=None, *,
+                  evaluation=None, recorder=None, checkpointer=None):
+            return []
+
+    register_method("undeclared")(Undeclared)
+    assert get_method("undeclared").supports_checkpointing is \
+        registry.DEFAULT_SUPPORTS_CHECKPOINTING
 
 
 def test_entry_points_load_lazily(clean_registry, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -138,7 +138,7 @@ def test_stale_temp_files_of_atomic_writes_are_removed(tmp_path) -> None:
 
 
 def test_uncommitted_code_is_refused_unless_allowed(tmp_path: Path, monkeypatch) -> None:
-    from tasks import provenance
+    from benchmark.common import provenance
 
     monkeypatch.delenv(runs.ALLOW_DIRTY_ENV, raising=False)
     monkeypatch.setattr(provenance, "uncommitted_code", lambda: ["benchmark/core/ddpg.py"])
@@ -155,7 +155,7 @@ def test_uncommitted_code_is_refused_unless_allowed(tmp_path: Path, monkeypatch)
 
 
 def test_a_resumed_run_keeps_each_segments_provenance(tmp_path: Path, monkeypatch) -> None:
-    from tasks import provenance
+    from benchmark.common import provenance
 
     spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=1000,
                         config_overrides=SMALL, eval_every_env_steps=500, eval_episodes=1)

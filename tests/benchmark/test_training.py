@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 import tasks
+from benchmark.common.seeding import training_episode_seed
 from benchmark.core.config import DDPGConfig
 from benchmark.core.training import OffPolicyRun, as_episode_arrays
-from benchmark.evaluation import EvaluationConfig, training_episode_seed
+from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import get_method
 from benchmark.methods.ddpg_her_bc import DDPGHERBCConfig
 from tasks.demonstrator import expert_policy, run_episode
@@ -102,7 +103,7 @@ def test_demos_are_accepted_in_every_documented_form(reach_demos) -> None:
                for name in ("observations", "achieved_goals", "desired_goals", "actions",
                             "rewards")}
 
-    class Dataset:  # the shape of tasks.datasets.DemoDataset
+    class Dataset:  # the shape of benchmark.demos.datasets.DemoDataset
         arrays = stacked
 
     for demos in (stacked, Dataset(), from_dicts):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from benchmark import runs, verify
-from tasks import provenance
+from benchmark.common import provenance
 
 
 def test_the_train_command_carries_the_spec() -> None:

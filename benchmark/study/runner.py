@@ -35,14 +35,14 @@ from benchmark.runs import (
     read_status,
     recorded_run_id,
 )
-from benchmark.study_jobs import (
+from benchmark.study.jobs import (
     RunJob,
     RunOutcome,
     claim_run,
     execute_run,
     is_claimed,
 )
-from benchmark.study_spec import (
+from benchmark.study.spec import (
     STUDY_SCHEMA_VERSION,
     PlannedRun,
     StudySpec,
@@ -186,7 +186,7 @@ def estimate_remaining(out_dir: Path | str) -> RemainingEstimate:
 
 def prepare_demos(planned: Sequence[PlannedRun], progress: bool) -> None:
     """Generate the study's demonstration datasets once, before workers need them."""
-    from tasks.datasets import get_or_generate
+    from benchmark.demos.datasets import get_or_generate
 
     needed = sorted({(p.spec.task, p.spec.demo_level, p.spec.demo_episodes, p.spec.demo_seed)
                      for p in planned if p.spec.demo_level is not None})
@@ -325,7 +325,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     methods this time (the index and status cover the whole grid). ``reuse``: study
     directories (e.g. the committed record) whose finished runs of this grid are copied in
     (:func:`adopt_runs`) instead of trained again; they are only read."""
-    from benchmark.executors import make_executor
+    from benchmark.study.executors import make_executor
 
     spec_path = resolve_spec_path(spec_file)
     spec = load_study_spec(spec_path)

@@ -5,12 +5,9 @@ cache when they match)."""
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import hashlib
 import itertools
 import json
-import os
-import platform
 import shlex
 import sys
 import time
@@ -18,8 +15,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from tasks import datasets, quality
-from tasks.fileio import atomic_output, atomic_write_text
+from benchmark.common import provenance
+from benchmark.common.fileio import atomic_output, atomic_write_text
+from benchmark.common.seeding import DEMO_SEEDING
+from benchmark.demos import datasets, quality
 
 DEFAULT_OUT_DIR = Path("results") / "demos"
 """Where ``write_quality_report`` writes by default (relative to the working directory)."""
@@ -85,7 +84,7 @@ def _degradation_text(row: LevelRow) -> str:
             f"flaw {values['flaw_prob']:g} ({flaw_field} {values[flaw_field]:g})")
 
 
-def render_markdown(rows: Sequence[LevelRow], provenance: dict[str, Any], figure_name: str) -> str:
+def render_markdown(rows: Sequence[LevelRow], facts: dict[str, Any], figure_name: str) -> str:
     """The report text."""
     lines = [
         "# Demonstration quality ladder",
@@ -98,7 +97,7 @@ def render_markdown(rows: Sequence[LevelRow], provenance: dict[str, Any], figure
         "to first success are averaged over the episodes successful at some step (n ever). "
         "Levels and their degradations: `ablations/demo_levels.toml` (which also says how "
         "they were calibrated, on root seeds other than this report's), documented in "
-        "`tasks/quality.py`; regenerate with the command under Provenance.",
+        "`benchmark/demos/quality.py`; regenerate with the command under Provenance.",
         "",
     ]
     for task in dict.fromkeys(row.task for row in rows):
@@ -135,7 +134,7 @@ def render_markdown(rows: Sequence[LevelRow], provenance: dict[str, Any], figure
     lines += [f"| {row.task} | {row.level} | `{Path(row.dataset_path).name}` | "
               f"`{row.checksum}` |" for row in rows]
     lines += ["", "## Provenance", ""]
-    for key, value in provenance.items():
+    for key, value in facts.items():
         text = json.dumps(value, sort_keys=True) if isinstance(value, dict | list) else value
         lines.append(f"- {key}: `{text}`")
     lines.append("")
@@ -185,16 +184,17 @@ def plot_quality(rows: Sequence[LevelRow], path: Path) -> Path:
     return path
 
 
-def provenance(command: str, episodes: int, seed: int, levels_path: Path,
-               wall_s: float, reused: int = 0) -> dict[str, Any]:
-    """Where and how the report was made."""
+def report_provenance(command: str, episodes: int, seed: int, levels_path: Path,
+                      wall_s: float, reused: int = 0) -> dict[str, Any]:
+    """Where and how the report was made: the report's own facts beside the code version,
+    package versions and host of ``benchmark.common.provenance``."""
     code = datasets.code_version()
     return {
         "command": command,
-        "generated_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "generated_utc": provenance.utc_now(),
         "episodes_per_level": episodes,
         "root_seed": seed,
-        "seeding": datasets.SEEDING,
+        "seeding": DEMO_SEEDING,
         "levels_file": _relative_to_repo(levels_path),
         "levels_file_sha256": hashlib.sha256(levels_path.read_bytes()).hexdigest(),
         "git_commit": code["git_commit"],
@@ -202,8 +202,7 @@ def provenance(command: str, episodes: int, seed: int, levels_path: Path,
         "generator_sha256": code["generator_sha256"],
         "railbench": code["railbench"],
         "package_versions": datasets.package_versions(),
-        "host": {"node": platform.node(), "platform": platform.platform(),
-                 "machine": platform.machine(), "cpu_count": os.cpu_count()},
+        "host": provenance.host_info(),
         "wall_s": round(wall_s, 1),
         "datasets_reused_from_cache": reused,
     }
@@ -220,9 +219,9 @@ def write_quality_report(task_names: Sequence[str] = REPORT_TASKS, episodes: int
     start = time.perf_counter()
     rows = collect_rows(task_names, episodes, seed, levels_file, progress)
     wall_s = time.perf_counter() - start
-    command = command or " ".join(shlex.quote(arg) for arg in sys.argv)
-    facts = provenance(command, episodes, seed, levels_file, wall_s,
-                       reused=sum(row.reused for row in rows))
+    command = command or shlex.join(sys.argv)
+    facts = report_provenance(command, episodes, seed, levels_file, wall_s,
+                              reused=sum(row.reused for row in rows))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figure = out / "quality.png"
@@ -238,10 +237,7 @@ def write_quality_report(task_names: Sequence[str] = REPORT_TASKS, episodes: int
 
 
 def _relative_to_repo(path: Path) -> str:
-    root = Path(__file__).resolve().parents[1]
     try:
-        return str(path.resolve().relative_to(root))
+        return str(path.resolve().relative_to(provenance.REPO_ROOT))
     except ValueError:
         return str(path)
-
-

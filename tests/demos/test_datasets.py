@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tasks import datasets, quality
-from tasks.datasets import DatasetError
+from benchmark.demos import datasets, quality
+from benchmark.demos.datasets import DatasetError
 
 TASK, LEVEL, EPISODES, SEED = "Push", "poor", 5, 3
 
@@ -125,16 +125,6 @@ def test_episodes_do_not_depend_on_how_many_are_generated(
     fewer = datasets.generate_dataset(TASK, LEVEL, 2, SEED)
     for name, array in fewer.arrays.items():
         np.testing.assert_array_equal(array, dataset.arrays[name][:2], err_msg=name)
-
-
-def test_episode_seeds_come_from_one_seed_sequence() -> None:
-    seeds = datasets.episode_seeds(0, 4)
-    env_seeds = [env_seed for env_seed, _ in seeds]
-    assert len(set(env_seeds)) == 4
-    assert env_seeds == [env_seed for env_seed, _ in datasets.episode_seeds(0, 4)]
-    assert env_seeds != [env_seed for env_seed, _ in datasets.episode_seeds(1, 4)]
-    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
-        datasets.episode_seeds(-1, 2)
 
 
 def test_expert_level_reproduces_the_expert(make_env) -> None:

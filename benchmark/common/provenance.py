@@ -24,8 +24,9 @@ PACKAGES: tuple[str, ...] = (
 )
 """Distributions whose versions decide the numbers of a measurement or a run."""
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-"""The checkout this module belongs to (where ``git`` is asked for the commit)."""
+REPO_ROOT = Path(__file__).resolve().parents[2]
+"""The checkout this module belongs to (where ``git`` is asked for the commit): the folder
+holding ``tasks/`` and ``benchmark/`` (in a non-editable install, ``site-packages``)."""
 
 
 def package_versions(names: Sequence[str] = PACKAGES) -> dict[str, str | None]:
@@ -50,6 +51,11 @@ def _git(*args: str) -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return result.stdout.strip()
+
+
+def railbench_version() -> str:
+    """The installed version of railbench ("unknown" where it is not installed)."""
+    return package_versions(("railbench",))["railbench"] or "unknown"
 
 
 def git_state() -> dict[str, object]:
@@ -86,19 +92,40 @@ def uncommitted_code() -> list[str] | None:
     return sorted(line[3:] for line in status.splitlines() if line.strip())
 
 
-def code_identity(root: Path = REPO_ROOT) -> str | None:
-    """SHA-256 over the paths and contents of the :data:`CODE_PATTERNS` files as they are on
-    disk: equal for two checkouts with the same code whatever their commits, docs or results
-    (None outside a source checkout)."""
-    paths = sorted({path for pattern in CODE_PATTERNS for path in root.glob(pattern)
-                    if path.is_file() and "__pycache__" not in path.parts})
-    if not (root / "pyproject.toml").is_file():
-        return None
+def sources_sha256(paths: Sequence[Path], root: Path = REPO_ROOT) -> str:
+    """SHA-256 over the paths (relative to ``root``, in the order given) and contents of
+    source files: equal for two trees whose files are equal."""
     digest = hashlib.sha256()
     for path in paths:
+        path = root / path
         digest.update(path.relative_to(root).as_posix().encode() + b"\0")
         digest.update(hashlib.sha256(path.read_bytes()).digest())
     return digest.hexdigest()
+
+
+def code_identity(root: Path = REPO_ROOT) -> str | None:
+    """:func:`sources_sha256` of the :data:`CODE_PATTERNS` files as they are on disk: equal
+    for two checkouts with the same code whatever their commits, docs or results (None
+    outside a source checkout)."""
+    if not (root / "pyproject.toml").is_file():
+        return None
+    paths = sorted({path for pattern in CODE_PATTERNS for path in root.glob(pattern)
+                    if path.is_file() and "__pycache__" not in path.parts})
+    return sources_sha256(paths, root)
+
+
+def code_version() -> dict[str, object]:
+    """What a generated file records of the code that made it, flat: the railbench version
+    (``railbench``), the commit (``git_commit``) and whether tracked files differ from it
+    (``git_dirty``; None where it is not a git checkout)."""
+    state = git_state()
+    return {"railbench": railbench_version(), "git_commit": state["commit"],
+            "git_dirty": state["dirty"]}
+
+
+def utc_now() -> str:
+    """The date and time now, UTC, to the second (ISO 8601)."""
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
 def cpu_model() -> str:
@@ -131,7 +158,7 @@ def collect(command: Sequence[str] | None = None) -> dict[str, object]:
     argv = list(sys.argv if command is None else command)
     return {
         "command": shlex.join(argv),
-        "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "date_utc": utc_now(),
         "git": git_state(),
         "code_sha256": code_identity(),
         "packages": package_versions(),

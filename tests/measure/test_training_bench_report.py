@@ -1,4 +1,5 @@
-"""The training-throughput report (benchmark.bench_report) on a hand-made pytest-benchmark JSON."""
+"""The training-throughput report (benchmark.measure.training_bench_report) on a hand-made
+pytest-benchmark JSON."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 
 import pytest
 
-from benchmark import bench_report
+from benchmark.measure import training_bench_report
 
 
 def _update(case: str, precision: str, rep: int, seconds: list[float], per_round: int) -> dict:
@@ -50,7 +51,7 @@ def report_json(tmp_path):
 
 
 def test_update_rates_and_the_rail_iteration(report_json) -> None:
-    summary = bench_report.summarise(report_json)
+    summary = training_bench_report.summarise(report_json)
     rates = summary["update_rates"]
     assert rates[("ddpg-her", "ieee")][0] == pytest.approx(1 / 0.0105)  # median of 10, 11 ms
     assert rates[("rail-iteration", "ieee")][0] == pytest.approx(1 / 0.018)
@@ -61,7 +62,7 @@ def test_update_rates_and_the_rail_iteration(report_json) -> None:
 
 
 def test_training_ratios_and_goal_verdicts(report_json) -> None:
-    summary = bench_report.summarise(report_json)
+    summary = training_bench_report.summarise(report_json)
     ddpg = summary["training_rates"][("ddpg-her", "ieee")]
     assert ddpg["env_steps_per_s"] == pytest.approx({0: 250.0, 1: 125.0})
     assert ddpg["updates_per_s"][0] == pytest.approx(100.0)
@@ -72,7 +73,7 @@ def test_training_ratios_and_goal_verdicts(report_json) -> None:
 
 
 def test_report_renders_goal_tables_and_provenance(report_json, tmp_path) -> None:
-    out = bench_report.write_report(report_json, tmp_path / "training_bench.md")
+    out = training_bench_report.write_report(report_json, tmp_path / "training_bench.md")
     text = out.read_text()
     assert "| ddpg-her (ieee): whole-training env steps/s >= 4x SB3 DDPG+HER (ieee) | 2.50x" \
         in text
@@ -101,7 +102,7 @@ def test_profile_and_lever_sections(tmp_path) -> None:
                        {"name": "l3", "stats": {"data": [0.003], "median": 0.003},
                         "extra_info": levers[1]}],
         "machine_info": {}, "commit_info": {}, "datetime": "now", "version": "5"}))
-    text = (bench_report.write_report(path, tmp_path / "out.md")).read_text()
+    text = (training_bench_report.write_report(path, tmp_path / "out.md")).read_text()
     assert "| `ddpg.backward`: backward pass of critic and actor losses | 200.0 (50%) |" in text
     assert "| other: loop Python, bookkeeping, diagnostics | 50.0 (12%) |" in text
     # The updates' products alone take 75 of the updates' 300 ms: a quarter is arithmetic.

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tasks import quality
+from benchmark.demos import quality
+from benchmark.demos.quality import Degradation, degrade, episode_policy, wilson_interval
 from tasks.demonstrator import (
     ScriptParams,
     expert_policy,
@@ -17,7 +18,6 @@ from tasks.demonstrator import (
     push_action,
     run_episode,
 )
-from tasks.quality import Degradation, degrade, episode_policy, wilson_interval
 
 OBJECT_TASKS = ("Push", "PickAndPlace")
 

@@ -1,8 +1,8 @@
 """One run of a study: the job a worker gets, the claim that keeps two processes off the
 same run, and its execution (train or resume, failures recorded, never raised).
 
-The executors (``benchmark.executors``) run :func:`execute_run` in their workers; the
-runner (``benchmark.study``) plans the jobs. Neither imports the other's internals.
+The executors (``benchmark.study.executors``) run :func:`execute_run` in their workers; the
+runner (``benchmark.study.runner``) plans the jobs. Neither imports the other's internals.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmark.runs import RunSpec, read_status, train_run
-from benchmark.study_spec import import_plugins
+from benchmark.study.spec import import_plugins
 
 CLAIM_FILE = "claim.lock"
 

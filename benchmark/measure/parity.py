@@ -8,7 +8,7 @@ random actions, the reset distributions (cube start, goal, gripper), the
 response to actions, when the observation is taken, and the env step rate.
 Every difference found is listed with whether it is intended.
 
-Run ``python -m tasks.parity --out results/parity`` (or ``nox -s parity``);
+Run ``python -m benchmark.measure.parity --out results/parity`` (or ``nox -s parity``);
 it writes ``report.md`` and ``parity.json`` (the raw numbers). It needs the
 ``fetch`` extra (gymnasium-robotics 1.4.2, which runs with MuJoCo 3.11).
 """
@@ -30,10 +30,11 @@ import mujoco
 import numpy as np
 
 import tasks
-from tasks import provenance, throughput
+from benchmark.common import provenance
+from benchmark.common.fileio import atomic_write_text
+from benchmark.measure import env_throughput
 from tasks import spec as task_spec
 from tasks.demonstrator import expert_policy
-from tasks.fileio import atomic_write_text
 
 FETCH_IDS: dict[str, str] = {"Push": "FetchPush-v4", "PickAndPlace": "FetchPickAndPlace-v4"}
 """The Gymnasium-Robotics env each of our tasks reimplements."""
@@ -215,7 +216,7 @@ class _EndOfStepProbe:
     """
 
     def __init__(self, env: gym.Env, kind: str) -> None:
-        self.model, self.data = throughput.raw_model_data(env)
+        self.model, self.data = env_throughput.raw_model_data(env)
         self.scratch = mujoco.MjData(self.model)
         grip, cube = SITE_NAMES[kind]
         self.grip_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, grip)
@@ -251,7 +252,7 @@ class _CubeContacts:
     """Counts which geoms touch the cube, step by step."""
 
     def __init__(self, env: gym.Env, kind: str) -> None:
-        self.model, self.data = throughput.raw_model_data(env)
+        self.model, self.data = env_throughput.raw_model_data(env)
         self.cube = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM,
                                       GEOM_NAMES[kind]["cube"])
 
@@ -282,7 +283,7 @@ def rollouts(env: gym.Env, kind: str, policy_factory: Callable[[int], Policy],
     are described (cube tipped over? off the table? what touched it?) so a
     difference in success can be explained.
     """
-    model, data = throughput.raw_model_data(env)
+    model, data = env_throughput.raw_model_data(env)
     probe = _EndOfStepProbe(env, kind)
     contacts = _CubeContacts(env, kind)
     observations, successes, returns, final_distances, first_success = [], [], [], [], []
@@ -481,13 +482,13 @@ def action_response(env: gym.Env, seed: int, grasping: bool) -> dict[str, Any]:
 # -- model facts ------------------------------------------------------------
 def model_facts(env: gym.Env) -> dict[str, Any]:
     """Sizes and solver options of the compiled model, and the env's spaces and limits."""
-    model, _ = throughput.raw_model_data(env)
+    model, _ = env_throughput.raw_model_data(env)
     option = model.opt
     return {
         "nq": int(model.nq), "nv": int(model.nv), "nu": int(model.nu),
         "nbody": int(model.nbody), "ngeom": int(model.ngeom), "neq": int(model.neq),
         "nmocap": int(model.nmocap),
-        "timestep_s": float(option.timestep), "substeps": throughput.n_substeps(env),
+        "timestep_s": float(option.timestep), "substeps": env_throughput.n_substeps(env),
         "integrator": mujoco.mjtIntegrator(option.integrator).name,
         "cone": mujoco.mjtCone(option.cone).name,
         "solver": mujoco.mjtSolver(option.solver).name,
@@ -501,7 +502,7 @@ def model_facts(env: gym.Env) -> dict[str, Any]:
 
 def contact_facts(env: gym.Env, kind: str) -> dict[str, dict[str, Any]]:
     """Contact parameters and body mass of a finger geom and of the cube geom."""
-    model, _ = throughput.raw_model_data(env)
+    model, _ = env_throughput.raw_model_data(env)
     out = {}
     for part, name in GEOM_NAMES[kind].items():
         geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
@@ -526,7 +527,7 @@ def finger_geometry(env: gym.Env, kind: str, seed: int) -> dict[str, float]:
     ``inner_gap_m``: the gap between the two fingers' inner faces (m);
     ``hand_tilt_deg``: tilt of the grip frame from its nominal downward pose.
     """
-    model, data = throughput.raw_model_data(env)
+    model, data = env_throughput.raw_model_data(env)
     env.reset(seed=seed)
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, SITE_NAMES[kind][0])
     lows, faces = [], []
@@ -583,7 +584,7 @@ def layout_checks(env: gym.Env, seeds: Sequence[int], policy: Policy) -> dict[st
 # -- cause checks for the Push demonstrator gap ------------------------------
 def _set_finger_contacts(env: gym.Env, kind: str, solref: Sequence[float],
                          solimp: Sequence[float]) -> None:
-    model, _ = throughput.raw_model_data(env)
+    model, _ = env_throughput.raw_model_data(env)
     for name in FINGER_GEOMS[kind]:
         geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
         model.geom_solref[geom] = solref
@@ -591,14 +592,14 @@ def _set_finger_contacts(env: gym.Env, kind: str, solref: Sequence[float],
 
 
 def _hold_fingers_by_limit(env: gym.Env, kind: str) -> None:
-    model, _ = throughput.raw_model_data(env)
+    model, _ = env_throughput.raw_model_data(env)
     for name in FINGER_JOINTS[kind]:
         joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
         model.jnt_range[joint] = [0.0, 1e-5]
 
 
 def _lower_fingers(env: gym.Env, kind: str, depth_m: float) -> None:
-    model, _ = throughput.raw_model_data(env)
+    model, _ = env_throughput.raw_model_data(env)
     for name in FINGER_GEOMS[kind]:
         geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
         model.geom_pos[geom][2] -= depth_m
@@ -647,18 +648,18 @@ def step_rates(pair: dict[str, gym.Env], config: ParityConfig) -> dict[str, Any]
 
     The same random-action episodes from the same reset seeds are timed
     through ``env.step`` and as a bare ``mj_step`` replay of the controls that
-    env wrote (``tasks.throughput``). Timing is interleaved per episode (env
+    env wrote (``benchmark.measure.env_throughput``). Timing is interleaved per episode (env
     order alternating between repetitions), so the four timings of an episode
     lie milliseconds apart. On a shared machine interference only adds time,
     so the headline rate takes, per episode, the fastest repetition and sums
     over episodes; per-repetition rates are kept to show the spread.
     """
     seeds = episode_seeds(config, "speed", config.speed_episodes)
-    actions = throughput.random_actions(
+    actions = env_throughput.random_actions(
         episode_seeds(config, "actions", 1)[0], config.speed_episodes,
         task_spec.PUSH.episode_steps,
     )
-    traces = {kind: [throughput.record_controls(env, actions[i], seed)
+    traces = {kind: [env_throughput.record_controls(env, actions[i], seed)
                      for i, seed in enumerate(seeds)] for kind, env in pair.items()}
     kinds = list(pair)
     shape = (config.speed_repetitions, len(seeds))
@@ -669,8 +670,9 @@ def step_rates(pair: dict[str, gym.Env], config: ParityConfig) -> dict[str, Any]
         for i, seed in enumerate(seeds):
             for kind in order:
                 env = pair[kind]
-                reset_s, step_s = throughput.time_env_episode(env, actions[i], seed)
-                raw_s = throughput.replay_raw(env, traces[kind][i], throughput.n_substeps(env))
+                reset_s, step_s = env_throughput.time_env_episode(env, actions[i], seed)
+                raw_s = env_throughput.replay_raw(env, traces[kind][i],
+                                                  env_throughput.n_substeps(env))
                 timings[f"{kind}_env"][rep, i] = step_s
                 timings[f"{kind}_raw"][rep, i] = raw_s
                 timings[f"{kind}_reset"][rep, i] = reset_s
@@ -760,7 +762,7 @@ def run_parity(config: ParityConfig, task_names: Sequence[str] = tuple(FETCH_IDS
     """The parity comparison of each task with its Fetch counterpart, with provenance."""
     register_fetch()
     started = time.perf_counter()
-    pinned = throughput.pin_to_one_cpu() if config.pin_cpu else None
+    pinned = env_throughput.pin_to_one_cpu() if config.pin_cpu else None
     facts = provenance.collect(command)
     results = {
         "schema_version": 1,
@@ -970,7 +972,7 @@ def render_report(results: dict[str, Any]) -> str:
     lines = [
         "# Parity: railbench tasks vs Gymnasium-Robotics Fetch",
         "",
-        "Generated by `tasks/parity.py` (`nox -s parity`); the raw numbers are in "
+        "Generated by `benchmark/measure/parity.py` (`nox -s parity`); the raw numbers are in "
         "`parity.json` beside this file. Our `railbench/Push-v0` and `railbench/PickAndPlace-v0` "
         "are compared with `FetchPush-v4` and `FetchPickAndPlace-v4`, in one process, "
         "with the same reset seeds and the same action sequences on both.",
@@ -1217,8 +1219,8 @@ def write_report(results: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m tasks.parity``: run the comparison and write the report."""
-    parser = argparse.ArgumentParser(prog="python -m tasks.parity",
+    """``python -m benchmark.measure.parity``: run the comparison and write the report."""
+    parser = argparse.ArgumentParser(prog="python -m benchmark.measure.parity",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("results/parity"))
     parser.add_argument("--quick", action="store_true", help="a seconds-long smoke run")
@@ -1229,7 +1231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     base = QUICK if args.quick else ParityConfig()
     config = dataclasses.replace(base, seed=args.seed, pin_cpu=not args.no_pin)
-    command = ["python", "-m", "tasks.parity", *(argv if argv is not None else sys.argv[1:])]
+    command = ["python", "-m", "benchmark.measure.parity",
+               *(argv if argv is not None else sys.argv[1:])]
     results = run_parity(config, tuple(args.task or FETCH_IDS), command=command)
     report, raw = write_report(results, args.out)
     print(f"wrote {report} and {raw} ({results['wall_s']:.0f} s)")

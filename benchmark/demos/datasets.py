@@ -19,15 +19,14 @@ the measured quality, with errors that name the file.
 
 Seeds: one root ``numpy.random.SeedSequence(seed)`` spawns one child per
 episode, and each child spawns the episode's env seed and its degradation
-RNG. Episode i is the same whatever ``n_episodes`` is, and whatever order
-episodes are generated in.
+RNG (``benchmark.common.seeding.demo_episode_seeds``). Episode i is the same
+whatever ``n_episodes`` is, and whatever order episodes are generated in.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib.metadata
 import io
 import json
 import math
@@ -43,10 +42,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import tasks
-from tasks import provenance, quality
+from benchmark.common import provenance
+from benchmark.common.fileio import atomic_output
+from benchmark.common.seeding import DEMO_SEEDING, demo_episode_seeds
+from benchmark.demos import quality
 from tasks import spec as task_spec
 from tasks.demonstrator import run_episode
-from tasks.fileio import atomic_output
 
 FORMAT_NAME = "railbench-demos"
 """Value of ``metadata["format"]``."""
@@ -92,17 +93,15 @@ METADATA_FIELDS: dict[str, type | tuple[type, ...]] = {
 }
 """Required metadata fields and their JSON types."""
 
-GENERATOR_MODULES = (
-    "__init__.py", "arena.py", "datasets.py", "demonstrator.py", "gripper.py",
-    "gym_adapter.py", "initializers.py", "props.py", "quality.py", "rotations.py",
-    "spec.py", "task.py",
+GENERATOR_SOURCES: tuple[str, ...] = (
+    *(f"tasks/{name}" for name in (
+        "__init__.py", "arena.py", "demonstrator.py", "gripper.py", "gym_adapter.py",
+        "initializers.py", "props.py", "rotations.py", "spec.py", "task.py")),
+    "benchmark/common/seeding.py", "benchmark/demos/datasets.py", "benchmark/demos/quality.py",
 )
-"""Source files of ``tasks/`` whose content decides what a dataset contains;
-their hash is the code version a cached dataset must match."""
-
-SEEDING = ("numpy.random.SeedSequence(seed).spawn(n_episodes)[i].spawn(2) -> "
-           "(env seed: generate_state(1, uint32)[0], degradation rng: default_rng)")
-"""How per-episode seeds derive from the root seed (recorded in the metadata)."""
+"""Source files (relative to the folder holding ``tasks/`` and ``benchmark/``) whose content
+decides what a dataset contains: the environments and their demonstrator, the seeding, the
+degradations and this module; their hash is the code version a cached dataset must match."""
 
 PACKAGES = ("numpy", "mujoco", "dm_control", "gymnasium")
 
@@ -165,44 +164,17 @@ def package_versions() -> dict[str, str]:
 
 
 def generator_sha256() -> str:
-    """SHA-256 of the ``GENERATOR_MODULES`` sources (name and content)."""
-    digest = hashlib.sha256()
-    root = Path(__file__).resolve().parent
-    for name in GENERATOR_MODULES:
-        digest.update(name.encode() + b"\0")
-        digest.update((root / name).read_bytes() + b"\0")
-    return digest.hexdigest()
-
-
-def git_state() -> dict[str, Any]:
-    """The git commit of the source tree and whether tracked files differ from it
-    (None where it is not a git checkout)."""
-    state = provenance.git_state()
-    return {"git_commit": state["commit"], "git_dirty": state["dirty"]}
+    """SHA-256 of the ``GENERATOR_SOURCES`` (paths and contents)."""
+    return provenance.sources_sha256(GENERATOR_SOURCES)
 
 
 def code_version() -> dict[str, Any]:
-    """Package version, git state and the generator source hash."""
-    try:
-        version = importlib.metadata.version("railbench")
-    except importlib.metadata.PackageNotFoundError:
-        version = "unknown"
-    return {"railbench": version, **git_state(), "generator_sha256": generator_sha256()}
+    """Package version, git state (``provenance.code_version``) and the generator hash."""
+    return {**provenance.code_version(), "generator_sha256": generator_sha256()}
 
 
 # ---------------------------------------------------------------------------
 # Generation
-
-
-def episode_seeds(seed: int, n_episodes: int) -> list[tuple[int, np.random.SeedSequence]]:
-    """Per episode: the env seed and the seed sequence of its degradation RNG."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0; got {seed!r}")
-    seeds = []
-    for episode in np.random.SeedSequence(seed).spawn(n_episodes):
-        env_sequence, policy_sequence = episode.spawn(2)
-        seeds.append((int(env_sequence.generate_state(1, np.uint32)[0]), policy_sequence))
-    return seeds
 
 
 def generate_dataset(task: str, level: str, episodes: int, seed: int,
@@ -217,7 +189,7 @@ def generate_dataset(task: str, level: str, episodes: int, seed: int,
     env = tasks.make(task)
     rollouts, flawed, env_seeds = [], [], []
     try:
-        for env_seed, policy_sequence in tqdm(episode_seeds(seed, episodes),
+        for env_seed, policy_sequence in tqdm(demo_episode_seeds(seed, episodes),
                                               desc=f"{task} {level}", unit="episode",
                                               disable=not progress):
             policy, is_flawed = quality.episode_policy(
@@ -244,7 +216,7 @@ def generate_dataset(task: str, level: str, episodes: int, seed: int,
         "n_episodes": episodes,
         "episode_steps": spec.episode_steps,
         "seed": seed,
-        "seeding": SEEDING,
+        "seeding": DEMO_SEEDING,
         "quality": measure(arrays).to_dict(),
         "package_versions": package_versions(),
         "code_version": code_version(),

@@ -1,4 +1,4 @@
-"""Executors of the study runner: where :func:`benchmark.study.execute_run` runs.
+"""Executors of the study runner: where :func:`benchmark.study.jobs.execute_run` runs.
 
 Both take jobs one at a time (``submit``) and hand back finished outcomes (``wait``);
 the runner decides what to submit. A job's numbers depend only on its spec (seeds
@@ -24,7 +24,7 @@ import sys
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from benchmark.study_jobs import RunJob, RunOutcome, execute_run
+from benchmark.study.jobs import RunJob, RunOutcome, execute_run
 
 DEFAULT_MAX_ATTEMPTS = 3
 """Attempts at a run whose worker process dies, before it is marked failed."""

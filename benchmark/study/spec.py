@@ -36,8 +36,9 @@ from typing import Any
 
 import ablations
 import tasks
+from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import config_from_mapping
-from benchmark.evaluation import TUNING_SEED_MIN
+from benchmark.evaluation import DEFAULT_EVAL_EPISODES, DEFAULT_EVAL_EVERY_ENV_STEPS
 from benchmark.methods.registry import get_method
 from benchmark.runs import RunSpec, merge_tables
 
@@ -52,9 +53,9 @@ TUNED_DIR = ABLATIONS_DIR / "tuned"
 class EvaluationSpec:
     """The evaluation protocol of every run of the study (docs/design.md section 5)."""
 
-    every_env_steps: int = 5000
+    every_env_steps: int = DEFAULT_EVAL_EVERY_ENV_STEPS
     """Env steps between evaluations."""
-    episodes: int = 20
+    episodes: int = DEFAULT_EVAL_EPISODES
     """Deterministic test episodes per evaluation (seeds disjoint from training)."""
     final_episodes: int | None = None
     """Test episodes of the last evaluation, at the end of the budget (None: ``episodes``)."""
@@ -201,7 +202,7 @@ def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySp
 
 
 def _check_values(spec: StudySpec, source: str) -> None:
-    from tasks import quality
+    from benchmark.demos import quality
 
     if not spec.seeds:
         raise _fail(source, "seeds", "expected at least one seed")

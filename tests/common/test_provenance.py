@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from tasks import provenance
+from benchmark.common import provenance
 
 
 def _tree(root: Path, source: str) -> Path:
@@ -45,3 +45,21 @@ def test_a_dirty_tree_records_the_hash_of_its_diff(tmp_path: Path, monkeypatch) 
     second = provenance.git_state()
     assert first["dirty"] and second["dirty"]
     assert len(first["diff_sha256"]) == 64 and first["diff_sha256"] != second["diff_sha256"]
+
+
+def test_sources_hash_follows_paths_and_contents(tmp_path: Path) -> None:
+    root = _tree(tmp_path / "a", "x = 1\n")
+    (root / "benchmark" / "other.py").write_text("y = 1\n")
+    names = [Path("benchmark/core.py"), Path("benchmark/other.py")]
+    first = provenance.sources_sha256(names, root)
+    assert provenance.sources_sha256([root / name for name in names], root) == first
+    assert provenance.sources_sha256(names[::-1], root) != first  # order is part of it
+    (root / "benchmark" / "other.py").write_text("y = 2\n")
+    assert provenance.sources_sha256(names, root) != first
+
+
+def test_code_version_is_the_package_version_and_git_state() -> None:
+    version = provenance.code_version()
+    assert set(version) == {"railbench", "git_commit", "git_dirty"}
+    assert version["railbench"] == provenance.railbench_version() != ""
+    assert version["git_commit"] == provenance.git_state()["commit"]

@@ -44,6 +44,7 @@ class FakeSteps:
     name = "fake-steps"
     config_type = FakeStepsConfig
     uses_demos = False
+    supports_checkpointing = True
 
     def train(self, env_factory, demos, budget_env_steps, seed, config=None, *,
               evaluation=None, recorder=None, checkpointer=None):

@@ -17,7 +17,7 @@ import pytest
 from benchmark.results import build_results_table, collect_results, read_results_table
 from benchmark.runs import read_curve, read_status
 from benchmark.study import claim_run, is_claimed, read_index, run_study, study_status
-from benchmark.study_spec import (
+from benchmark.study.spec import (
     ABLATIONS_DIR,
     StudySpecError,
     expand_runs,
@@ -27,7 +27,7 @@ from benchmark.study_spec import (
 )
 
 REPO = Path(__file__).resolve().parents[2]
-PLUGIN = "tests.benchmark.study_plugins"
+PLUGIN = "tests.study.study_plugins"
 
 
 def fake_spec(tmp_path: Path, name: str = "fake", seeds=(0, 1, 2), budget: int = 200,
@@ -122,7 +122,7 @@ def test_bad_specs_name_the_file_and_field(change: dict, message: str) -> None:
 
 
 def test_tuned_parameters_join_the_overrides_which_win(tmp_path: Path, monkeypatch) -> None:
-    from benchmark import study_spec
+    from benchmark.study import spec as study_spec
 
     monkeypatch.setattr(study_spec, "TUNED_DIR", tmp_path)
     data = {"name": "x", "tasks": ["Push"], "seeds": [0], "budget_env_steps": 100,

@@ -179,7 +179,7 @@ def episode_policy(task: str, degradation: Degradation,
 
     The flaw is drawn first (one uniform from ``rng``), then every step draws
     its perturbations from the same ``rng``; give each episode its own
-    generator (``tasks.datasets`` derives them from one root seed).
+    generator (``benchmark.demos.datasets`` derives them from one root seed).
     """
     degradation.check_task(task)
     flawed = bool(rng.random() < degradation.flaw_prob)

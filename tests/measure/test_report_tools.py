@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from tasks import bench_report, parity, provenance
+from benchmark.common import provenance
+from benchmark.measure import env_bench_report, parity
 
 
 def test_ks_statistic_extremes() -> None:
@@ -60,13 +61,13 @@ def test_bench_report_ratios_and_targets(tmp_path) -> None:
     path.write_text(json.dumps({
         "benchmarks": benchmarks, "machine_info": {"railbench": {"command": "pytest x"}},
         "commit_info": {"id": "abc", "dirty": False}, "datetime": "now", "version": "5"}))
-    summary = bench_report.summarise(path)
+    summary = env_bench_report.summarise(path)
     assert summary["rates"][("Push", "env")]["best_steps_per_s"] == pytest.approx(50 / 0.0105)
     assert summary["ratios"]["Push env / raw"]["best"] == pytest.approx(0.010 / 0.0105)
     assert summary["ratios"]["Push env / FetchPush-v4 env"]["best"] == pytest.approx(40 / 10.5)
     assert all(target["met"] for target in summary["targets"])
     assert summary["resets"]["Push"]["median_us"] == pytest.approx(200.0)
-    out = bench_report.write_report(path, tmp_path / "env_bench.md")
+    out = env_bench_report.write_report(path, tmp_path / "env_bench.md")
     text = out.read_text()
     assert "| Push: env step >= 90% of raw physics rate | 0.952" in text
     assert "`abc`" in text

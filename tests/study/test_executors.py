@@ -11,7 +11,7 @@ import pytest
 
 from benchmark.results import collect_results
 from benchmark.study import run_study
-from tests.benchmark.test_study import curves, fake_spec
+from tests.study.test_study import curves, fake_spec
 
 ray = pytest.importorskip("ray")
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 import tasks
+from benchmark.common.fileio import atomic_output
 from tasks.demonstrator import expert_policy
 
 
@@ -26,10 +27,8 @@ def render_episode_strip(task: str, path: Path, seed: int = 3,
                 frames.append(env.render())
     finally:
         env.close()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    Image.fromarray(np.concatenate(frames, axis=1)).save(tmp)
-    tmp.replace(path)
+    with atomic_output(path) as tmp:
+        Image.fromarray(np.concatenate(frames, axis=1)).save(tmp)
     return path
 
 

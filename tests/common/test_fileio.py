@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tasks.fileio import atomic_output, atomic_write_text
+from benchmark.common.fileio import atomic_output, atomic_write_text
 
 
 def test_a_write_replaces_the_file_whole(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from benchmark.cli import main
-from tasks import datasets
+from benchmark.demos import datasets
 
 
 @pytest.fixture(autouse=True)
@@ -94,7 +94,7 @@ def test_unknown_level_or_task_is_refused(capsys) -> None:
 
 def test_a_bad_levels_file_is_a_one_line_error(tmp_path: Path, capsys) -> None:
     levels = tmp_path / "levels.toml"
-    from tasks.quality import DEFAULT_LEVELS_PATH
+    from benchmark.demos.quality import DEFAULT_LEVELS_PATH
 
     levels.write_text(DEFAULT_LEVELS_PATH.read_text().replace("action_noise_std = 0.05",
                                                               "noise = 0.05", 1))
