@@ -17,7 +17,13 @@ from typing import Any
 import pandas as pd
 
 from benchmark.common.fileio import atomic_write_bytes
-from benchmark.runs import read_curve, read_status, recorded_run_id
+from benchmark.runs import (
+    find_run_directories,
+    read_curve,
+    read_run_record,
+    read_status,
+    recorded_run_id,
+)
 
 RESULTS_SCHEMA_VERSION = 1
 KEY_COLUMNS = ["study", "task", "method", "demo_level", "seed", "env_steps"]
@@ -37,14 +43,9 @@ def _study_names(root: Path) -> dict[Path, str]:
 def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict[str, Any]]:
     """The rows of one run directory (an empty list for a run with no evaluation yet);
     ``run_directory`` is relative to ``root`` when given."""
-    run_file = directory / "run.json"
-    try:
-        run = json.loads(run_file.read_text())
-        spec = run["spec"]
-        provenance = run["provenance"]
-        recorded_run_id(run)
-    except (json.JSONDecodeError, KeyError) as error:
-        raise ValueError(f"{run_file}: not a run record ({error})") from error
+    run = read_run_record(directory)
+    spec = run["spec"]
+    provenance = run["provenance"]
     demonstrations = run.get("demonstrations") or {}
     packages = provenance.get("packages", {})
     state = read_status(directory)["state"]
@@ -98,8 +99,8 @@ def _run_directories(root: Path, study: str | None) -> list[tuple[Path, str]]:
                 if (root / run["directory"] / "run.json").exists()]
     names = _study_names(root)
     fallback = study or root.resolve().name
-    return [(run_file.parent, names.get(run_file.parent.resolve(), fallback))
-            for run_file in sorted(root.rglob("run.json"))]
+    return [(directory, names.get(directory.resolve(), fallback))
+            for directory in find_run_directories(root)]
 
 
 def collect_results(root: Path | str, study: str | None = None) -> pd.DataFrame:

@@ -207,6 +207,30 @@ def check_finite_losses(record: EvaluationRecord) -> None:
         raise NonFiniteLossError(f"non-finite {', '.join(bad)} at env step {record.env_steps}")
 
 
+def find_run_directories(root: Path | str) -> list[Path]:
+    """Every run directory (a folder holding run.json) under ``root``, itself included,
+    sorted by path: the one way the package finds runs."""
+    return [run_file.parent for run_file in sorted(Path(root).rglob("run.json"))]
+
+
+def read_run_record(directory: Path | str) -> dict[str, Any]:
+    """A run directory's run.json, checked to be a run record (a spec, a method config and
+    provenance); a clear error naming the file otherwise."""
+    run_file = Path(directory) / "run.json"
+    try:
+        record = json.loads(run_file.read_text())
+        for field in ("spec", "method_config", "provenance"):
+            if not isinstance(record[field], dict):
+                raise KeyError(field)
+        for field in ("method", "task", "seed", "budget_env_steps"):
+            record["spec"][field]
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{run_file}: no run record here") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as error:
+        raise ValueError(f"{run_file}: not a run record (missing or bad {error})") from error
+    return record
+
+
 def read_curve(directory: Path) -> list[EvaluationRecord]:
     """The evaluation records of a run directory."""
     path = Path(directory) / "curve.jsonl"
@@ -244,10 +268,9 @@ def read_status(directory: Path) -> dict[str, Any]:
 
 
 def _check_directory(directory: Path, spec: RunSpec) -> None:
-    run_file = directory / "run.json"
-    if not run_file.exists():
+    if not (directory / "run.json").exists():
         return
-    recorded = json.loads(run_file.read_text())
+    recorded = read_run_record(directory)
     if recorded_run_id(recorded) != spec.run_id:
         differing = sorted(k for k, v in spec.to_dict().items()
                            if recorded.get("spec", {}).get(k) != v)

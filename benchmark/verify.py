@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import subprocess
 import sys
@@ -25,7 +24,7 @@ from pathlib import Path
 
 from benchmark.common import provenance
 from benchmark.common.fileio import atomic_write_text
-from benchmark.runs import read_curve
+from benchmark.runs import read_curve, read_run_record
 from benchmark.study.spec import toml_value
 
 
@@ -69,7 +68,7 @@ def _comparable(record) -> dict:
 def verify_run(directory: Path | str, steps: int) -> Verification:
     """Replay the run's first ``steps`` env steps at its commit; compare exactly."""
     directory = Path(directory)
-    run = json.loads((directory / "run.json").read_text())
+    run = read_run_record(directory)
     git = run["provenance"].get("git", {})
     commit, dirty = git.get("commit"), git.get("dirty")
     if not commit:
@@ -141,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     steps_for = {method: int(n) for method, n in (item.split("=", 1) for item in args.steps_for)}
     results = []
     for directory in args.runs:
-        method = json.loads((directory / "run.json").read_text())["spec"]["method"]
+        method = read_run_record(directory)["spec"]["method"]
         result = verify_run(directory, steps_for.get(method, args.steps))
         print(f"{directory}: {'reproduced' if result.reproduced else 'NOT reproduced'} "
               f"({result.detail})", flush=True)

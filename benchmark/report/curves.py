@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -12,7 +11,7 @@ import numpy as np
 
 from benchmark.common.fileio import atomic_output, atomic_write_bytes
 from benchmark.evaluation import EvaluationRecord
-from benchmark.runs import read_curve, read_status
+from benchmark.runs import find_run_directories, read_curve, read_run_record, read_status
 
 LAST_EVALUATIONS = 5
 """Evaluations averaged for the 'last-k mean' (single evaluations are noisy)."""
@@ -45,9 +44,8 @@ class RunRecord:
 def load_runs(root: Path | str) -> list[RunRecord]:
     """Every run directory (a folder with run.json) under ``root``, sorted by path."""
     runs = []
-    for run_file in sorted(Path(root).rglob("run.json")):
-        directory = run_file.parent
-        data = json.loads(run_file.read_text())
+    for directory in find_run_directories(root):
+        data = read_run_record(directory)
         records = read_curve(directory)
         if not records:
             continue

@@ -27,6 +27,7 @@ import pandas as pd
 
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.results import run_rows
+from benchmark.runs import find_run_directories
 
 LAST_EVALUATIONS = 5
 CURVE_FROM_ENV_STEPS = 50_000
@@ -38,8 +39,8 @@ def load_runs(roots: Sequence[Path], label: str) -> pd.DataFrame:
     """Evaluation rows of every finished run directory under ``roots``, tagged ``label``."""
     rows = []
     for root in roots:
-        for run_file in sorted(Path(root).rglob("run.json")):
-            rows += run_rows(run_file.parent, label)
+        for directory in find_run_directories(root):
+            rows += run_rows(directory, label)
     if not rows:
         raise ValueError(f"no run directories (run.json) under {', '.join(map(str, roots))}")
     table = pd.DataFrame(rows)

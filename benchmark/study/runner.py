@@ -31,7 +31,9 @@ from benchmark.core.config import config_to_dict
 from benchmark.runs import (
     atomic_write_json,
     check_code_committed,
+    find_run_directories,
     identity_config,
+    read_run_record,
     read_status,
     recorded_run_id,
 )
@@ -222,9 +224,8 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
     out_dir.mkdir(parents=True, exist_ok=True)
     write_index(out_dir, spec, spec_path, plan)
     adopted = []
-    for run_file in sorted(Path(source).rglob("run.json")):
-        directory = run_file.parent
-        record = json.loads(run_file.read_text())
+    for directory in find_run_directories(source):
+        record = read_run_record(directory)
         planned = by_key.get(equivalence_key(record["spec"], record["method_config"]))
         if planned is None or read_status(directory)["state"] != "done":
             continue

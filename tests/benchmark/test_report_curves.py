@@ -21,7 +21,8 @@ def _fake_run(directory: Path, method: str, level: str | None, successes: list[f
     spec = {"method": method, "task": "Push", "seed": seed, "budget_env_steps": 1000 * (
         len(successes) - 1), "demo_level": level}
     demos = {} if demonstrator is None else {"success_rate": demonstrator}
-    (directory / "run.json").write_text(json.dumps({"spec": spec, "demonstrations": demos}))
+    (directory / "run.json").write_text(json.dumps({"spec": spec, "demonstrations": demos,
+                                                       "method_config": {}, "provenance": {}}))
     rows = [{"env_steps": 1000 * i, "success_rate": s, "mean_return": -50.0,
              "mean_final_distance": 0.1, "wall_s": 60.0 * i, "episodes": 20, "critic_loss": 0.1}
             for i, s in enumerate(successes)]

@@ -195,3 +195,25 @@ def test_an_option_added_at_its_neutral_value_keeps_recorded_runs_identity() -> 
                      demo_level="expert",
                      config_overrides={"discriminator_agent_actions": "policy"})
     assert policy.run_id != spec.run_id
+
+
+def test_run_directories_are_found_and_read_in_one_place(tmp_path: Path) -> None:
+    from benchmark.runs import find_run_directories, read_run_record
+
+    for name in ("b/run", "a/run"):
+        (tmp_path / name).mkdir(parents=True)
+    (tmp_path / "a/run/run.json").write_text(json.dumps(
+        {"spec": {"method": "bc", "task": "Push", "seed": 0, "budget_env_steps": 0},
+         "method_config": {}, "provenance": {}}))
+    (tmp_path / "b/run/run.json").write_text('{"spec": {"method": "bc"}}')
+    assert find_run_directories(tmp_path) == [tmp_path / "a/run", tmp_path / "b/run"]
+    assert read_run_record(tmp_path / "a/run")["spec"]["task"] == "Push"
+    with pytest.raises(ValueError, match=r"b/run/run.json: not a run record"):
+        read_run_record(tmp_path / "b/run")
+    with pytest.raises(FileNotFoundError, match="no run record"):
+        read_run_record(tmp_path)
+    # Nothing else in the package looks for run directories on its own.
+    package = Path(__file__).resolve().parents[2] / "benchmark"
+    finders = [str(p.relative_to(package)) for p in package.rglob("*.py")
+               if 'rglob("run.json")' in p.read_text()]
+    assert finders == ["runs.py"]
