@@ -10,6 +10,9 @@ from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
 
+COMMITTED_RECORD = Path("results")
+"""The committed run records (relative to the working directory, the checkout's root)."""
+
 
 def _demo_play(args: argparse.Namespace) -> int:
     from benchmark.demos.playback import play_demonstrator
@@ -201,14 +204,21 @@ def _study_status(args: argparse.Namespace) -> int:
     from benchmark.study.executors import usable_cpus
 
     _print_status(args.out, study_status(args.out))
-    estimate = estimate_remaining(args.out)
+    references = [] if args.no_speeds_from else list(args.speeds_from or [COMMITTED_RECORD])
+    estimate = estimate_remaining(args.out, references)
     workers = args.workers or usable_cpus()
-    print(f"remaining, at the measured speed of finished runs: {estimate.core_hours:.1f} "
-          f"core-hours")
+    print(f"remaining: {estimate.core_hours:.1f} core-hours at measured speeds "
+          f"(about {estimate.wall_hours(workers):.1f} h on {workers} workers, at best)")
+    sources = sorted(set(estimate.priced_from.values()))
+    if sources:
+        print(f"  speeds measured by finished runs of the same task and method in: "
+              f"{'; '.join(sources)}")
     if estimate.unmeasured:
         runs = ", ".join(f"{method} ({count})" for method, count in estimate.unmeasured.items())
-        print(f"  and runs of methods with no finished run to measure (not priced): {runs}")
-    print(f"  about {estimate.wall_hours(workers):.1f} h of that on {workers} workers (at best)")
+        print(f"  not priced (no finished run of that task and method to measure): {runs}")
+    print(f"whole grid: {estimate.grid_core_hours:.1f} core-hours "
+          f"({estimate.done_core_hours:.1f} done"
+          + (", a lower bound: some runs not priced)" if estimate.unmeasured else ")"))
     return 0
 
 
@@ -344,6 +354,13 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     status.add_argument("out", type=Path, help="study directory")
     status.add_argument("--workers", type=int, default=None,
                         help="workers of the time estimate (default: the usable CPUs)")
+    status.add_argument("--speeds-from", type=Path, action="append", default=None,
+                        metavar="DIR",
+                        help="price runs of a task and method this study has not finished yet "
+                             "at the speed of finished runs under DIR (repeatable; default: "
+                             f"{COMMITTED_RECORD}/, the committed record, where it exists)")
+    status.add_argument("--no-speeds-from", action="store_true",
+                        help="price only at the speed of this study's own finished runs")
     status.set_defaults(handler=_study_status)
     adopt = actions.add_parser("adopt", help="copy finished runs of SPEC from another folder "
                                              "(e.g. `railbench train` output) into --out")

@@ -142,48 +142,106 @@ def study_status(out_dir: Path | str) -> StudyStatus:
 
 @dataclasses.dataclass(frozen=True)
 class RemainingEstimate:
-    """The work left in a study, priced at the measured speed of its finished runs."""
+    """The work of a study, priced at measured speeds: of its own finished runs, else of
+    finished runs elsewhere (e.g. the committed record) of the same task and method."""
 
     core_hours: float
-    """Single-core hours of the unfinished runs whose method has a finished run."""
+    """Single-core hours of the unfinished runs that could be priced."""
+    done_core_hours: float
+    """Single-core hours the study's finished runs took (their recorded wall time)."""
     unmeasured: dict[str, int]
     """Methods with unfinished runs but no finished run to measure -> their run count
     (not priced: methods differ too much in speed to guess)."""
+    priced_from: dict[str, str]
+    """``task/method`` -> where its speed was measured: 'this study' or a reference root."""
+
+    @property
+    def grid_core_hours(self) -> float:
+        """The whole grid's price: finished runs as they took, the rest as estimated (a
+        lower bound while some methods are unmeasured)."""
+        return self.done_core_hours + self.core_hours
 
     def wall_hours(self, workers: int) -> float:
         """Core hours over ``workers`` (a lower bound: runs are not split across workers)."""
         return self.core_hours / max(1, workers)
 
 
-def estimate_remaining(out_dir: Path | str) -> RemainingEstimate:
+class _Speeds:
+    """Wall seconds per env step (per run for budget-0 methods) by (task, method)."""
+
+    def __init__(self) -> None:
+        self.per_step: dict[tuple[str, str], list[float]] = collections.defaultdict(list)
+        self.per_run: dict[tuple[str, str], list[float]] = collections.defaultdict(list)
+
+    def add(self, task: str, method: str, budget_env_steps: int, wall_s: float) -> None:
+        self.per_run[(task, method)].append(wall_s)
+        if budget_env_steps > 0:
+            self.per_step[(task, method)].append(wall_s / budget_env_steps)
+
+    def price(self, task: str, method: str, budget_env_steps: int,
+              steps_done: int) -> float | None:
+        """Seconds left of a run, or None where nothing was measured."""
+        key = (task, method)
+        if budget_env_steps == 0:
+            runs = self.per_run.get(key)
+            return sum(runs) / len(runs) if runs else None
+        steps = self.per_step.get(key)
+        if not steps:
+            return None
+        return max(0, budget_env_steps - steps_done) * sum(steps) / len(steps)
+
+
+def _finished_speeds(roots: Sequence[Path | str]) -> _Speeds:
+    speeds = _Speeds()
+    for root in roots:
+        if not Path(root).exists():
+            continue
+        for directory in find_run_directories(root):
+            status = read_status(directory)
+            if status["state"] != "done" or not status.get("wall_s"):
+                continue
+            spec = read_run_record(directory)["spec"]
+            speeds.add(spec["task"], spec["method"], int(spec["budget_env_steps"]),
+                       float(status["wall_s"]))
+    return speeds
+
+
+def estimate_remaining(out_dir: Path | str,
+                       reference_roots: Sequence[Path | str] = ()) -> RemainingEstimate:
     """Price every unfinished run of the study at the wall seconds per env step of the
-    finished runs of its (task, method) (per run for budget-0 methods such as ``bc``)."""
+    finished runs of its (task, method) in the study (per run for budget-0 methods such as
+    ``bc``), else of those under ``reference_roots`` (finished run directories anywhere
+    below them, e.g. ``results/``; the same task and method, any budget)."""
     out_dir = Path(out_dir)
     index = read_index(out_dir)
-    seconds_per_step: dict[tuple[str, str], list[float]] = collections.defaultdict(list)
-    seconds_per_run: dict[tuple[str, str], list[float]] = collections.defaultdict(list)
+    own = _Speeds()
     unfinished = []
+    done_s = 0.0
     for run in index["runs"]:
         status = read_status(out_dir / run["directory"])
-        key = (run["task"], run["method"])
         if status["state"] == "done" and status.get("wall_s"):
-            seconds_per_run[key].append(float(status["wall_s"]))
-            if run["budget_env_steps"] > 0:
-                seconds_per_step[key].append(float(status["wall_s"]) / run["budget_env_steps"])
+            own.add(run["task"], run["method"], run["budget_env_steps"],
+                    float(status["wall_s"]))
+            done_s += float(status["wall_s"])
         elif status["state"] != "done":
             unfinished.append((run, int(status.get("env_steps", 0))))
+    reference = _finished_speeds(reference_roots) if unfinished else _Speeds()
     core_s = 0.0
     unmeasured: collections.Counter[str] = collections.Counter()
+    priced_from: dict[str, str] = {}
     for run, steps_done in unfinished:
-        key = (run["task"], run["method"])
-        left = max(0, run["budget_env_steps"] - steps_done)
-        if run["budget_env_steps"] == 0 and seconds_per_run[key]:
-            core_s += sum(seconds_per_run[key]) / len(seconds_per_run[key])
-        elif seconds_per_step[key]:
-            core_s += left * sum(seconds_per_step[key]) / len(seconds_per_step[key])
+        label = f"{run['task']}/{run['method']}"
+        for speeds, source in ((own, "this study"),
+                               (reference, ", ".join(map(str, reference_roots)))):
+            seconds = speeds.price(run["task"], run["method"], run["budget_env_steps"],
+                                   steps_done)
+            if seconds is not None:
+                core_s += seconds
+                priced_from.setdefault(label, source)
+                break
         else:
             unmeasured[run["method"]] += 1
-    return RemainingEstimate(core_s / 3600.0, dict(unmeasured))
+    return RemainingEstimate(core_s / 3600.0, done_s / 3600.0, dict(unmeasured), priced_from)
 
 
 def prepare_demos(planned: Sequence[PlannedRun], progress: bool) -> None:

@@ -448,6 +448,17 @@ def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
     assert estimate.core_hours == pytest.approx(2 * 200 * 0.01 / 3600)
     assert estimate.wall_hours(2) == pytest.approx(estimate.core_hours / 2)
     assert estimate.unmeasured == {}
+    assert estimate.done_core_hours == pytest.approx(2 * 200 * 0.01 / 3600)
+    assert estimate.grid_core_hours == pytest.approx(4 * 200 * 0.01 / 3600)
+
+    # A new study with nothing finished is priced by finished runs elsewhere, if asked.
+    fresh = tmp_path / "fresh"
+    adopt_runs(fake_spec(tmp_path, seeds=(5, 6, 7)), fresh, tmp_path / "none")
+    alone = estimate_remaining(fresh)
+    assert alone.core_hours == 0.0 and sum(alone.unmeasured.values()) == 3
+    priced = estimate_remaining(fresh, [out])
+    assert priced.core_hours == pytest.approx(3 * 200 * 0.01 / 3600)
+    assert priced.unmeasured == {} and set(priced.priced_from.values()) == {str(out)}
 
 
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
