@@ -86,9 +86,9 @@ def leaderboard(session: nox.Session) -> None:
 def parity(session: nox.Session) -> None:
     """Compare our tasks with Gymnasium-Robotics FetchPush-v4/FetchPickAndPlace-v4 (a few
     minutes on one core); writes results/parity/report.md and parity.json. Extra
-    arguments go to ``python -m benchmark.measure.parity`` (e.g. ``-- --quick``)."""
+    arguments go to ``railbench report parity`` (e.g. ``-- --quick``)."""
     install_project(session, "fetch")
-    session.run("python", "-m", "benchmark.measure.parity", "--out", "results/parity",
+    session.run("railbench", "report", "parity", "--out", "results/parity",
                 *session.posargs, env={"MUJOCO_GL": "disable"})
 
 
@@ -102,27 +102,26 @@ def bench(session: nox.Session) -> None:
     env = {"MUJOCO_GL": "disable"}
     os.makedirs("results/bench", exist_ok=True)
     # pyproject's addopts skip benchmarks (--benchmark-skip); --benchmark-only overrides it.
-    runs = (("env_bench", "tests/bench/test_env_steps.py", "benchmark.measure.env_bench_report"),
-            ("training_bench", "tests/bench/test_training_bench.py",
-             "benchmark.measure.training_bench_report"))
+    runs = (("env_bench", "tests/bench/test_env_steps.py", "env-bench"),
+            ("training_bench", "tests/bench/test_training_bench.py", "training-bench"))
     for name, tests, report in runs:
         json_path = f"results/bench/{name}.json"
         session.run("pytest", tests, "--benchmark-only", f"--benchmark-json={json_path}",
                     *session.posargs, env=env)
-        session.run("python", "-m", report, json_path, "--out", f"results/bench/{name}.md")
+        session.run("railbench", "report", report, json_path, "--out", f"results/bench/{name}.md")
 
 
 @nox.session(python=PYTHON)
 def tune(session: nox.Session) -> None:
-    """Optuna hyper-parameter tuning of one method on one task (``python -m benchmark.tune``),
+    """Optuna hyper-parameter tuning of one method on one task (``railbench tune``),
     e.g. ``nox -s tune -- --method rail --task Push --demos expert``. Writes the best
     parameters to ablations/tuned/<task>/<method>[-<demos>].toml (which study specs read)
     with an importance plot beside it; the study's journal and trial runs go to runs/tuning/,
-    and rerunning continues the study. Arguments after ``--`` go to ``python -m
-    benchmark.tune`` (``-- --help`` lists them: trials, env steps, seeds, --storage for an
+    and rerunning continues the study. Arguments after ``--`` go to ``railbench tune``
+    (``-- --help`` lists them: trials, env steps, seeds, --storage for an
     RDB URL shared by several workers)."""
     install_project(session, "tune")
-    session.run("python", "-m", "benchmark.tune", *session.posargs, env={"MUJOCO_GL": "disable"})
+    session.run("railbench", "tune", *session.posargs, env={"MUJOCO_GL": "disable"})
 
 
 @nox.session(python=PYTHON)

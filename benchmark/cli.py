@@ -10,6 +10,26 @@ from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
 
+DELEGATED: dict[tuple[str, ...], tuple[str, str]] = {
+    ("tune",): ("benchmark.tune", "Optuna tuning of one method"),
+    ("report", "parity"): ("benchmark.measure.parity",
+                           "compare the tasks with Gymnasium-Robotics Fetch (results/parity/)"),
+    ("report", "env-bench"): ("benchmark.measure.env_bench_report",
+                              "env throughput report from pytest-benchmark JSON"),
+    ("report", "training-bench"): ("benchmark.measure.training_bench_report",
+                                   "training throughput report from pytest-benchmark JSON"),
+}
+"""Command words -> (module with ``main(argv, prog)`` and ``build_parser(prog)``, help)."""
+
+
+def delegated_parser(words: tuple[str, ...]) -> argparse.ArgumentParser:
+    """The parser of a delegated command, as ``railbench WORDS`` shows it."""
+    import importlib
+
+    module = importlib.import_module(DELEGATED[words][0])
+    return module.build_parser("railbench " + " ".join(words))
+
+
 COMMITTED_RECORD = Path("results")
 """The committed run records (relative to the working directory, the checkout's root)."""
 
@@ -74,9 +94,12 @@ def _add_demos(commands: argparse._SubParsersAction) -> argparse._SubParsersActi
 
     generate = actions.add_parser(
         "generate", help="generate a dataset of degraded scripted demonstrations")
-    generate.add_argument("--task", required=True, choices=demo_report.REPORT_TASKS)
-    generate.add_argument("--level", required=True, choices=quality.LEVELS)
-    generate.add_argument("--episodes", type=int, default=100)
+    generate.add_argument("--task", required=True, choices=demo_report.REPORT_TASKS,
+                          help="the task demonstrated")
+    generate.add_argument("--level", required=True, choices=quality.LEVELS,
+                          help="the quality level (ablations/demo_levels.toml)")
+    generate.add_argument("--episodes", type=int, default=100,
+                          help="demonstration episodes (default: 100)")
     generate.add_argument("--seed", type=int, default=0, help="root seed of the dataset")
     generate.add_argument("--out", type=Path, default=None,
                           help="output file (default: the cache, $RAILBENCH_CACHE/demos/...)")
@@ -86,17 +109,18 @@ def _add_demos(commands: argparse._SubParsersAction) -> argparse._SubParsersActi
     generate.set_defaults(handler=_demos_generate)
 
     info = actions.add_parser("info", help="validate a dataset file and print its metadata")
-    info.add_argument("path", type=Path)
+    info.add_argument("path", type=Path, help="a dataset file (.npz)")
     info.add_argument("--task", default=None, help="fail unless the dataset is for this task")
     info.set_defaults(handler=_demos_info)
 
     report = actions.add_parser(
         "report", help="write the quality report (quality.md, .png, .json) of the ladder")
     report.add_argument("--tasks", nargs="+", default=list(demo_report.REPORT_TASKS),
-                        choices=demo_report.REPORT_TASKS)
+                        choices=demo_report.REPORT_TASKS, help="tasks reported (default: all)")
     report.add_argument("--episodes", type=int, default=500, help="episodes per level")
     report.add_argument("--seed", type=int, default=0, help="root seed of every dataset")
-    report.add_argument("--out-dir", type=Path, default=demo_report.DEFAULT_OUT_DIR)
+    report.add_argument("--out-dir", type=Path, default=demo_report.DEFAULT_OUT_DIR,
+                        help=f"where the report goes (default: {demo_report.DEFAULT_OUT_DIR})")
     report.add_argument("--levels", type=Path, default=None,
                         help="levels file (default: ablations/demo_levels.toml)")
     report.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -333,7 +357,9 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                      help="a study directory whose finished runs of this grid are copied in "
                           "rather than trained again (repeatable; default: "
                           "results/studies/<study name>, the committed record)")
-    run.add_argument("--executor", choices=("local", "ray"), default="local")
+    run.add_argument("--executor", choices=("local", "ray"), default="local",
+                     help="local: worker processes on this machine (default); ray: a Ray "
+                          "cluster (--address)")
     run.add_argument("--address", default=None,
                      help="Ray cluster address (ray executor; default: start a local one)")
     run.add_argument("--workers", type=int, default=None,
@@ -370,8 +396,16 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                        help="folder searched for run directories")
     adopt.set_defaults(handler=_study_adopt)
 
-    # Dispatched by main() to benchmark.tune's own parser; listed here for --help.
+    # Commands with their own module's parser, dispatched by main() (their imports are
+    # heavy, so they are not built for every command); listed here for --help.
     commands.add_parser("tune", help="Optuna tuning of one method (`railbench tune --help`)")
+    report = commands.add_parser("report", help="measurement reports: parity with "
+                                                "Gymnasium-Robotics Fetch, throughput benchmarks")
+    report_actions = report.add_subparsers(dest="report_command", required=True)
+    for words, (_, help_text) in DELEGATED.items():
+        if words[0] == "report":
+            report_actions.add_parser(words[1], help=f"{help_text} (`railbench report "
+                                                     f"{words[1]} --help`)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -403,13 +437,16 @@ def build_parser() -> argparse.ArgumentParser:
     train = commands.add_parser(
         "train", help="train one method into a run directory (rerun to resume)")
     train.add_argument("--method", required=True, help="a name from `railbench methods`")
-    train.add_argument("--task", required=True, choices=tasks.TASK_NAMES)
+    train.add_argument("--task", required=True, choices=tasks.TASK_NAMES, help="the task")
     train.add_argument("--demos", default=None, metavar="LEVEL",
                        help="demonstration quality level (expert, good, medium, poor)")
-    train.add_argument("--demo-episodes", type=int, default=100)
-    train.add_argument("--demo-seed", type=int, default=0)
+    train.add_argument("--demo-episodes", type=int, default=100,
+                       help="demonstration episodes in the dataset (default: 100)")
+    train.add_argument("--demo-seed", type=int, default=0,
+                       help="root seed of the demonstration dataset (default: 0)")
     train.add_argument("--steps", type=int, default=200_000, help="env-step budget")
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=int, default=0,
+                       help="root seed of the run (default: 0)")
     train.add_argument("--eval-every", type=int, default=DEFAULT_EVAL_EVERY_ENV_STEPS,
                        help=f"env steps between evals (default {DEFAULT_EVAL_EVERY_ENV_STEPS})")
     train.add_argument("--eval-episodes", type=int, default=DEFAULT_EVAL_EPISODES,
@@ -451,10 +488,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``railbench`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["tune"]:  # its own parser (benchmark.tune), --help included
-        from benchmark.tune import main as tune_main
+    for words, (module_name, _) in DELEGATED.items():
+        if tuple(argv[:len(words)]) == words:  # its module's own parser, --help included
+            import importlib
 
-        return tune_main(argv[1:])
+            module = importlib.import_module(module_name)
+            return module.main(argv[len(words):], prog="railbench " + " ".join(words))
     args = build_parser().parse_args(argv)
     args.argv = argv
     handler: Handler = args.handler

@@ -629,10 +629,8 @@ def _toml_dumps(document: Mapping[str, Any]) -> str:
 
 
 # ----- command line --------------------------------------------------------------------------
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m benchmark.tune --method M --task T [--demos L] ...``"""
-    parser = argparse.ArgumentParser(prog="python -m benchmark.tune",
-                                     description="Tune a method's hyper-parameters with Optuna.")
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of a tuning study (``railbench tune``, ``python -m benchmark.tune``)."""
     parser.add_argument("--method", required=True, metavar="M", help="registered method name")
     parser.add_argument("--task", required=True, metavar="T",
                         help="task name (Push, PickAndPlace, Reach)")
@@ -667,21 +665,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--sampler-seed", type=int, default=0, metavar="N",
                         help="TPE root seed (one per worker of a shared study; default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = vars(parser.parse_args(argv))
-    quiet = args.pop("quiet")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Tune as ``args`` (:func:`add_arguments`) say; ``args.command_line`` is the command
+    recorded in the study's provenance. Bad settings print an error and return 2."""
+    fields = {field.name for field in dataclasses.fields(TuneConfig)}
     try:
-        config = TuneConfig(**args)
+        config = TuneConfig(**{name: value for name, value in vars(args).items()
+                               if name in fields})
         search_space_for(config.method)
     except ValueError as error:
-        parser.exit(2, f"error: {error}\n")
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    command = ["python", "-m", "benchmark.tune", *(sys.argv[1:] if argv is None else argv)]
     try:
-        result = tune(config, progress=not quiet, command=command)
+        result = tune(config, progress=not args.quiet, command=args.command_line)
     except StudyMismatchError as error:
-        parser.exit(2, f"error: {error}\n")
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     print(f"study {result.study_name} ({result.storage}): {result.trials_complete} complete, "
           f"{result.trials_pruned} pruned, {result.trials_diverged} diverged")
     if result.tuned_file is None:
@@ -692,6 +696,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"wrote {result.tuned_file} and {result.importance_plot}")
     return 0
 
+
+PROG = "python -m benchmark.tune"
+"""The module's own command line (``railbench tune`` is the same parser)."""
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The tuning command's parser, under the name it is called by."""
+    parser = argparse.ArgumentParser(prog=prog,
+                                     description="Tune a method's hyper-parameters with Optuna.")
+    add_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
+    """``python -m benchmark.tune --method M --task T [--demos L] ...`` (or ``railbench
+    tune ...``: ``prog``, recorded as the command with ``argv``)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(prog).parse_args(argv)
+    args.command_line = [*prog.split(), *argv]
+    return run(args)
 
 if __name__ == "__main__":
     sys.exit(main())

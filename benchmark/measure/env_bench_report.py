@@ -193,22 +193,44 @@ def report_head(title: str, generator: str, benchmarks: str, document: dict[str,
             *provenance.benchmark_json_lines(document, json_path)]
 
 
-def report_command(argv: Sequence[str] | None, module: str, description: str,
-                   default_out: Path, write: Callable[[Path, Path], Path]) -> int:
-    """``python -m MODULE JSON --out MD``: the command line of a bench report module."""
-    parser = argparse.ArgumentParser(prog=f"python -m {module}", description=description)
+def add_report_arguments(parser: argparse.ArgumentParser, default_out: Path) -> None:
+    """The options of a bench report command: the JSON read and the Markdown written."""
     parser.add_argument("json", type=Path, help="pytest-benchmark --benchmark-json output")
-    parser.add_argument("--out", type=Path, default=default_out)
-    args = parser.parse_args(argv)
+    parser.add_argument("--out", type=Path, default=default_out,
+                        help=f"Markdown report to write (default: {default_out})")
+
+
+def report_parser(prog: str, description: str, default_out: Path) -> argparse.ArgumentParser:
+    """The parser of a bench report command, under the name it is called by."""
+    parser = argparse.ArgumentParser(prog=prog, description=description.replace("``", ""))
+    add_report_arguments(parser, default_out)
+    return parser
+
+
+def report_command(argv: Sequence[str] | None, prog: str, description: str,
+                   default_out: Path, write: Callable[[Path, Path], Path]) -> int:
+    """``PROG JSON --out MD``: the command line of a bench report module."""
+    args = report_parser(prog, description, default_out).parse_args(argv)
     print(f"wrote {write(args.json, args.out)}")
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m benchmark.measure.env_bench_report JSON --out MD``."""
-    return report_command(argv, "benchmark.measure.env_bench_report", __doc__.split("\n")[0],
-                          Path("results/bench/env_bench.md"), write_report)
+DEFAULT_OUT = Path("results/bench/env_bench.md")
+"""Where the env throughput report goes."""
 
+
+PROG = "python -m benchmark.measure.env_bench_report"
+"""The module's own command line (``railbench report env-bench`` is the same parser)."""
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The report command's parser, under the name it is called by."""
+    return report_parser(prog, __doc__.split("\n")[0], DEFAULT_OUT)
+
+
+def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
+    """``python -m benchmark.measure.env_bench_report JSON --out MD``."""
+    return report_command(argv, prog, __doc__.split("\n")[0], DEFAULT_OUT, write_report)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -1218,26 +1218,47 @@ def write_report(results: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
     return report, raw
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m benchmark.measure.parity``: run the comparison and write the report."""
-    parser = argparse.ArgumentParser(prog="python -m benchmark.measure.parity",
-                                     description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("results/parity"))
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the parity run (``railbench report parity``, ``python -m``)."""
+    parser.add_argument("--out", type=Path, default=Path("results/parity"),
+                        help="folder of report.md and parity.json (default: results/parity)")
     parser.add_argument("--quick", action="store_true", help="a seconds-long smoke run")
     parser.add_argument("--task", action="append", choices=tuple(FETCH_IDS),
                         help="only this task (repeatable); default: all")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="root seed of the episodes compared (default: 0)")
     parser.add_argument("--no-pin", action="store_true", help="do not pin to one CPU")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the comparison of ``args`` (:func:`add_arguments`) and write the report;
+    ``args.command_line`` is the command recorded in its provenance."""
     base = QUICK if args.quick else ParityConfig()
     config = dataclasses.replace(base, seed=args.seed, pin_cpu=not args.no_pin)
-    command = ["python", "-m", "benchmark.measure.parity",
-               *(argv if argv is not None else sys.argv[1:])]
-    results = run_parity(config, tuple(args.task or FETCH_IDS), command=command)
+    results = run_parity(config, tuple(args.task or FETCH_IDS), command=args.command_line)
     report, raw = write_report(results, args.out)
     print(f"wrote {report} and {raw} ({results['wall_s']:.0f} s)")
     return 0
 
+
+PROG = "python -m benchmark.measure.parity"
+"""The module's own command line (``railbench report parity`` is the same parser)."""
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The parity command's parser, under the name it is called by."""
+    parser = argparse.ArgumentParser(prog=prog,
+                                     description=__doc__.split("\n")[0].replace("``", ""))
+    add_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
+    """``python -m benchmark.measure.parity``: run the comparison and write the report."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(prog).parse_args(argv)
+    args.command_line = [*prog.split(), *argv]
+    return run(args)
 
 if __name__ == "__main__":
     raise SystemExit(main())

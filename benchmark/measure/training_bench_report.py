@@ -13,6 +13,7 @@ results/bench/training_bench.md`` (``nox -s bench`` does).
 
 from __future__ import annotations
 
+import argparse
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from benchmark.common.fileio import atomic_write_text
-from benchmark.measure.env_bench_report import report_command, report_head
+from benchmark.measure.env_bench_report import report_command, report_head, report_parser
 
 GOAL_RATIOS: dict[str, float] = {"ddpg-her": 4.0, "rail": 3.0}
 """Whole-training env steps/s of ours over SB3 DDPG + HER at the same settings, at least."""
@@ -342,16 +343,27 @@ def render_levers(levers: dict[tuple[str, str], dict[str, Any]]) -> list[str]:
     return lines
 
 
+DEFAULT_OUT = Path("results/bench/training_bench.md")
+"""Where the training throughput report goes."""
+
+
 def write_report(json_path: Path, out: Path) -> Path:
     """Read the JSON, write the Markdown report atomically; the report's path."""
     return atomic_write_text(out, render(summarise(json_path), json_path))
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m benchmark.measure.training_bench_report JSON --out MD``."""
-    return report_command(argv, "benchmark.measure.training_bench_report", __doc__.split("\n")[0],
-                          Path("results/bench/training_bench.md"), write_report)
+PROG = "python -m benchmark.measure.training_bench_report"
+"""The module's own command line (``railbench report training-bench`` is the same parser)."""
 
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The report command's parser, under the name it is called by."""
+    return report_parser(prog, __doc__.split("\n")[0], DEFAULT_OUT)
+
+
+def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
+    """``python -m benchmark.measure.training_bench_report JSON --out MD``."""
+    return report_command(argv, prog, __doc__.split("\n")[0], DEFAULT_OUT, write_report)
 
 if __name__ == "__main__":
     raise SystemExit(main())

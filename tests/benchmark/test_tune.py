@@ -281,9 +281,7 @@ def test_the_command_line_runs_a_study(tmp_path: Path, capsys) -> None:
     assert "1 complete, 0 pruned" in output and "ddpg-her.toml" in output
     params = tune.load_tuned_params("Reach", "ddpg-her", root=tmp_path / "tuned")
     assert set(params) == {"actor_lr", "critic_lr", "noise_std", "random_action_probability"}
-    with pytest.raises(SystemExit) as exit_info:
-        tune.main([*argv[:4], "--seeds", "3"])
-    assert exit_info.value.code == 2
+    assert tune.main([*argv[:4], "--seeds", "3"]) == 2
     assert "tuning seeds must be >= 10000" in capsys.readouterr().err
 
 
