@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -99,6 +99,18 @@ class EvaluationRecord:
 
 Recorder = Callable[[EvaluationRecord], bool | None]
 """Called with each new record; returning True ends the run early."""
+
+
+@runtime_checkable
+class ProgressRecorder(Protocol):
+    """A :data:`Recorder` that also hears of training progress between evaluations (the
+    env steps so far, each time a training loop asks whether an evaluation is due), so a
+    progress bar moves before the first evaluation."""
+
+    def __call__(self, record: EvaluationRecord) -> bool | None: ...
+
+    def progress(self, env_steps: int) -> None: ...
+
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 """Deterministic policy on one Dict observation."""
 
@@ -182,7 +194,10 @@ class Evaluator:
         self.start_time = time.perf_counter() - float(state["elapsed_s"])  # type: ignore[arg-type]
 
     def due(self, env_steps: int) -> bool:
-        """Whether an evaluation is due at ``env_steps``."""
+        """Whether an evaluation is due at ``env_steps`` (a :class:`ProgressRecorder` hears
+        of ``env_steps`` here)."""
+        if isinstance(self.recorder, ProgressRecorder):
+            self.recorder.progress(env_steps)
         return env_steps >= self.next_env_steps
 
     def evaluate(self, env_steps: int, policy: Policy,

@@ -375,22 +375,31 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
 
     stopped: list[bool] = []
 
-    def record(evaluation_record: EvaluationRecord) -> bool:
-        check_finite_losses(evaluation_record)
-        # Records of a resumed run replace those after its checkpoint.
-        del records[sum(r.env_steps < evaluation_record.env_steps for r in records):]
-        records.append(evaluation_record)
-        atomic_write_bytes(directory / "curve.jsonl", "".join(
-            json.dumps(r.to_dict(), sort_keys=True) + "\n" for r in records).encode())
-        atomic_write_json(directory / "status.json", {
-            "state": "running", "env_steps": evaluation_record.env_steps,
-            "wall_s": evaluation_record.wall_s, "success_rate": evaluation_record.success_rate})
-        bar.n = min(evaluation_record.env_steps, spec.budget_env_steps)
-        bar.set_postfix(success=f"{evaluation_record.success_rate:.2f}")
-        bar.refresh()
-        stop = bool(on_record(evaluation_record)) if on_record is not None else False
-        stopped.append(stop)
-        return stop
+    class RunRecorder:
+        """Writes each evaluation record and the status; moves the bar between them."""
+
+        def __call__(self, evaluation_record: EvaluationRecord) -> bool:
+            check_finite_losses(evaluation_record)
+            # Records of a resumed run replace those after its checkpoint.
+            del records[sum(r.env_steps < evaluation_record.env_steps for r in records):]
+            records.append(evaluation_record)
+            atomic_write_bytes(directory / "curve.jsonl", "".join(
+                json.dumps(r.to_dict(), sort_keys=True) + "\n" for r in records).encode())
+            atomic_write_json(directory / "status.json", {
+                "state": "running", "env_steps": evaluation_record.env_steps,
+                "wall_s": evaluation_record.wall_s,
+                "success_rate": evaluation_record.success_rate})
+            bar.n = min(evaluation_record.env_steps, spec.budget_env_steps)
+            bar.set_postfix(success=f"{evaluation_record.success_rate:.2f}")
+            bar.refresh()
+            stop = bool(on_record(evaluation_record)) if on_record is not None else False
+            stopped.append(stop)
+            return stop
+
+        def progress(self, env_steps: int) -> None:
+            bar.update(min(env_steps, spec.budget_env_steps) - bar.n)  # tqdm throttles redraws
+
+    record = RunRecorder()
 
     kwargs: dict[str, Any] = {"evaluation": evaluation, "recorder": record}
     resumable = method.supports_checkpointing

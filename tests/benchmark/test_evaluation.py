@@ -86,3 +86,29 @@ def test_a_diagnostic_may_not_overwrite_a_record_field() -> None:
                               diagnostics={"episodes": 40.0})
     with pytest.raises(ValueError, match="episodes"):
         record.to_dict()
+
+
+def test_a_progress_recorder_hears_of_env_steps_between_evaluations() -> None:
+    import tasks
+    from benchmark.evaluation import EvaluationConfig, ProgressRecorder
+    from benchmark.methods.registry import get_method
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.steps: list[int] = []
+            self.records: list[int] = []
+
+        def __call__(self, record) -> bool:
+            self.records.append(record.env_steps)
+            return False
+
+        def progress(self, env_steps: int) -> None:
+            self.steps.append(env_steps)
+
+    recorder = Recorder()
+    assert isinstance(recorder, ProgressRecorder)
+    get_method("ddpg-her").train(lambda: tasks.make("Reach"), None, 400, 0,
+                                 evaluation=EvaluationConfig(every_env_steps=1000, episodes=1),
+                                 recorder=recorder)
+    assert recorder.records == [0, 400]  # at the start and the end only
+    assert recorder.steps == [0, 100, 200, 300, 400]  # but progress after every cycle
