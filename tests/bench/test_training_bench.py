@@ -396,3 +396,64 @@ def test_lever(benchmark, torch_warm, lever: str, precision: str) -> None:
     benchmark.pedantic(step, rounds=30, iterations=5, warmup_rounds=3)
     benchmark.extra_info.update({"kind": "lever", "case": lever, "precision": precision,
                                  "seeds": seeds, "compiled": compiled, "first_call_s": first_s})
+
+
+# ----- K seeds in one process, updates stacked (benchmark.core.stacked) ----------------------
+K_SEEDS = 3
+K_SEED_CASES = ("ddpg-her", "rail")
+
+
+def _train_seeds(case: str, demos: list[dict[str, Any]], stacked: bool) -> int:
+    """Train seeds SEED..SEED+K-1 of ``case`` one after another, or side by side in threads
+    with stacked updates; the env steps of all of them."""
+    import threading
+
+    from benchmark.core.stacked import StackedUpdates, joined
+
+    method = get_method(case)
+    steps: list[int] = []
+
+    def train(seed: int) -> None:
+        records = method.train(lambda: tasks.make(TASK), demos if method.uses_demos else None,
+                               TRAINING_ENV_STEPS, seed, evaluation=NO_EVALUATION)
+        steps.append(records[-1].env_steps)
+
+    if not stacked:
+        for seed in range(SEED, SEED + K_SEEDS):
+            train(seed)
+        return sum(steps)
+    group = StackedUpdates()
+
+    def member(seed: int) -> None:
+        with joined(group):
+            train(seed)
+
+    threads = [threading.Thread(target=member, args=(seed,))
+               for seed in range(SEED, SEED + K_SEEDS)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return sum(steps)
+
+
+@pytest.mark.parametrize(
+    ("repetition", "case", "stacked"),
+    [(rep, case, stacked) for rep in range(TRAINING_REPETITIONS) for case in K_SEED_CASES
+     for stacked in (False, True)],
+    ids=[f"kseed-{case}-{'stacked' if stacked else 'single'}-rep{rep}"
+         for rep in range(TRAINING_REPETITIONS) for case in K_SEED_CASES
+         for stacked in (False, True)])
+def test_k_seed_training(benchmark, torch_warm, push_episodes, repetition: int, case: str,
+                         stacked: bool) -> None:
+    """Wall time of K whole short training runs: one after another, or stacked."""
+    set_torch("ieee")
+    steps: list[int] = []
+    benchmark.group = f"kseed-{case}-{'stacked' if stacked else 'single'}"
+    benchmark.pedantic(lambda: steps.append(_train_seeds(case, push_episodes["demo_dicts"],
+                                                         stacked)),
+                       rounds=1, iterations=1, warmup_rounds=0)
+    assert steps == [K_SEEDS * TRAINING_ENV_STEPS]
+    benchmark.extra_info.update({"kind": "k_seed", "case": case, "stacked": stacked,
+                                 "seeds": K_SEEDS, "repetition": repetition,
+                                 "budget_env_steps": TRAINING_ENV_STEPS})
