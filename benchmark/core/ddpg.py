@@ -33,7 +33,6 @@ from benchmark.core.networks import Actor, Critic, NumpyActor, soft_update
 from benchmark.core.normalizer import RunningNormalizer
 from benchmark.core.phases import phase
 from benchmark.core.replay import TransitionBatch
-from benchmark.core.stacked import StackedUpdates
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,10 +172,6 @@ class DDPGAgent:
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr,
                                                  fused=True)
         self.updates = 0
-        self.update_group: StackedUpdates | None = None
-        """Set (by ``benchmark.core.training.OffPolicyRun``) where this agent's seed trains
-        beside others of its configuration: :meth:`train_step` then stacks its update with
-        theirs (``benchmark.core.stacked``), the same numbers."""
         self._policy: NumpyActor = self.actor.numpy_snapshot()
         self._policy_updates = 0
 
@@ -266,8 +261,6 @@ class DDPGAgent:
             t = self.to_torch(batch)
         with phase("ddpg.reward"):
             reward = t.reward if reward_hook is None else reward_hook(t)
-        if self.update_group is not None:
-            return self.update_group.train_step(self, t, reward, actor_loss, target_max)
         with torch.no_grad(), phase("ddpg.target"):
             next_action = self.actor_target(t.next_obs_goal)
             next_q = self.critic_target(t.next_obs_goal, next_action)

@@ -39,7 +39,6 @@ from benchmark.core.replay import (
     env_reward_function,
     sample_her_transitions,
 )
-from benchmark.core.stacked import current_group
 from benchmark.evaluation import (
     EvaluationConfig,
     EvaluationRecord,
@@ -125,7 +124,6 @@ class OffPolicyRun:
         self.method_rng = numpy_generator(seed, "method")
         self.method_torch_generator = torch_generator(seed, "method")
         self.agent = DDPGAgent(self.dims, config, torch_generator(seed, "network_init"))
-        self.agent.update_group = current_group()  # K seeds in one process: stacked updates
         self.buffer = self.make_buffer(max(1, config.buffer_transitions // self.horizon))
         self.evaluator = Evaluator(self.eval_env, seed, evaluation or EvaluationConfig(),
                                    recorder, self.start_time, budget_env_steps)
