@@ -10,6 +10,13 @@ under ``torch.profiler``, whose per-operator cost would distort the phase times)
 times the same products alone, back to back on one thread (:func:`gemm_peak_seconds`):
 that is this CPU's limit for the cycle's arithmetic. The update's FLOPs over its measured
 time against that limit say how much of an update is arithmetic and how much is not.
+
+The profiled run also gives the products' time *in situ*: their share of all operators'
+self time there (:attr:`TrainingProfile.gemm_in_situ_share`). Alone, on contiguous operands
+in a warm cache, the products run faster than in the training (transposed weights,
+activations and gradients coming from memory); the in-situ share is the one that says what
+batching products or cutting dispatch could still save. (The profiler's per-operator cost
+falls mostly on the many small operators, so the share is, if anything, low.)
 """
 
 from __future__ import annotations
@@ -79,6 +86,8 @@ class TrainingProfile:
     """Phase -> seconds over the timed run."""
     gemm_counts: dict[GemmShape, int]
     """Shape -> number of products over a run of the same length (the profiled run)."""
+    gemm_in_situ_share: float | None = None
+    """Matrix products' share of the profiled run's operator self time (None: unmeasured)."""
 
     @property
     def other_s(self) -> float:
@@ -116,8 +125,9 @@ def _gemm_shape(name: str, shapes: list[list[int]]) -> GemmShape | None:
     return None
 
 
-def count_gemms(train: Callable[[], Any]) -> dict[GemmShape, int]:
-    """Matrix products of ``train()`` by shape (run under ``torch.profiler``)."""
+def count_gemms(train: Callable[[], Any]) -> tuple[dict[GemmShape, int], float | None]:
+    """Matrix products of ``train()`` by shape (run under ``torch.profiler``), and their
+    share of all operators' self CPU time in that run."""
     with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
         train()
     counts: dict[GemmShape, int] = {}
@@ -126,7 +136,10 @@ def count_gemms(train: Callable[[], Any]) -> dict[GemmShape, int]:
             shape = _gemm_shape(event.name, [list(s) for s in event.input_shapes])
             if shape is not None:
                 counts[shape] = counts.get(shape, 0) + 1
-    return counts
+    averages = [e for e in prof.key_averages() if e.key.startswith("aten::")]
+    total_us = sum(e.self_cpu_time_total for e in averages)
+    gemm_us = sum(e.self_cpu_time_total for e in averages if e.key in GEMM_OPS)
+    return counts, (gemm_us / total_us if total_us else None)
 
 
 def profile_training(train: Callable[[], Any], cycles: int) -> TrainingProfile:
@@ -136,7 +149,8 @@ def profile_training(train: Callable[[], Any], cycles: int) -> TrainingProfile:
         start = time.perf_counter()
         train()
         wall_s = time.perf_counter() - start
-    return TrainingProfile(cycles, wall_s, dict(phase_s), count_gemms(train))
+    counts, in_situ_share = count_gemms(train)
+    return TrainingProfile(cycles, wall_s, dict(phase_s), counts, in_situ_share)
 
 
 def gemm_peak_seconds(counts: Mapping[GemmShape, int], repeats: int = 50) -> float:
@@ -176,6 +190,7 @@ def profile_summary(result: TrainingProfile, peak_s: float) -> dict[str, Any]:
         "gemm_gflop_per_cycle": flops / result.cycles / 1e9,
         "update_gflop_s": flops / result.update_s / 1e9 if result.update_s else None,
         "gemm_peak_gflop_s": flops / peak_s / 1e9 if peak_s else None,
+        "gemm_in_situ_share": result.gemm_in_situ_share,
         "gemm_shapes": {f"{s.batch}x{s.m}x{s.k}x{s.n}": count
                         for s, count in sorted(result.gemm_counts.items(),
                                                key=lambda item: -item[0].flops * item[1])},

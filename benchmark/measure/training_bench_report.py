@@ -276,7 +276,9 @@ def render_profiles(profiles: dict[tuple[str, str], dict[str, Any]]) -> list[str
              "steps, 40 critic/actor updates, RAIL's 10 discriminator updates); share of the cycle "
              "in brackets. *Matrix products alone*: the same products (shapes counted in a "
              "second, profiled run) timed back to back on one thread at the same precision, "
-             "the arithmetic limit of this CPU for the cycle.", "",
+             "the arithmetic limit of this CPU for the cycle. *In situ*: the products' share "
+             "of all operators' self time in the profiled run, where they run slower than "
+             "alone (transposed weights, operands from memory).", "",
              f"| phase | {header} |", "|---|" + "---|" * len(keys)]
 
     def cell(info: dict[str, Any], ms: float) -> str:
@@ -302,16 +304,24 @@ def render_profiles(profiles: dict[tuple[str, str], dict[str, Any]]) -> list[str
         f"{profiles[k]['update_gflop_s']:.0f}" for k in keys) + " |")
     lines.append("| products alone: GFLOP/s (single-thread limit) | " + " | ".join(
         f"{profiles[k]['gemm_peak_gflop_s']:.0f}" for k in keys) + " |")
+    if all(profiles[k].get("gemm_in_situ_share") is not None for k in keys):
+        lines.append("| products in situ: share of operator time (profiled run) | " + " | ".join(
+            f"{100 * profiles[k]['gemm_in_situ_share']:.0f}%" for k in keys) + " |")
     lines.append("")
     for key in keys:
         info = profiles[key]
         arithmetic = info["gemm_peak_ms_per_cycle"] / info["update_ms_per_cycle"]
+        in_situ = info.get("gemm_in_situ_share")
         lines.append(f"- {key[0]} ({key[1]}): the updates take "
                      f"{100 * info['update_ms_per_cycle'] / info['wall_ms_per_cycle']:.0f}% of "
                      f"the cycle; at this CPU's single-thread matmul rate their products "
                      f"need {100 * arithmetic:.0f}% of that time, the other "
                      f"{100 * (1 - arithmetic):.0f}% is element-wise work, memory traffic and "
-                     "operator dispatch.")
+                     "operator dispatch" + (
+                         "." if in_situ is None else
+                         f"; in the training itself the products take {100 * in_situ:.0f}% of "
+                         "the operators' time, so what batching or fusing the rest could save "
+                         f"is at most the other {100 * (1 - in_situ):.0f}%."))
     return lines
 
 

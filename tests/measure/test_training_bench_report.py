@@ -89,7 +89,7 @@ def test_profile_and_lever_sections(tmp_path) -> None:
                                       "ddpg.target": 100.0},
                "other_ms_per_cycle": 50.0, "gemm_peak_ms_per_cycle": 75.0,
                "gemm_gflop_per_cycle": 12.0, "update_gflop_s": 40.0,
-               "gemm_peak_gflop_s": 160.0}
+               "gemm_peak_gflop_s": 160.0, "gemm_in_situ_share": 0.6}
     levers = [{"kind": "lever", "case": case, "precision": "ieee", "seeds": seeds,
                "compiled": False, "first_call_s": 0.0}
               for case, seeds in (("mlp-1", 1), ("mlp-stacked-3", 3))]
@@ -107,4 +107,6 @@ def test_profile_and_lever_sections(tmp_path) -> None:
     assert "| other: loop Python, bookkeeping, diagnostics | 50.0 (12%) |" in text
     # The updates' products alone take 75 of the updates' 300 ms: a quarter is arithmetic.
     assert "their products need 25% of that time, the other 75%" in text
+    assert "| products in situ: share of operator time (profiled run) | 60% |" in text
+    assert "the products take 60% of the operators' time" in text
     assert "| 3 stacked networks (K seeds) | ieee | 1.000 | 2.00x | 0.0 |" in text
