@@ -16,6 +16,7 @@ results/bench/env_bench.md`` (``nox -s bench`` does).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -200,37 +201,42 @@ def add_report_arguments(parser: argparse.ArgumentParser, default_out: Path) -> 
                         help=f"Markdown report to write (default: {default_out})")
 
 
-def report_parser(prog: str, description: str, default_out: Path) -> argparse.ArgumentParser:
-    """The parser of a bench report command, under the name it is called by."""
-    parser = argparse.ArgumentParser(prog=prog, description=description.replace("``", ""))
-    add_report_arguments(parser, default_out)
-    return parser
+@dataclasses.dataclass(frozen=True)
+class ReportCommand:
+    """The command line of a bench report module: ``python -m MODULE JSON --out MD``, or
+    ``railbench report NAME ...`` (the same parser under another ``prog``)."""
 
+    module: str
+    """The module's dotted name (its ``python -m`` name)."""
+    description: str
+    """The help's description (plain text)."""
+    default_out: Path
+    """Where the report goes without ``--out``."""
+    write: Callable[[Path, Path], Path]
+    """``(json_path, out) -> out``: reads the JSON, writes the report."""
 
-def report_command(argv: Sequence[str] | None, prog: str, description: str,
-                   default_out: Path, write: Callable[[Path, Path], Path]) -> int:
-    """``PROG JSON --out MD``: the command line of a bench report module."""
-    args = report_parser(prog, description, default_out).parse_args(argv)
-    print(f"wrote {write(args.json, args.out)}")
-    return 0
+    def build_parser(self, prog: str | None = None) -> argparse.ArgumentParser:
+        """The parser, under the name it is called by (default ``python -m MODULE``)."""
+        parser = argparse.ArgumentParser(prog=prog or f"python -m {self.module}",
+                                         description=self.description.replace("``", ""))
+        add_report_arguments(parser, self.default_out)
+        return parser
+
+    def main(self, argv: Sequence[str] | None = None, prog: str | None = None) -> int:
+        """Parse ``argv``, write the report, print where it went."""
+        args = self.build_parser(prog).parse_args(argv)
+        print(f"wrote {self.write(args.json, args.out)}")
+        return 0
 
 
 DEFAULT_OUT = Path("results/bench/env_bench.md")
 """Where the env throughput report goes."""
 
+COMMAND = ReportCommand("benchmark.measure.env_bench_report", __doc__.split("\n")[0],
+                        DEFAULT_OUT, write_report)
+build_parser = COMMAND.build_parser
+main = COMMAND.main
 
-PROG = "python -m benchmark.measure.env_bench_report"
-"""The module's own command line (``railbench report env-bench`` is the same parser)."""
-
-
-def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
-    """The report command's parser, under the name it is called by."""
-    return report_parser(prog, __doc__.split("\n")[0], DEFAULT_OUT)
-
-
-def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
-    """``python -m benchmark.measure.env_bench_report JSON --out MD``."""
-    return report_command(argv, prog, __doc__.split("\n")[0], DEFAULT_OUT, write_report)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -13,7 +13,6 @@ results/bench/training_bench.md`` (``nox -s bench`` does).
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from benchmark.common.fileio import atomic_write_text
-from benchmark.measure.env_bench_report import report_command, report_head, report_parser
+from benchmark.measure.env_bench_report import ReportCommand, report_head
 
 GOAL_RATIOS: dict[str, float] = {"ddpg-her": 4.0, "rail": 3.0}
 """Whole-training env steps/s of ours over SB3 DDPG + HER at the same settings, at least."""
@@ -362,18 +361,11 @@ def write_report(json_path: Path, out: Path) -> Path:
     return atomic_write_text(out, render(summarise(json_path), json_path))
 
 
-PROG = "python -m benchmark.measure.training_bench_report"
-"""The module's own command line (``railbench report training-bench`` is the same parser)."""
+COMMAND = ReportCommand("benchmark.measure.training_bench_report", __doc__.split("\n")[0],
+                        DEFAULT_OUT, write_report)
+build_parser = COMMAND.build_parser
+main = COMMAND.main
 
-
-def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
-    """The report command's parser, under the name it is called by."""
-    return report_parser(prog, __doc__.split("\n")[0], DEFAULT_OUT)
-
-
-def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
-    """``python -m benchmark.measure.training_bench_report JSON --out MD``."""
-    return report_command(argv, prog, __doc__.split("\n")[0], DEFAULT_OUT, write_report)
 
 if __name__ == "__main__":
     raise SystemExit(main())
