@@ -466,8 +466,11 @@ def test_ctrl_c_or_sigterm_stops_the_study_and_the_rerun_completes(
         tmp_path: Path, stop_signal: signal.Signals) -> None:
     spec = fake_spec(tmp_path, seeds=(0, 1), budget=5000, sleep_per_cycle_s=0.2)
     out = tmp_path / "study"
+    # A shell that starts jobs in the background hands them SIGINT ignored (so would
+    # nohup'd CI); the runner should meet Ctrl-C as a terminal delivers it.
     runner = subprocess.Popen(_study_command(spec, out, "--workers", "2"), cwd=REPO, env=_env(),
-                              stderr=subprocess.PIPE, text=True)
+                              stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     while time.time() < deadline:
         states = [read_status(d) for d in (out / "runs").glob("*")] if out.exists() else []
