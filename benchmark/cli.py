@@ -221,6 +221,11 @@ def _print_status(out_dir: Path, status) -> None:
     print(f"{out_dir}: {status.total} runs: {counts}")
     for directory, reason in status.failed.items():
         print(f"  failed {directory}: {reason}")
+    if status.uncommitted:
+        print(f"  {len(status.uncommitted)} done run(s) trained from code no commit holds (not "
+              "evidence: delete their directories and rerun them from a commit):")
+        for directory in status.uncommitted:
+            print(f"    {directory}")
 
 
 def _study_status(args: argparse.Namespace) -> int:
@@ -243,6 +248,11 @@ def _study_status(args: argparse.Namespace) -> int:
     print(f"whole grid: {estimate.grid_core_hours:.1f} core-hours "
           f"({estimate.done_core_hours:.1f} done"
           + (", a lower bound: some runs not priced)" if estimate.unmeasured else ")"))
+    if args.by_method:
+        print(f"{'task/method':<28} {'runs':>5} {'done h':>7} {'left h':>7}  unpriced")
+        for label, price in sorted(estimate.by_method.items()):
+            print(f"{label:<28} {price.runs:>5} {price.done_core_hours:>7.1f} "
+                  f"{price.remaining_core_hours:>7.1f}  {price.unpriced or ''}")
     return 0
 
 
@@ -387,6 +397,9 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                              f"{COMMITTED_RECORD}/, the committed record, where it exists)")
     status.add_argument("--no-speeds-from", action="store_true",
                         help="price only at the speed of this study's own finished runs")
+    status.add_argument("--by-method", action="store_true",
+                        help="also print the price of each task and method: runs, core-hours "
+                             "done and remaining")
     status.set_defaults(handler=_study_status)
     adopt = actions.add_parser("adopt", help="copy finished runs of SPEC from another folder "
                                              "(e.g. `railbench train` output) into --out")

@@ -23,6 +23,7 @@ from benchmark.runs import (
     read_run_record,
     read_status,
     recorded_run_id,
+    uncommitted_segments,
 )
 
 RESULTS_SCHEMA_VERSION = 1
@@ -60,8 +61,7 @@ def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict
         "git_dirty": provenance.get("git", {}).get("dirty"),
         "code_sha256": provenance.get("code_sha256"),
         "segments": len(run.get("segments") or [provenance]),
-        "dirty_segments": sum(bool(segment["provenance"].get("git", {}).get("dirty"))
-                              for segment in run.get("segments") or [{"provenance": provenance}]),
+        "uncommitted_segments": uncommitted_segments(run),
         "packages": json.dumps(packages, sort_keys=True),
         "torch_version": packages.get("torch"), "mujoco_version": packages.get("mujoco"),
         "host": provenance.get("host", {}).get("hostname"),

@@ -231,6 +231,15 @@ def read_run_record(directory: Path | str) -> dict[str, Any]:
     return record
 
 
+def uncommitted_segments(record: Mapping[str, Any]) -> int:
+    """How many of a run record's segments (its start and each resume) ran code that no
+    commit holds: a dirty tree, or no commit recorded. Such a run is not evidence."""
+    segments = record.get("segments") or [{"provenance": record["provenance"]}]
+    return sum(1 for segment in segments
+               if segment["provenance"].get("git", {}).get("dirty") is not False
+               or not segment["provenance"].get("git", {}).get("commit"))
+
+
 def read_curve(directory: Path) -> list[EvaluationRecord]:
     """The evaluation records of a run directory."""
     path = Path(directory) / "curve.jsonl"

@@ -36,6 +36,7 @@ from benchmark.runs import (
     read_run_record,
     read_status,
     recorded_run_id,
+    uncommitted_segments,
 )
 from benchmark.study.jobs import (
     RunJob,
@@ -121,6 +122,9 @@ class StudyStatus:
     failed: dict[str, str]
     """Run directory -> failure reason."""
     total: int
+    uncommitted: tuple[str, ...] = ()
+    """Finished runs whose code no commit holds (a dirty tree): not evidence; delete their
+    directories and rerun them from a commit."""
 
 
 def study_status(out_dir: Path | str) -> StudyStatus:
@@ -129,15 +133,29 @@ def study_status(out_dir: Path | str) -> StudyStatus:
     index = read_index(out_dir)
     counts: collections.Counter[str] = collections.Counter()
     failed = {}
+    uncommitted = []
     for run in index["runs"]:
         directory = out_dir / run["directory"]
         state = run_state(directory)
         counts[state] += 1
         if state == "failed":
             failed[run["directory"]] = str(read_status(directory).get("reason"))
+        elif state == "done" and uncommitted_segments(read_run_record(directory)):
+            uncommitted.append(run["directory"])
     states = ("done", "running", "interrupted", "failed", "pending")
     return StudyStatus({state: counts.get(state, 0) for state in states}, failed,
-                       len(index["runs"]))
+                       len(index["runs"]), tuple(uncommitted))
+
+
+@dataclasses.dataclass
+class MethodPrice:
+    """One task and method of a grid: its runs, and their single-core hours."""
+
+    runs: int = 0
+    done_core_hours: float = 0.0
+    remaining_core_hours: float = 0.0
+    unpriced: int = 0
+    """Unfinished runs with no measured speed (not in ``remaining_core_hours``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +172,8 @@ class RemainingEstimate:
     (not priced: methods differ too much in speed to guess)."""
     priced_from: dict[str, str]
     """``task/method`` -> where its speed was measured: 'this study' or a reference root."""
+    by_method: dict[str, MethodPrice] = dataclasses.field(default_factory=dict)
+    """``task/method`` -> its runs' price, done and remaining."""
 
     @property
     def grid_core_hours(self) -> float:
@@ -217,12 +237,16 @@ def estimate_remaining(out_dir: Path | str,
     own = _Speeds()
     unfinished = []
     done_s = 0.0
+    by_method: dict[str, MethodPrice] = collections.defaultdict(MethodPrice)
     for run in index["runs"]:
         status = read_status(out_dir / run["directory"])
+        cell = by_method[f"{run['task']}/{run['method']}"]
+        cell.runs += 1
         if status["state"] == "done" and status.get("wall_s"):
             own.add(run["task"], run["method"], run["budget_env_steps"],
                     float(status["wall_s"]))
             done_s += float(status["wall_s"])
+            cell.done_core_hours += float(status["wall_s"]) / 3600.0
         elif status["state"] != "done":
             unfinished.append((run, int(status.get("env_steps", 0))))
     reference = _finished_speeds(reference_roots) if unfinished else _Speeds()
@@ -237,11 +261,14 @@ def estimate_remaining(out_dir: Path | str,
                                    steps_done)
             if seconds is not None:
                 core_s += seconds
+                by_method[label].remaining_core_hours += seconds / 3600.0
                 priced_from.setdefault(label, source)
                 break
         else:
             unmeasured[run["method"]] += 1
-    return RemainingEstimate(core_s / 3600.0, done_s / 3600.0, dict(unmeasured), priced_from)
+            by_method[label].unpriced += 1
+    return RemainingEstimate(core_s / 3600.0, done_s / 3600.0, dict(unmeasured), priced_from,
+                             dict(by_method))
 
 
 def prepare_demos(planned: Sequence[PlannedRun], progress: bool) -> None:
@@ -285,8 +312,9 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
     for directory in find_run_directories(source):
         record = read_run_record(directory)
         planned = by_key.get(equivalence_key(record["spec"], record["method_config"]))
-        if planned is None or read_status(directory)["state"] != "done":
-            continue
+        if (planned is None or read_status(directory)["state"] != "done"
+                or uncommitted_segments(record)):
+            continue  # not this grid's, unfinished, or its code is in no commit
         target = run_directory(out_dir, planned)
         if target.exists() and read_status(target)["state"] != "pending":
             continue

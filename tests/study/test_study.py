@@ -173,6 +173,7 @@ def test_a_new_study_directory_reuses_the_committed_runs_read_only(tmp_path: Pat
     record = tmp_path / "results" / "fake"
     run_study(fake_spec(tmp_path, seeds=(0, 1), log_file=str(log)), record, workers=1,
               progress=False)
+    mark_committed(record)
     before = {p: p.read_bytes() for p in record.rglob("*") if p.is_file()}
     spec = fake_spec(tmp_path, seeds=(0, 1, 2), log_file=str(log))  # one seed more
     work = tmp_path / "runs" / "fake"
@@ -254,6 +255,16 @@ def test_claims_exclude_a_second_holder(tmp_path: Path) -> None:
 def _study_command(spec: Path, out: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "benchmark.cli", "study", "run", str(spec), "--out", str(out),
             "--quiet", *extra]
+
+
+def mark_committed(root: Path) -> None:
+    """Make the runs under ``root`` look trained from a commit, as real study runs are (the
+    suite runs in whatever tree it finds, often a dirty one, and adoption skips those)."""
+    for run_file in root.rglob("run.json"):
+        record = json.loads(run_file.read_text())
+        for provenance in [record["provenance"]] + [s["provenance"] for s in record["segments"]]:
+            provenance["git"] = {"commit": "0" * 40, "dirty": False}
+        run_file.write_text(json.dumps(record))
 
 
 def _env() -> dict[str, str]:
@@ -398,6 +409,7 @@ def test_adopted_runs_are_not_trained_again(tmp_path: Path) -> None:
     spec = fake_spec(tmp_path, seeds=(0, 1), log_file=str(log))
     (seed0,) = [p.spec for p in expand_runs(load_study_spec(spec)) if p.spec.seed == 0]
     train_run(seed0, tmp_path / "elsewhere" / "seed0", progress=False)
+    mark_committed(tmp_path / "elsewhere")
     out = tmp_path / "study"
     adopted = adopt_runs(spec, out, tmp_path / "elsewhere")
     assert [p.name for p in adopted] == [f"Reach-fake-steps-s0-{seed0.run_id}"]
@@ -425,6 +437,7 @@ def test_a_run_whose_override_equals_the_default_is_adopted(tmp_path: Path) -> N
     changed = dataclasses.replace(planned, config_overrides={
         **planned.config_overrides, "steps_per_cycle": 25})
     train_run(changed, tmp_path / "other" / "run", progress=False)
+    mark_committed(tmp_path)
     out = tmp_path / "study"
     assert adopt_runs(spec, out, tmp_path / "other") == []  # another config: not this run
     (adopted,) = adopt_runs(spec, out, tmp_path / "elsewhere")
@@ -433,6 +446,37 @@ def test_a_run_whose_override_equals_the_default_is_adopted(tmp_path: Path) -> N
     assert record["adopted_from"]["run_id"] == explicit.run_id
     assert record["adopted_from"]["spec"]["config_overrides"]["steps_per_cycle"] == 50
     assert read_status(adopted)["state"] == "done"
+
+
+def test_runs_from_uncommitted_code_are_not_adopted_and_status_names_them(
+        tmp_path: Path) -> None:
+    from benchmark.runs import read_run_record, train_run, uncommitted_segments
+    from benchmark.study import adopt_runs
+    from benchmark.study.runner import run_directory
+
+    spec = fake_spec(tmp_path, seeds=(0, 1))
+    seed0, seed1 = [p.spec for p in expand_runs(load_study_spec(spec))]
+    train_run(seed0, tmp_path / "elsewhere" / "seed0", progress=False)
+    train_run(seed1, tmp_path / "elsewhere" / "seed1", progress=False)
+    mark_committed(tmp_path / "elsewhere")
+    dirty_file = tmp_path / "elsewhere" / "seed1" / "run.json"
+    record = json.loads(dirty_file.read_text())
+    record["segments"].append({"provenance": {"git": {"commit": "1" * 40, "dirty": True}},
+                               "from_env_steps": 100, "from_wall_s": 1.0})
+    dirty_file.write_text(json.dumps(record))
+    assert uncommitted_segments(read_run_record(dirty_file.parent)) == 1
+    assert uncommitted_segments(read_run_record(tmp_path / "elsewhere" / "seed0")) == 0
+    out = tmp_path / "study"
+    (adopted,) = adopt_runs(spec, out, tmp_path / "elsewhere")  # the resumed-dirty one is not
+    assert adopted.name.endswith(seed0.run_id)
+    assert study_status(out).uncommitted == ()
+    # A dirty run that is already in the study is kept, but named as not evidence.
+    target = run_directory(out, expand_runs(load_study_spec(spec))[1])
+    target.mkdir()
+    for name in ("run.json", "curve.jsonl", "status.json"):
+        (target / name).write_bytes((dirty_file.parent / name).read_bytes())
+    status = study_status(out)
+    assert status.counts["done"] == 2 and status.uncommitted == (f"runs/{target.name}",)
 
 
 def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
@@ -459,6 +503,11 @@ def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
     priced = estimate_remaining(fresh, [out])
     assert priced.core_hours == pytest.approx(3 * 200 * 0.01 / 3600)
     assert priced.unmeasured == {} and set(priced.priced_from.values()) == {str(out)}
+    (label, price), = priced.by_method.items()
+    assert label == "Reach/fake-steps" and price.runs == 3 and price.unpriced == 0
+    assert price.remaining_core_hours == pytest.approx(priced.core_hours)
+    assert estimate.by_method[label].done_core_hours == pytest.approx(estimate.done_core_hours)
+    assert alone.by_method[label].unpriced == 3
 
 
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
