@@ -209,7 +209,8 @@ def _study_run(args: argparse.Namespace) -> int:
     report = run_study(args.spec, out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
-                       command=sys.argv, methods=args.methods, reuse=reuse)
+                       command=sys.argv, methods=args.methods,
+                       demo_levels=args.demo_levels, reuse=reuse)
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")
@@ -382,7 +383,10 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                      help="record runs even though the code differs from the commit (each "
                           "run records the diff's hash)")
     run.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
-                     help="run only these methods' runs this time")
+                     help="run only these methods' runs this time, in this order")
+    run.add_argument("--demo-levels", nargs="+", default=None, metavar="LEVEL",
+                     help="run only the runs at these demonstration levels this time (and "
+                          "those of methods without demonstrations)")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(handler=_study_run)
     status = actions.add_parser("status", help="runs done, running, interrupted, failed, "

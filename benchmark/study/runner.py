@@ -402,6 +402,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
               max_hours: float | None = None, retry_failed: bool = False,
               progress: bool = True, command: Sequence[str] | None = None,
               methods: Sequence[str] | None = None,
+              demo_levels: Sequence[str] | None = None,
               reuse: Sequence[Path | str] = ()) -> StudyReport:
     """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
 
@@ -409,7 +410,9 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     CPUs) or "ray" (``address`` of a cluster; None starts a local one). ``max_hours``:
     start no run after that time, and stop running ones at their next evaluation (their
     checkpoint is kept: rerunning continues them). ``methods``: run only the runs of these
-    methods this time (the index and status cover the whole grid). ``reuse``: study
+    methods this time, in the order given (the index and status cover the whole grid);
+    ``demo_levels``: likewise, only the runs at these levels (and those without
+    demonstrations). ``reuse``: study
     directories (e.g. the committed record) whose finished runs of this grid are copied in
     (:func:`adopt_runs`) instead of trained again; they are only read."""
     from benchmark.study.executors import make_executor
@@ -429,7 +432,18 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
         if unknown:
             raise ValueError(f"--methods {unknown}: not methods of study {spec.name!r} "
                              f"({sorted(spec.methods)})")
-        planned = [p for p in planned if p.spec.method in methods]
+        order = {method: rank for rank, method in enumerate(methods)}
+        planned = sorted((p for p in planned if p.spec.method in order),
+                         key=lambda p: order[p.spec.method])
+    if demo_levels is not None:
+        from benchmark.demos.quality import LEVELS as DEMO_LEVELS
+
+        unknown = sorted(set(demo_levels) - set(DEMO_LEVELS))
+        if unknown:
+            raise ValueError(f"--demo-levels {unknown}: not demonstration levels "
+                             f"({', '.join(DEMO_LEVELS)})")
+        planned = [p for p in planned
+                   if p.spec.demo_level is None or p.spec.demo_level in demo_levels]
     prepare_demos(planned, progress)
     deadline = time.time() + max_hours * 3600.0 if max_hours is not None else None
     command = tuple(sys.argv if command is None else command)

@@ -90,3 +90,10 @@ class FakeSteps:
             if due and evaluate():
                 break
         return records
+
+
+@register_method("fake-steps-b")
+class FakeStepsB(FakeSteps):
+    """A second name for the double, so a study has two methods to choose between."""
+
+    name = "fake-steps-b"

@@ -201,6 +201,27 @@ def test_runs_once_then_skips_and_records_status(tmp_path: Path) -> None:
     assert curves(out) == first
 
 
+def test_methods_and_levels_choose_the_runs_of_this_time_in_the_order_given(
+        tmp_path: Path) -> None:
+    spec = fake_spec(tmp_path, seeds=(0, 1))
+    spec.write_text(spec.read_text() + "[methods.fake-steps-b]\n")
+    out = tmp_path / "study"
+    report = run_study(spec, out, workers=1, progress=False,
+                       methods=["fake-steps-b", "fake-steps"], demo_levels=["poor"])
+    by_id = {run["run_id"]: run["method"] for run in read_index(out)["runs"]}
+    # No demonstrations, so a level filter keeps them; one worker takes them in order.
+    assert [by_id[o.run_id] for o in report.outcomes] == ["fake-steps-b"] * 2 + [
+        "fake-steps"] * 2
+    fresh = tmp_path / "fresh"
+    report = run_study(spec, fresh, workers=1, progress=False, methods=["fake-steps-b"])
+    assert report.status.counts == {"done": 2, "running": 0, "interrupted": 0, "failed": 0,
+                                    "pending": 2}
+    with pytest.raises(ValueError, match=r"--demo-levels \['great'\]: not demonstration"):
+        run_study(spec, fresh, workers=1, progress=False, demo_levels=["great"])
+    with pytest.raises(ValueError, match=r"--methods \['ddpg'\]: not methods"):
+        run_study(spec, fresh, workers=1, progress=False, methods=["ddpg"])
+
+
 def test_a_failing_run_is_marked_and_the_rest_go_on(tmp_path: Path) -> None:
     # Seed 1 fails (exception), seed 2 gets a NaN loss; seed 0 is fine.
     out = tmp_path / "study"
