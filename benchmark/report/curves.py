@@ -37,6 +37,11 @@ class RunRecord:
         return self.records[-1].success_rate
 
     @property
+    def final_episodes(self) -> int:
+        """Test episodes of the final evaluation (some protocols play more at the end)."""
+        return int(self.records[-1].episodes)
+
+    @property
     def last_mean_success(self) -> float:
         return float(np.mean([r.success_rate for r in self.records[-LAST_EVALUATIONS:]]))
 
@@ -77,28 +82,31 @@ def summary_markdown(runs: list[RunRecord], root: Path) -> str:
 
 
 def aggregate_markdown(runs: list[RunRecord]) -> str:
-    """One row per (task, method, demos, budget) over its finished seeds: mean final and
-    last-k success, the per-seed finals, mean wall time."""
+    """One row per (task, method, demos, budget, final evaluation's episodes) over its
+    finished seeds: mean final and last-k success with their per-seed values, mean wall
+    time. Runs of different protocols are never pooled."""
     groups: dict[tuple, list[RunRecord]] = defaultdict(list)
     for run in runs:
         if run.state == "done":
             key = (run.spec["task"], run.spec["method"], run.spec.get("demo_level") or "",
-                   run.spec["budget_env_steps"])
+                   run.spec["budget_env_steps"], run.final_episodes)
             groups[key].append(run)
     lines = [
-        "| task | method | demos (demonstrator success) | env steps | seeds | final success, "
-        f"mean (per seed) | mean of last {LAST_EVALUATIONS}, mean | wall (min), mean |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | method | demos (demonstrator success) | env steps | final episodes | seeds "
+        f"| final success, mean (per seed) | mean of last {LAST_EVALUATIONS}, mean (per seed) "
+        "| wall (min), mean |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for (task, method, level, budget), group in sorted(groups.items()):
+    for (task, method, level, budget, episodes), group in sorted(groups.items()):
         demo = group[0].demonstrator_success
         demos = "none" if not level else (f"{level} ({demo:.2f})" if demo is not None else level)
         seeds = sorted(group, key=lambda r: r.spec["seed"])
         finals = ", ".join(f"{r.final_success:.2f}" for r in seeds)
+        lasts = ", ".join(f"{r.last_mean_success:.2f}" for r in seeds)
         lines.append(
-            f"| {task} | {method} | {demos} | {budget} | {len(group)} "
+            f"| {task} | {method} | {demos} | {budget} | {episodes} | {len(group)} "
             f"| {np.mean([r.final_success for r in group]):.2f} ({finals}) "
-            f"| {np.mean([r.last_mean_success for r in group]):.2f} "
+            f"| {np.mean([r.last_mean_success for r in group]):.2f} ({lasts}) "
             f"| {np.mean([r.records[-1].wall_s for r in group]) / 60:.1f} |")
     return "\n".join(lines) + "\n"
 

@@ -16,7 +16,7 @@ from benchmark.report.curves import (
 
 
 def _fake_run(directory: Path, method: str, level: str | None, successes: list[float],
-              demonstrator: float | None, seed: int = 0) -> None:
+              demonstrator: float | None, seed: int = 0, final_episodes: int = 20) -> None:
     directory.mkdir(parents=True)
     spec = {"method": method, "task": "Push", "seed": seed, "budget_env_steps": 1000 * (
         len(successes) - 1), "demo_level": level}
@@ -26,6 +26,7 @@ def _fake_run(directory: Path, method: str, level: str | None, successes: list[f
     rows = [{"env_steps": 1000 * i, "success_rate": s, "mean_return": -50.0,
              "mean_final_distance": 0.1, "wall_s": 60.0 * i, "episodes": 20, "critic_loss": 0.1}
             for i, s in enumerate(successes)]
+    rows[-1]["episodes"] = final_episodes
     (directory / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (directory / "status.json").write_text(json.dumps({"state": "done"}))
 
@@ -53,9 +54,15 @@ def test_aggregate_rows_average_the_finished_seeds(tmp_path: Path) -> None:
     _fake_run(tmp_path / "s1", "rail", "poor", [0.0, 0.2, 0.6], 0.24, seed=1)
     _fake_run(tmp_path / "s2", "rail", "poor", [0.0, 0.9, 0.9], 0.24, seed=2)
     (tmp_path / "s2" / "status.json").write_text(json.dumps({"state": "running"}))
+    # Another protocol (100 episodes at the end) is a row of its own, never pooled.
+    _fake_run(tmp_path / "t0", "rail", "poor", [0.0, 0.1, 0.3], 0.24, seed=0, final_episodes=100)
     table = aggregate_markdown(load_runs(tmp_path))
-    # Seeds 0 and 1 only: finals (1.0 + 0.6) / 2; last-5 means (0.5 + 0.2667) / 2; wall 2 min.
-    assert "| Push | rail | poor (0.24) | 2000 | 2 | 0.80 (1.00, 0.60) | 0.38 | 2.0 |" in table
+    # Seeds 0 and 1 only: finals (1.0 + 0.6) / 2; last-5 means 0.5 and 0.2667, mean 0.38;
+    # wall 2 min.
+    assert ("| Push | rail | poor (0.24) | 2000 | 20 | 2 | 0.80 (1.00, 0.60) | 0.38 (0.50, 0.27) "
+            "| 2.0 |") in table
+    assert "| Push | rail | poor (0.24) | 2000 | 100 | 1 | 0.30 (0.30) | 0.13 (0.13) | 2.0 |" \
+        in table
 
 
 def test_no_runs_is_a_clear_error(tmp_path: Path) -> None:
