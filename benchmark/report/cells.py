@@ -205,15 +205,12 @@ def cells(finals: pd.DataFrame) -> dict[CellKey, Cell]:
 def spec_cells(spec: object) -> list[CellKey]:
     """The cells a study spec (:class:`benchmark.study.spec.StudySpec`) plans: per task and
     method, its demo levels, or ``none`` for a method without demos."""
-    from benchmark.methods.registry import get_method
+    from benchmark.study.spec import expand_runs
 
-    planned = []
-    for task in spec.tasks:
-        for name, entry in spec.methods.items():
-            levels = (entry.demo_levels if entry.demo_levels is not None else spec.demo_levels)
-            for level in (levels if get_method(name).uses_demos else (None,)):
-                planned.append((task, name, level_label(level)))
-    return planned
+    planned: dict[CellKey, None] = {}  # the grid's order, each cell once
+    for run in expand_runs(spec):
+        planned[(run.spec.task, run.spec.method, level_label(run.spec.demo_level))] = None
+    return list(planned)
 
 
 def grid(results: pd.DataFrame, planned: Sequence[CellKey] = ()) -> list[CellKey]:

@@ -17,6 +17,10 @@ env-step budget and the evaluation protocol, and per method its config overrides
     overrides = {updates_per_cycle = 10}
     [methods.bc]
     budget_env_steps = 0             # per-method settings replace the study's
+    [methods.rail-no-vr]
+    demo_levels_per_task = {PickAndPlace = ["poor"]}   # levels on one task
+    [methods.gail]
+    tasks = ["Push"]                 # only some of the study's tasks
 
 Methods that use no demonstrations get one run per task and seed (no level). Every
 error names the file and the field, e.g. ``ablations/x.toml: methods.rail.overrides:
@@ -71,6 +75,12 @@ class MethodEntry:
     """Apply ``ablations/tuned/<task>/<method>[-<level>].toml`` (explicit overrides win)."""
     demo_levels: tuple[str, ...] | None = None
     """Demonstration levels for this method (default: the study's)."""
+    demo_levels_per_task: Mapping[str, tuple[str, ...]] = dataclasses.field(
+        default_factory=dict)
+    """Levels on particular tasks, replacing ``demo_levels`` there (e.g.
+    ``{PickAndPlace = ["poor"]}``: an ablation run at one level only on the costlier task)."""
+    tasks: tuple[str, ...] | None = None
+    """The study's tasks this method runs on (default: all of them)."""
     budget_env_steps: int | None = None
     """Env-step budget for this method (default: the study's; 0 for ``bc``)."""
     evaluation: EvaluationSpec | None = None
@@ -192,13 +202,44 @@ def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySp
             methods[name] = config_from_mapping(MethodEntry, entry)
         except (ValueError, TypeError) as error:
             raise _fail(source, f"methods.{name}", str(error)) from error
-        levels = methods[name].demo_levels
-        if method.uses_demos and not (levels if levels is not None else spec.demo_levels):
-            raise _fail(source, f"methods.{name}.demo_levels",
-                        "the method uses demonstrations: give demo levels here or for the study")
+        methods[name] = _check_method_tasks(methods[name], tuple(task_names),
+                                            f"{source}: methods.{name}")
+        entry_levels = methods[name].demo_levels
+        default_levels = entry_levels if entry_levels is not None else spec.demo_levels
+        for task in methods[name].tasks or task_names:
+            levels = methods[name].demo_levels_per_task.get(task, default_levels)
+            if method.uses_demos and not levels:
+                raise _fail(source, f"methods.{name}.demo_levels",
+                            f"the method uses demonstrations: give demo levels (on {task}) here "
+                            "or for the study")
     spec = dataclasses.replace(spec, methods=methods, budget_env_steps=dict(budget))
     _check_values(spec, source)
     return spec
+
+
+def _check_method_tasks(entry: MethodEntry, study_tasks: tuple[str, ...],
+                        where: str) -> MethodEntry:
+    """``entry`` with its per-task levels as tuples, its tasks checked against the study's."""
+    if entry.tasks is not None:
+        unknown = sorted(set(entry.tasks) - set(study_tasks))
+        if unknown or not entry.tasks:
+            raise StudySpecError(f"{where}.tasks: expected some of the study's tasks "
+                                 f"{list(study_tasks)}; got {list(entry.tasks)}")
+    per_task = entry.demo_levels_per_task
+    if not isinstance(per_task, Mapping):
+        raise StudySpecError(f"{where}.demo_levels_per_task: expected a table of task = "
+                             "[levels]")
+    levels: dict[str, tuple[str, ...]] = {}
+    for task, task_levels in per_task.items():
+        if task not in (entry.tasks or study_tasks):
+            raise StudySpecError(f"{where}.demo_levels_per_task.{task}: not a task this "
+                                 f"method runs on ({list(entry.tasks or study_tasks)})")
+        if not isinstance(task_levels, list | tuple) or not all(
+                isinstance(level, str) for level in task_levels):
+            raise StudySpecError(f"{where}.demo_levels_per_task.{task}: expected a list of "
+                                 f"levels; got {task_levels!r}")
+        levels[task] = tuple(task_levels)
+    return dataclasses.replace(entry, demo_levels_per_task=levels)
 
 
 def _check_values(spec: StudySpec, source: str) -> None:
@@ -213,7 +254,9 @@ def _check_values(spec: StudySpec, source: str) -> None:
             raise _fail(source, "seeds", f"seed {seed} outside [0, {TUNING_SEED_MIN}) "
                         f"(seeds >= {TUNING_SEED_MIN} are reserved for tuning)")
     levels = [*spec.demo_levels, *(level for entry in spec.methods.values()
-                                   for level in (entry.demo_levels or ()))]
+                                   for level in (entry.demo_levels or ())),
+              *(level for entry in spec.methods.values()
+                for task_levels in entry.demo_levels_per_task.values() for level in task_levels)]
     for level in levels:
         if level not in quality.LEVELS:
             raise _fail(source, "demo_levels", f"unknown level {level!r}; "
@@ -268,9 +311,13 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
     planned: list[PlannedRun] = []
     for task in spec.tasks:
         for name, entry in spec.methods.items():
+            if entry.tasks is not None and task not in entry.tasks:
+                continue
             method = get_method(name)
+            default_levels = (entry.demo_levels if entry.demo_levels is not None
+                              else spec.demo_levels)
             levels: tuple[str | None, ...] = (
-                (entry.demo_levels if entry.demo_levels is not None else spec.demo_levels)
+                entry.demo_levels_per_task.get(task, default_levels)
                 if method.uses_demos else (None,))
             evaluation = entry.evaluation or spec.evaluation
             budget = (entry.budget_env_steps if entry.budget_env_steps is not None
@@ -336,7 +383,7 @@ def study_spec_toml(spec: StudySpec, header: str = "") -> str:
         for field in dataclasses.fields(MethodEntry):
             value = getattr(entry, field.name)
             if value is None or value == field.default or (
-                    field.name == "overrides" and not value):
+                    field.name in ("overrides", "demo_levels_per_task") and not value):
                 continue
             if field.name == "evaluation":
                 value = {k: v for k, v in dataclasses.asdict(value).items() if v is not None}

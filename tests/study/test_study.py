@@ -84,6 +84,27 @@ def test_grid_expansion_counts_levels_only_for_demo_methods(tmp_path: Path) -> N
                      ("rail", "poor", 0, 100), ("rail", "poor", 1, 100)]
 
 
+def test_methods_choose_their_tasks_and_levels_per_task(tmp_path: Path) -> None:
+    from benchmark.report.cells import spec_cells
+    from benchmark.study.spec import study_spec_toml
+
+    spec = parse_study_spec({
+        "name": "x", "tasks": ["Push", "PickAndPlace"], "seeds": [0],
+        "budget_env_steps": {"Push": 200, "PickAndPlace": 100},
+        "demo_levels": ["expert", "poor"],
+        "methods": {"rail": {"demo_levels_per_task": {"PickAndPlace": ["poor"]}},
+                    "gail": {"tasks": ["Push"], "demo_levels": ["poor"]}}})
+    cells = [(r.spec.task, r.spec.method, r.spec.demo_level, r.spec.budget_env_steps)
+             for r in expand_runs(spec)]
+    assert cells == [("Push", "rail", "expert", 200), ("Push", "rail", "poor", 200),
+                     ("Push", "gail", "poor", 200), ("PickAndPlace", "rail", "poor", 100)]
+    assert spec_cells(spec) == [("Push", "rail", "expert"), ("Push", "rail", "poor"),
+                                ("Push", "gail", "poor"), ("PickAndPlace", "rail", "poor")]
+    written = tmp_path / "x.toml"
+    written.write_text(study_spec_toml(spec))
+    assert load_study_spec(written) == spec
+
+
 def test_run_ids_change_only_with_the_run(tmp_path: Path) -> None:
     base = {"name": "x", "tasks": ["Push"], "seeds": [0], "budget_env_steps": 100,
             "methods": {"ddpg-her": {}, "ddpg-her-bc": {"demo_levels": ["expert"]}}}
@@ -109,6 +130,16 @@ def test_run_ids_change_only_with_the_run(tmp_path: Path) -> None:
     ({"methods": {"rail": {}}}, "methods.rail.demo_levels: the method uses demonstrations"),
     ({"demo_levels": ["awful"], "methods": {"rail": {}}}, "demo_levels: unknown level"),
     ({"evaluation": {"episodes": 0}}, "evaluation: every_env_steps and episodes must be > 0"),
+    ({"methods": {"ddpg-her": {"tasks": ["Reach"]}}},
+     "methods.ddpg-her.tasks: expected some of the study's tasks ['Push']"),
+    ({"demo_levels": ["poor"], "methods": {"rail": {"demo_levels_per_task": {"Reach": []}}}},
+     "methods.rail.demo_levels_per_task.Reach: not a task this method runs on"),
+    ({"demo_levels": ["poor"], "methods": {"rail": {"demo_levels_per_task": {"Push": "poor"}}}},
+     "methods.rail.demo_levels_per_task.Push: expected a list of levels"),
+    ({"demo_levels": ["poor"], "methods": {"rail": {"demo_levels_per_task": {"Push": []}}}},
+     "methods.rail.demo_levels: the method uses demonstrations: give demo levels (on Push)"),
+    ({"demo_levels": ["poor"], "methods": {"rail": {"demo_levels_per_task": {
+        "Push": ["awful"]}}}}, "demo_levels: unknown level 'awful'"),
     ({"schema_version": 2}, "schema_version: expected 1"),
     ({"colour": "red"}, "unknown config field(s) ['colour']"),
 ])
