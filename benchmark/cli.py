@@ -239,10 +239,14 @@ def _study_status(args: argparse.Namespace) -> int:
     workers = args.workers or usable_cpus()
     print(f"remaining: {estimate.core_hours:.1f} core-hours at measured speeds "
           f"(about {estimate.wall_hours(workers):.1f} h on {workers} workers, at best)")
-    sources = sorted(set(estimate.priced_from.values()))
+    sources = sorted({source for source in estimate.priced_from.values()
+                      if not source.startswith("by analogy")})
     if sources:
         print(f"  speeds measured by finished runs of the same task and method in: "
               f"{'; '.join(sources)}")
+    for label, source in sorted(estimate.priced_from.items()):
+        if source.startswith("by analogy"):
+            print(f"  {label} priced {source}")
     if estimate.unmeasured:
         runs = ", ".join(f"{method} ({count})" for method, count in estimate.unmeasured.items())
         print(f"  not priced (no finished run of that task and method to measure): {runs}")

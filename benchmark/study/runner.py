@@ -186,7 +186,7 @@ class RemainingEstimate:
         return self.core_hours / max(1, workers)
 
 
-class _Speeds:
+class MeasuredSpeeds:
     """Wall seconds per env step (per run for budget-0 methods) by (task, method)."""
 
     def __init__(self) -> None:
@@ -210,9 +210,44 @@ class _Speeds:
             return None
         return max(0, budget_env_steps - steps_done) * sum(steps) / len(steps)
 
+    def _mean_step(self, task: str, method: str) -> float | None:
+        steps = self.per_step.get((task, method))
+        return sum(steps) / len(steps) if steps else None
 
-def _finished_speeds(roots: Sequence[Path | str]) -> _Speeds:
-    speeds = _Speeds()
+    def price_by_analogy(self, task: str, method: str, budget_env_steps: int,
+                         steps_done: int) -> tuple[float, str] | None:
+        """Seconds left of a run of a method measured only on other tasks: its speed there,
+        times how much slower ``task`` is than that task for the methods measured on both
+        (the env's share of a step differs between tasks); a budget-0 method's time per run
+        as measured. None without such a measurement."""
+        if budget_env_steps == 0:  # no env steps (bc): its time on another task as it is
+            for other in sorted({t for t, m in self.per_run if m == method and t != task}):
+                runs = self.per_run[(other, method)]
+                return sum(runs) / len(runs), f"{method} on {other}, per run"
+            return None
+        for other in sorted({t for t, m in self.per_step if m == method and t != task}):
+            shared = sorted(m for t, m in self.per_step
+                            if t == task and (other, m) in self.per_step)
+            if not shared:
+                continue
+            ratios = [self._mean_step(task, m) / self._mean_step(other, m) for m in shared]
+            per_step = self._mean_step(other, method) * sum(ratios) / len(ratios)
+            return (max(0, budget_env_steps - steps_done) * per_step,
+                    f"{method} on {other}, scaled by {task}/{other} of {', '.join(shared)}")
+        return None
+
+    def merged(self, other: MeasuredSpeeds) -> MeasuredSpeeds:
+        both = MeasuredSpeeds()
+        for source in (self, other):
+            for key, values in source.per_step.items():
+                both.per_step[key] += values
+            for key, values in source.per_run.items():
+                both.per_run[key] += values
+        return both
+
+
+def _finished_speeds(roots: Sequence[Path | str]) -> MeasuredSpeeds:
+    speeds = MeasuredSpeeds()
     for root in roots:
         if not Path(root).exists():
             continue
@@ -231,10 +266,12 @@ def estimate_remaining(out_dir: Path | str,
     """Price every unfinished run of the study at the wall seconds per env step of the
     finished runs of its (task, method) in the study (per run for budget-0 methods such as
     ``bc``), else of those under ``reference_roots`` (finished run directories anywhere
-    below them, e.g. ``results/``; the same task and method, any budget)."""
+    below them, e.g. ``results/``; the same task and method, any budget), else by analogy
+    (:meth:`MeasuredSpeeds.price_by_analogy`: the method on another task, scaled by the two tasks'
+    speed ratio for methods run on both)."""
     out_dir = Path(out_dir)
     index = read_index(out_dir)
-    own = _Speeds()
+    own = MeasuredSpeeds()
     unfinished = []
     done_s = 0.0
     by_method: dict[str, MethodPrice] = collections.defaultdict(MethodPrice)
@@ -249,7 +286,7 @@ def estimate_remaining(out_dir: Path | str,
             cell.done_core_hours += float(status["wall_s"]) / 3600.0
         elif status["state"] != "done":
             unfinished.append((run, int(status.get("env_steps", 0))))
-    reference = _finished_speeds(reference_roots) if unfinished else _Speeds()
+    reference = _finished_speeds(reference_roots) if unfinished else MeasuredSpeeds()
     core_s = 0.0
     unmeasured: collections.Counter[str] = collections.Counter()
     priced_from: dict[str, str] = {}
@@ -265,6 +302,13 @@ def estimate_remaining(out_dir: Path | str,
                 priced_from.setdefault(label, source)
                 break
         else:
+            analogy = own.merged(reference).price_by_analogy(
+                run["task"], run["method"], run["budget_env_steps"], steps_done)
+            if analogy is not None:
+                core_s += analogy[0]
+                by_method[label].remaining_core_hours += analogy[0] / 3600.0
+                priced_from.setdefault(label, f"by analogy: {analogy[1]}")
+                continue
             unmeasured[run["method"]] += 1
             by_method[label].unpriced += 1
     return RemainingEstimate(core_s / 3600.0, done_s / 3600.0, dict(unmeasured), priced_from,
@@ -498,6 +542,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
 
 
 __all__ = [
+    "MeasuredSpeeds",
     "RemainingEstimate",
     "RunJob",
     "RunOutcome",

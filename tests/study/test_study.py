@@ -562,6 +562,22 @@ def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
     assert alone.by_method[label].unpriced == 3
 
 
+def test_a_method_measured_on_another_task_is_priced_by_the_tasks_speed_ratio() -> None:
+    from benchmark.study.runner import MeasuredSpeeds
+
+    speeds = MeasuredSpeeds()
+    speeds.add("Push", "rail", 100, 100.0)        # 1.0 s a step
+    speeds.add("PickAndPlace", "rail", 100, 150.0)  # 1.5 s a step: PickAndPlace 1.5x slower
+    speeds.add("Push", "gail", 1000, 200.0)       # 0.2 s a step, never run on PickAndPlace
+    assert speeds.price("PickAndPlace", "gail", 1000, 0) is None
+    seconds, how = speeds.price_by_analogy("PickAndPlace", "gail", 1000, 400)
+    assert seconds == pytest.approx(600 * 0.2 * 1.5)
+    assert how == "gail on Push, scaled by PickAndPlace/Push of rail"
+    assert speeds.price_by_analogy("Reach", "gail", 1000, 0) is None  # no shared method
+    speeds.add("Push", "bc", 0, 12.0)
+    assert speeds.price_by_analogy("PickAndPlace", "bc", 0, 0) == (12.0, "bc on Push, per run")
+
+
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_or_sigterm_stops_the_study_and_the_rerun_completes(
         tmp_path: Path, stop_signal: signal.Signals) -> None:
