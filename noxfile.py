@@ -41,8 +41,8 @@ def lint(session: nox.Session) -> None:
 def ablation(session: nox.Session) -> None:
     """The study: ``railbench study run`` of a profile of ablations/ into runs/studies/<profile>
     (untracked; the committed runs of results/studies/<profile> are reused, not trained
-    again), then its results table (results.parquet). Default profile
-    ``reduced`` (one 2-core machine, days of core time; rerun to resume); ``-- --profile smoke`` (minutes)
+    again), then its results table (results.parquet). Default profile ``reduced`` (one
+    2-core machine, days of core time; rerun to resume); ``-- --profile smoke`` (minutes)
     or ``-- --profile paper`` (a cluster: add ``--executor ray --address ...``). Other
     arguments go to ``railbench study run`` (``--workers``, ``--max-hours``, ``--out``)."""
     args = list(session.posargs)

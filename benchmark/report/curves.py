@@ -38,8 +38,10 @@ class RunRecord:
 
     @property
     def final_episodes(self) -> int:
-        """Test episodes of the final evaluation (some protocols play more at the end)."""
-        return int(self.records[-1].episodes)
+        """Test episodes of the final evaluation (some protocols play more at the end), from
+        the spec (early records counted training episodes in their ``episodes`` field)."""
+        return int(self.spec.get("eval_final_episodes") or self.spec.get("eval_episodes")
+                   or self.records[-1].episodes)
 
     @property
     def last_mean_success(self) -> float:

@@ -26,7 +26,11 @@ def _fake_run(directory: Path, method: str, level: str | None, successes: list[f
     rows = [{"env_steps": 1000 * i, "success_rate": s, "mean_return": -50.0,
              "mean_final_distance": 0.1, "wall_s": 60.0 * i, "episodes": 20, "critic_loss": 0.1}
             for i, s in enumerate(successes)]
-    rows[-1]["episodes"] = final_episodes
+    spec["eval_episodes"] = 20
+    if final_episodes != 20:
+        spec["eval_final_episodes"] = final_episodes
+    (directory / "run.json").write_text(json.dumps({"spec": spec, "demonstrations": demos,
+                                                       "method_config": {}, "provenance": {}}))
     (directory / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (directory / "status.json").write_text(json.dumps({"state": "done"}))
 
