@@ -287,6 +287,7 @@ def estimate_remaining(out_dir: Path | str,
         elif status["state"] != "done":
             unfinished.append((run, int(status.get("env_steps", 0))))
     reference = _finished_speeds(reference_roots) if unfinished else MeasuredSpeeds()
+    both = own.merged(reference)  # for runs priced by analogy
     core_s = 0.0
     unmeasured: collections.Counter[str] = collections.Counter()
     priced_from: dict[str, str] = {}
@@ -302,7 +303,7 @@ def estimate_remaining(out_dir: Path | str,
                 priced_from.setdefault(label, source)
                 break
         else:
-            analogy = own.merged(reference).price_by_analogy(
+            analogy = both.price_by_analogy(
                 run["task"], run["method"], run["budget_env_steps"], steps_done)
             if analogy is not None:
                 core_s += analogy[0]
