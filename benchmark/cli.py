@@ -232,6 +232,7 @@ def _print_status(out_dir: Path, status) -> None:
 def _study_status(args: argparse.Namespace) -> int:
     from benchmark.study import estimate_remaining, study_status
     from benchmark.study.executors import usable_cpus
+    from benchmark.study.runner import PRICED_BY_ANALOGY
 
     _print_status(args.out, study_status(args.out))
     references = [] if args.no_speeds_from else list(args.speeds_from or [COMMITTED_RECORD])
@@ -240,12 +241,12 @@ def _study_status(args: argparse.Namespace) -> int:
     print(f"remaining: {estimate.core_hours:.1f} core-hours at measured speeds "
           f"(about {estimate.wall_hours(workers):.1f} h on {workers} workers, at best)")
     sources = sorted({source for source in estimate.priced_from.values()
-                      if not source.startswith("by analogy")})
+                      if not source.startswith(PRICED_BY_ANALOGY)})
     if sources:
         print(f"  speeds measured by finished runs of the same task and method in: "
               f"{'; '.join(sources)}")
     for label, source in sorted(estimate.priced_from.items()):
-        if source.startswith("by analogy"):
+        if source.startswith(PRICED_BY_ANALOGY):
             print(f"  {label} priced {source}")
     if estimate.unmeasured:
         runs = ", ".join(f"{method} ({count})" for method, count in estimate.unmeasured.items())

@@ -147,6 +147,10 @@ def study_status(out_dir: Path | str) -> StudyStatus:
                        len(index["runs"]), tuple(uncommitted))
 
 
+PRICED_BY_ANALOGY = "by analogy: "
+"""How :attr:`RemainingEstimate.priced_from` marks a price scaled from another task."""
+
+
 @dataclasses.dataclass
 class MethodPrice:
     """One task and method of a grid: its runs, and their single-core hours."""
@@ -308,7 +312,7 @@ def estimate_remaining(out_dir: Path | str,
             if analogy is not None:
                 core_s += analogy[0]
                 by_method[label].remaining_core_hours += analogy[0] / 3600.0
-                priced_from.setdefault(label, f"by analogy: {analogy[1]}")
+                priced_from.setdefault(label, PRICED_BY_ANALOGY + analogy[1])
                 continue
             unmeasured[run["method"]] += 1
             by_method[label].unpriced += 1

@@ -86,6 +86,11 @@ class MethodEntry:
     evaluation: EvaluationSpec | None = None
     """Evaluation protocol for this method (default: the study's)."""
 
+    def levels_on(self, task: str, study_levels: tuple[str, ...]) -> tuple[str, ...]:
+        """The demonstration levels this method runs at on ``task``."""
+        default = self.demo_levels if self.demo_levels is not None else study_levels
+        return self.demo_levels_per_task.get(task, default)
+
 
 @dataclasses.dataclass(frozen=True)
 class StudySpec:
@@ -204,11 +209,8 @@ def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySp
             raise _fail(source, f"methods.{name}", str(error)) from error
         methods[name] = _check_method_tasks(methods[name], tuple(task_names),
                                             f"{source}: methods.{name}")
-        entry_levels = methods[name].demo_levels
-        default_levels = entry_levels if entry_levels is not None else spec.demo_levels
         for task in methods[name].tasks or task_names:
-            levels = methods[name].demo_levels_per_task.get(task, default_levels)
-            if method.uses_demos and not levels:
+            if method.uses_demos and not methods[name].levels_on(task, spec.demo_levels):
                 raise _fail(source, f"methods.{name}.demo_levels",
                             f"the method uses demonstrations: give demo levels (on {task}) here "
                             "or for the study")
@@ -313,12 +315,9 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
         for name, entry in spec.methods.items():
             if entry.tasks is not None and task not in entry.tasks:
                 continue
-            method = get_method(name)
-            default_levels = (entry.demo_levels if entry.demo_levels is not None
-                              else spec.demo_levels)
             levels: tuple[str | None, ...] = (
-                entry.demo_levels_per_task.get(task, default_levels)
-                if method.uses_demos else (None,))
+                entry.levels_on(task, spec.demo_levels) if get_method(name).uses_demos
+                else (None,))
             evaluation = entry.evaluation or spec.evaluation
             budget = (entry.budget_env_steps if entry.budget_env_steps is not None
                       else spec.budget_env_steps[task])

@@ -19,18 +19,15 @@ def _fake_run(directory: Path, method: str, level: str | None, successes: list[f
               demonstrator: float | None, seed: int = 0, final_episodes: int = 20) -> None:
     directory.mkdir(parents=True)
     spec = {"method": method, "task": "Push", "seed": seed, "budget_env_steps": 1000 * (
-        len(successes) - 1), "demo_level": level}
+        len(successes) - 1), "demo_level": level, "eval_episodes": 20}
+    if final_episodes != 20:
+        spec["eval_final_episodes"] = final_episodes
     demos = {} if demonstrator is None else {"success_rate": demonstrator}
     (directory / "run.json").write_text(json.dumps({"spec": spec, "demonstrations": demos,
                                                        "method_config": {}, "provenance": {}}))
     rows = [{"env_steps": 1000 * i, "success_rate": s, "mean_return": -50.0,
              "mean_final_distance": 0.1, "wall_s": 60.0 * i, "episodes": 20, "critic_loss": 0.1}
             for i, s in enumerate(successes)]
-    spec["eval_episodes"] = 20
-    if final_episodes != 20:
-        spec["eval_final_episodes"] = final_episodes
-    (directory / "run.json").write_text(json.dumps({"spec": spec, "demonstrations": demos,
-                                                       "method_config": {}, "provenance": {}}))
     (directory / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (directory / "status.json").write_text(json.dumps({"state": "done"}))
 
