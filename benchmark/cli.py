@@ -210,7 +210,7 @@ def _study_run(args: argparse.Namespace) -> int:
                        address=args.address, max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
                        command=sys.argv, methods=args.methods,
-                       demo_levels=args.demo_levels, reuse=reuse)
+                       demo_levels=args.demo_levels, tasks=args.tasks, reuse=reuse)
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")
@@ -392,6 +392,8 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     run.add_argument("--demo-levels", nargs="+", default=None, metavar="LEVEL",
                      help="run only the runs at these demonstration levels this time (and "
                           "those of methods without demonstrations)")
+    run.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                     help="run only the runs on these tasks this time")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(handler=_study_run)
     status = actions.add_parser("status", help="runs done, running, interrupted, failed, "

@@ -10,7 +10,9 @@ Every verdict is computed here from final success (:func:`benchmark.report.cells
 final_success`) with the statistics of :mod:`benchmark.report.stats`; a verdict is
 ``supported``, ``not supported`` or ``inconclusive`` (with the reason), and the rule that
 gave it is printed beside it. A claim whose control has no runs is ``inconclusive (no runs
-of X)``, never silently dropped. Cells pool over tasks: strata are task x demo level.
+of X)``, never silently dropped. Each claim is judged on the cells of all tasks pooled
+(strata are task x demo level) and, when there are several tasks, on each task alone: a
+pooled verdict could hide a task where the claim fails.
 """
 
 from __future__ import annotations
@@ -21,7 +23,15 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from benchmark.report.cells import DONE, Cell, CellKey, cell_curves, check_columns, level_label
+from benchmark.report.cells import (
+    DONE,
+    Cell,
+    CellKey,
+    cell_curves,
+    check_columns,
+    level_label,
+    task_sort_key,
+)
 from benchmark.report.stats import (
     Interval,
     difference_interval,
@@ -97,6 +107,8 @@ class ClaimResult:
     """Which cells, which statistic, its value and interval."""
     rule: str
     verdict: Verdict
+    tasks: str = ""
+    """The tasks whose cells were judged (``Push + PickAndPlace`` when pooled)."""
 
 
 # --- verdict rules ------------------------------------------------------------------------
@@ -310,7 +322,21 @@ def convergence_claim(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, s
 
 def evaluate_claims(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: int,
                     reps: int) -> list[ClaimResult]:
-    """Every claim, in order, judged on the finished runs of ``cells``."""
+    """Every claim, in order, judged on the finished runs of ``cells``: on all tasks
+    pooled and, when there are several, right after it on each task alone."""
+    tasks = sorted({task for task, _, _ in cells}, key=task_sort_key)
+    scopes = [(" + ".join(tasks), cells, results)]
+    if len(tasks) > 1:
+        scopes += [(task, {key: cell for key, cell in cells.items() if key[0] == task},
+                    results[results["task"] == task]) for task in tasks]
+    judged = [[dataclasses.replace(claim, tasks=name)
+               for claim in _claims_on(scope_results, scope_cells, seed=seed, reps=reps)]
+              for name, scope_cells, scope_results in scopes]
+    return [claim for same_claim in zip(*judged, strict=True) for claim in same_claim]
+
+
+def _claims_on(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: int,
+               reps: int) -> list[ClaimResult]:
     def comparison(key: str, claim: str, *controls: str) -> ClaimResult:
         return _comparison_claim(key, claim, controls, cells, seed=seed, reps=reps)
 
@@ -328,13 +354,16 @@ def evaluate_claims(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, see
 
 
 def claims_table(claims: Sequence[ClaimResult]) -> Table:
-    rows = tuple((f"({c.key}) {c.claim}", c.control, c.evidence, c.rule, str(c.verdict))
-                 for c in claims)
+    rows = tuple((f"({c.key}) {c.claim}", c.tasks, c.control, c.evidence, c.rule,
+                  str(c.verdict)) for c in claims)
     notes = ("Final success = success at a run's last evaluation; only finished runs count. "
              "IQM: 25% trimmed mean over seeds (and cells); with 3 values nothing is trimmed "
              "and it is the mean. Intervals: 95% percentile intervals of a stratified "
              "bootstrap over seeds (strata = task x demo level; the two methods' runs "
              "resampled independently). P(rail > X): the probability that a rail run beats "
-             "an X run in the same cell, ties counting one half, averaged over cells.",)
+             "an X run in the same cell, ties counting one half, averaged over cells. Tasks: "
+             "the cells judged (a row per task follows the pooled one when there are "
+             "several).",)
     return Table("Claims of the paper, judged on our runs",
-                 ("claim", "against", "evidence", "rule", "verdict"), rows, notes)
+                 ("claim", "tasks", "against", "evidence", "rule", "verdict"), rows,
+                 notes)

@@ -452,6 +452,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
               progress: bool = True, command: Sequence[str] | None = None,
               methods: Sequence[str] | None = None,
               demo_levels: Sequence[str] | None = None,
+              tasks: Sequence[str] | None = None,
               reuse: Sequence[Path | str] = ()) -> StudyReport:
     """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
 
@@ -461,7 +462,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     checkpoint is kept: rerunning continues them). ``methods``: run only the runs of these
     methods this time, in the order given (the index and status cover the whole grid);
     ``demo_levels``: likewise, only the runs at these levels (and those without
-    demonstrations). ``reuse``: study
+    demonstrations); ``tasks``: only the runs on these tasks. ``reuse``: study
     directories (e.g. the committed record) whose finished runs of this grid are copied in
     (:func:`adopt_runs`) instead of trained again; they are only read."""
     from benchmark.study.executors import make_executor
@@ -493,6 +494,12 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
                              f"({', '.join(DEMO_LEVELS)})")
         planned = [p for p in planned
                    if p.spec.demo_level is None or p.spec.demo_level in demo_levels]
+    if tasks is not None:
+        unknown = sorted(set(tasks) - set(spec.tasks))
+        if unknown:
+            raise ValueError(f"--tasks {unknown}: not tasks of study {spec.name!r} "
+                             f"({sorted(spec.tasks)})")
+        planned = [p for p in planned if p.spec.task in tasks]
     prepare_demos(planned, progress)
     deadline = time.time() + max_hours * 3600.0 if max_hours is not None else None
     command = tuple(sys.argv if command is None else command)

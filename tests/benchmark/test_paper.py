@@ -351,3 +351,22 @@ def test_the_readme_block_is_filled_from_the_claims_file(tmp_path) -> None:
     readme.write_text("no block")
     with pytest.raises(ValueError, match="no block"):
         splice_readme(readme, claims)
+
+
+def test_claims_are_judged_pooled_and_on_each_task() -> None:
+    # rail beats gail on Push and loses to it on PickAndPlace: the pooled CI straddles 0,
+    # and only the per-task rows show the failure.
+    frame = table(final_runs("rail", "expert", GOOD), final_runs("gail", "expert", BAD),
+                  final_runs("rail", "expert", BAD, task="PickAndPlace"),
+                  final_runs("gail", "expert", GOOD, task="PickAndPlace"))
+    inputs = inputs_of(frame)
+    claims = evaluate_claims(inputs.results, inputs.cells, seed=0, reps=REPS)
+    beats_gail = [c for c in claims if c.key == "e"]
+    assert [c.tasks for c in beats_gail] == ["Push + PickAndPlace", "Push", "PickAndPlace"]
+    assert [c.verdict.verdict for c in beats_gail] == [INCONCLUSIVE, SUPPORTED, NOT_SUPPORTED]
+    assert "IQM rail - gail = +0.75 [" in beats_gail[1].evidence
+    assert "PickAndPlace" not in beats_gail[1].evidence
+    assert len(claims) == 3 * 8
+    single = evaluate_claims(*[getattr(inputs_of(table(final_runs("rail", "expert", GOOD))), n)
+                               for n in ("results", "cells")], seed=0, reps=REPS)
+    assert {c.tasks for c in single} == {"Push"} and len(single) == 8

@@ -251,6 +251,15 @@ def test_methods_and_levels_choose_the_runs_of_this_time_in_the_order_given(
         run_study(spec, fresh, workers=1, progress=False, demo_levels=["great"])
     with pytest.raises(ValueError, match=r"--methods \['ddpg'\]: not methods"):
         run_study(spec, fresh, workers=1, progress=False, methods=["ddpg"])
+    with pytest.raises(ValueError, match=r"--tasks \['Push'\]: not tasks of study 'fake'"):
+        run_study(spec, fresh, workers=1, progress=False, tasks=["Push"])
+    two_tasks = tmp_path / "two-tasks"
+    spec.write_text(spec.read_text().replace('tasks = ["Reach"]', 'tasks = ["Reach", "Push"]'))
+    report = run_study(spec, two_tasks, workers=1, progress=False, tasks=["Push"],
+                       methods=["fake-steps"])
+    run_tasks = {run["run_id"]: run["task"] for run in read_index(two_tasks)["runs"]}
+    assert [run_tasks[o.run_id] for o in report.outcomes] == ["Push"] * 2
+    assert report.status.counts["pending"] == 6
 
 
 def test_a_failing_run_is_marked_and_the_rest_go_on(tmp_path: Path) -> None:
