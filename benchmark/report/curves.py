@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,9 @@ class RunRecord:
     state: str
     records: list[EvaluationRecord]
     demonstrator_success: float | None
+    in_grid: bool | None = None
+    """Whether the study's index (``study.json`` at the root) lists this run: runs of an
+    earlier identity of a cell stay on disk but out of the grid. None outside a study."""
 
     @property
     def label(self) -> str:
@@ -48,8 +52,19 @@ class RunRecord:
         return float(np.mean([r.success_rate for r in self.records[-LAST_EVALUATIONS:]]))
 
 
+def _indexed_directories(root: Path) -> set[Path] | None:
+    """The run directories ``root/study.json`` lists, or None if ``root`` is no study."""
+    index = root / "study.json"
+    if not index.exists():
+        return None
+    return {(root / run["directory"]).resolve()
+            for run in json.loads(index.read_text()).get("runs", [])}
+
+
 def load_runs(root: Path | str) -> list[RunRecord]:
     """Every run directory (a folder with run.json) under ``root``, sorted by path."""
+    root = Path(root)
+    indexed = _indexed_directories(root)
     runs = []
     for directory in find_run_directories(root):
         data = read_run_record(directory)
@@ -58,16 +73,29 @@ def load_runs(root: Path | str) -> list[RunRecord]:
             continue
         demos = data.get("demonstrations") or {}
         runs.append(RunRecord(directory, data["spec"], read_status(directory)["state"], records,
-                              demos.get("success_rate")))
+                              demos.get("success_rate"),
+                              None if indexed is None else directory.resolve() in indexed))
     return runs
+
+
+def _grid_cell(run: RunRecord) -> str:
+    """The ``grid`` column: whether the study's grid holds the run (empty outside one)."""
+    return "" if run.in_grid is None else ("yes" if run.in_grid else "no")
+
+
+def _in_study(runs: list[RunRecord]) -> bool:
+    """Whether the tables get a ``grid`` column (the runs are a study's)."""
+    return any(run.in_grid is not None for run in runs)
 
 
 def summary_markdown(runs: list[RunRecord], root: Path) -> str:
     """A table of every run: state, budget reached, final and last-k success, wall time."""
+    grid = _in_study(runs)
     lines = [
-        "| task | method | demos (demonstrator success) | seed | state | env steps | final success "
-        f"| mean of last {LAST_EVALUATIONS} | wall (min) | directory |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| task | method | demos (demonstrator success) | seed | state | env steps "
+        f"| final success | mean of last {LAST_EVALUATIONS} | wall (min) | directory |"
+        + (" grid |" if grid else ""),
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if grid else ""),
     ]
     for run in runs:
         level = run.spec.get("demo_level")
@@ -79,7 +107,7 @@ def summary_markdown(runs: list[RunRecord], root: Path) -> str:
             f"| {run.spec['task']} | {run.spec['method']} | {demos} | {run.spec['seed']} "
             f"| {run.state} | {last.env_steps} / {run.spec['budget_env_steps']} "
             f"| {run.final_success:.2f} | {run.last_mean_success:.2f} | {last.wall_s / 60:.1f} "
-            f"| `{run.directory.relative_to(root)}` |")
+            f"| `{run.directory.relative_to(root)}` |" + (f" {_grid_cell(run)} |" if grid else ""))
     return "\n".join(lines) + "\n"
 
 
@@ -91,15 +119,16 @@ def aggregate_markdown(runs: list[RunRecord]) -> str:
     for run in runs:
         if run.state == "done":
             key = (run.spec["task"], run.spec["method"], run.spec.get("demo_level") or "",
-                   run.spec["budget_env_steps"], run.final_episodes)
+                   run.spec["budget_env_steps"], run.final_episodes, _grid_cell(run))
             groups[key].append(run)
+    grid = _in_study(runs)
     lines = [
         "| task | method | demos (demonstrator success) | env steps | final episodes | seeds "
         f"| final success, mean (per seed) | mean of last {LAST_EVALUATIONS}, mean (per seed) "
-        "| wall (min), mean |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| wall (min), mean |" + (" grid |" if grid else ""),
+        "|---|---|---|---|---|---|---|---|---|" + ("---|" if grid else ""),
     ]
-    for (task, method, level, budget, episodes), group in sorted(groups.items()):
+    for (task, method, level, budget, episodes, in_grid), group in sorted(groups.items()):
         demo = group[0].demonstrator_success
         demos = "none" if not level else (f"{level} ({demo:.2f})" if demo is not None else level)
         seeds = sorted(group, key=lambda r: r.spec["seed"])
@@ -109,7 +138,8 @@ def aggregate_markdown(runs: list[RunRecord]) -> str:
             f"| {task} | {method} | {demos} | {budget} | {episodes} | {len(group)} "
             f"| {np.mean([r.final_success for r in group]):.2f} ({finals}) "
             f"| {np.mean([r.last_mean_success for r in group]):.2f} ({lasts}) "
-            f"| {np.mean([r.records[-1].wall_s for r in group]) / 60:.1f} |")
+            f"| {np.mean([r.records[-1].wall_s for r in group]) / 60:.1f} |"
+            + (f" {in_grid} |" if grid else ""))
     return "\n".join(lines) + "\n"
 
 
@@ -172,7 +202,13 @@ def write_summary(root: Path | str) -> tuple[Path, Path]:
     text = ("# Training runs\n\nRebuilt from the run directories below by "
             f"`railbench runs summary {root}`; each directory's run.json holds the spec, "
             "the method config, the demonstrations' measured quality and the provenance "
-            "(command, commit, versions, host).\n\n## By method (finished runs)\n\n"
+            "(command, commit, versions, host)."
+            + (" `grid`: whether the study's grid (`study.json`) holds the run; a run marked "
+               "`no` was recorded under an earlier identity of its cell (another config or "
+               "protocol), is kept because it was cited, and is not counted by `railbench "
+               "results build` or the paper's tables."
+               if _in_study(runs) else "")
+            + "\n\n## By method (finished runs)\n\n"
             + aggregate_markdown(runs) + "\n## Every run\n\n" + summary_markdown(runs, root)
             + "\n![curves](curves.png)\n")
     summary = root / "summary.md"

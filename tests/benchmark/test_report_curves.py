@@ -69,3 +69,20 @@ def test_aggregate_rows_average_the_finished_seeds(tmp_path: Path) -> None:
 def test_no_runs_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no run directories"):
         write_summary(tmp_path)
+
+
+def test_a_study_marks_the_runs_its_grid_holds(tmp_path: Path) -> None:
+    _fake_run(tmp_path / "runs" / "new", "rail", "poor", [0.0, 0.5, 1.0], 0.24,
+              final_episodes=100)
+    _fake_run(tmp_path / "runs" / "old", "rail", "poor", [0.0, 0.2, 0.6], 0.24)
+    (tmp_path / "study.json").write_text(json.dumps({"runs": [{"directory": "runs/new"}]}))
+    runs = load_runs(tmp_path)
+    assert [(r.directory.name, r.in_grid) for r in runs] == [("new", True), ("old", False)]
+    assert "| 1.00 | 0.50 | 2.0 | `runs/new` | yes |" in summary_markdown(runs, tmp_path)
+    assert "| 0.60 | 0.27 | 2.0 | `runs/old` | no |" in summary_markdown(runs, tmp_path)
+    table = aggregate_markdown(runs)
+    assert "| 2000 | 100 | 1 | 1.00 (1.00) | 0.50 (0.50) | 2.0 | yes |" in table
+    assert "| 2000 | 20 | 1 | 0.60 (0.60) | 0.27 (0.27) | 2.0 | no |" in table
+    # Outside a study there is no such column.
+    assert load_runs(tmp_path / "runs")[0].in_grid is None
+    assert "grid" not in aggregate_markdown(load_runs(tmp_path / "runs"))
