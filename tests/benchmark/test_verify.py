@@ -39,3 +39,41 @@ def test_a_run_of_the_commit_reproduces_and_a_tampered_one_does_not(tmp_path: Pa
     curve.write_text("".join(json.dumps(row) + "\n" for row in rows))
     tampered = verify.verify_run(directory, 200)
     assert not tampered.reproduced and "critic_loss" in tampered.detail
+
+
+def _recorded_run(directory: Path, seed: int, rows: list[dict]) -> None:
+    directory.mkdir(parents=True)
+    spec = {"task": "Push", "method": "rail", "demo_level": "poor", "seed": seed,
+            "budget_env_steps": 200}
+    (directory / "run.json").write_text(json.dumps(
+        {"spec": spec, "method_config": {}, "provenance": {}}))
+    (directory / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_earlier_runs_are_paired_with_the_grid_and_compared_exactly(tmp_path: Path) -> None:
+    def record(steps: int, success: float, episodes: int = 20, wall: float = 1.0) -> dict:
+        return {"env_steps": steps, "success_rate": success, "mean_return": -10.0,
+                "mean_final_distance": 0.1, "wall_s": wall, "episodes": episodes}
+
+    study = tmp_path / "study"
+    earlier = [record(0, 0.0), record(100, 0.5), record(200, 0.9)]
+    # The rerun: other wall times, the same training, 100 test episodes at the end.
+    _recorded_run(study / "runs" / "new", 0,
+                  [record(0, 0.0, wall=7.0), record(100, 0.5, wall=8.0), record(200, 0.88, 100)])
+    _recorded_run(study / "runs" / "old", 0, earlier)
+    _recorded_run(study / "runs" / "orphan", 1, earlier)  # no grid run of seed 1 yet
+    (study / "study.json").write_text(json.dumps({"runs": [{"directory": "runs/new"}]}))
+    pairs = verify.earlier_runs(study)
+    assert [(a.name, b.name) for a, b in pairs] == [("old", "new")]
+    agreement = verify.compare_runs(*pairs[0])
+    assert (agreement.records, agreement.identical) == (3, 2)
+    assert agreement.detail == ("identical through env step 100; at env step 200 differs in "
+                                "episodes, success_rate (20 v 100 test episodes)")
+    out = tmp_path / "reruns.md"
+    assert verify.main(["--earlier-in", str(study), "--out", str(out)]) == 0
+    assert "| `runs/old` | `runs/new` | 3 | 2 | identical through env step 100;" in (
+        out.read_text())
+    with pytest.raises(FileNotFoundError, match="not a study directory"):
+        verify.earlier_runs(tmp_path)
+    with pytest.raises(SystemExit):
+        verify.main(["--out", str(out)])
