@@ -72,13 +72,13 @@ def run_rows(directory: Path, study: str, root: Path | None = None) -> list[dict
         row = {**base, "env_steps": record.env_steps, "success_rate": record.success_rate,
                "mean_return": record.mean_return,
                "mean_final_distance": record.mean_final_distance,
-               "wall_s": record.wall_s, "eval_episodes": _test_episodes(run, record)}
+               "wall_s": record.wall_s, "eval_episodes": test_episodes(run, record)}
         row.update({f"diag_{name}": value for name, value in record.diagnostics.items()})
         rows.append(row)
     return rows
 
 
-def _test_episodes(run: dict[str, Any], record: Any) -> int:
+def test_episodes(run: dict[str, Any], record: Any) -> int:
     """Test episodes behind a record. Records before run.json schema 3 lost the count to a
     diagnostic named ``episodes`` (the training episodes so far); the spec still says it."""
     if run.get("schema_version", 1) >= 3:

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from benchmark.common import provenance
 from benchmark.common.fileio import atomic_write_text
+from benchmark.results import test_episodes
 from benchmark.runs import find_run_directories, read_curve, read_run_record
 from benchmark.study.spec import toml_value
 
@@ -128,26 +129,42 @@ class Agreement:
     detail: str
 
 
+def _in_todays_schema(run: dict, record) -> dict:
+    """A record's comparable fields as run.json schema 3 names them: before it, ``episodes``
+    counted the training episodes so far (now ``collected_episodes``)."""
+    row = _comparable(record)
+    if run.get("schema_version", 1) < 3 and "episodes" in row:
+        row["collected_episodes"] = row.pop("episodes")
+        row["episodes"] = test_episodes(run, record)
+    return row
+
+
 def compare_runs(earlier: Path | str, later: Path | str) -> Agreement:
-    """Compare two runs' evaluation records in order, exactly (wall times aside)."""
+    """Compare two runs' evaluation records in order, exactly, on the fields both record
+    (wall times aside; a later schema's extra diagnostics are named, not compared)."""
     earlier, later = Path(earlier), Path(later)
-    pairs = list(zip(read_curve(earlier), read_curve(later), strict=False))
-    identical = 0
-    for ours, theirs in pairs:
-        if _comparable(ours) != _comparable(theirs):
-            break
-        identical += 1
+    runs = read_run_record(earlier), read_run_record(later)
+    rows = [[_in_todays_schema(run, r) for r in read_curve(d)]
+            for run, d in zip(runs, (earlier, later), strict=True)]
+    pairs = list(zip(*rows, strict=False))
     if not pairs:
         return Agreement(earlier, later, 0, 0, "no records to compare")
-    detail = (f"identical through env step {pairs[identical - 1][0].env_steps}" if identical
+    identical = 0
+    for a, b in pairs:
+        if any(a[k] != b[k] for k in set(a) & set(b)):
+            break
+        identical += 1
+    detail = (f"identical through env step {pairs[identical - 1][0]['env_steps']}" if identical
               else "differs from the first record")
     if identical < len(pairs):
-        ours, theirs = pairs[identical]
-        a, b = _comparable(ours), _comparable(theirs)
-        differing = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-        detail += f"; at env step {ours.env_steps} differs in {', '.join(differing[:4])}"
+        a, b = pairs[identical]
+        differing = sorted(k for k in set(a) & set(b) if a[k] != b[k])
+        detail += f"; at env step {a['env_steps']} differs in {', '.join(differing[:4])}"
         if a.get("episodes") != b.get("episodes"):
             detail += f" ({a.get('episodes')} v {b.get('episodes')} test episodes)"
+    extra = sorted(set().union(*(set(b) - set(a) for a, b in pairs)))
+    if extra:
+        detail += f"; not compared, recorded by the later run only: {', '.join(extra)}"
     return Agreement(earlier, later, len(pairs), identical, detail)
 
 

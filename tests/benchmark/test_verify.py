@@ -41,34 +41,48 @@ def test_a_run_of_the_commit_reproduces_and_a_tampered_one_does_not(tmp_path: Pa
     assert not tampered.reproduced and "critic_loss" in tampered.detail
 
 
-def _recorded_run(directory: Path, seed: int, rows: list[dict]) -> None:
+def _recorded_run(directory: Path, seed: int, rows: list[dict], schema: int = 3) -> None:
     directory.mkdir(parents=True)
     spec = {"task": "Push", "method": "rail", "demo_level": "poor", "seed": seed,
-            "budget_env_steps": 200}
+            "budget_env_steps": 200, "eval_episodes": 20}
     (directory / "run.json").write_text(json.dumps(
-        {"spec": spec, "method_config": {}, "provenance": {}}))
+        {"spec": spec, "method_config": {}, "provenance": {}, "schema_version": schema}))
     (directory / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
 def test_earlier_runs_are_paired_with_the_grid_and_compared_exactly(tmp_path: Path) -> None:
     def record(steps: int, success: float, episodes: int = 20, wall: float = 1.0) -> dict:
         return {"env_steps": steps, "success_rate": success, "mean_return": -10.0,
-                "mean_final_distance": 0.1, "wall_s": wall, "episodes": episodes}
+                "mean_final_distance": 0.1, "wall_s": wall, "episodes": episodes,
+                "collected_episodes": steps / 50, "q_upper_bound": 200.0}
+
+    def schema_1(row: dict) -> dict:  # `episodes` counted training episodes; fewer fields
+        return {**{k: v for k, v in row.items() if k not in ("collected_episodes",
+                                                             "q_upper_bound")},
+                "episodes": row["collected_episodes"]}
 
     study = tmp_path / "study"
-    earlier = [record(0, 0.0), record(100, 0.5), record(200, 0.9)]
+    earlier = [schema_1(record(0, 0.0)), schema_1(record(100, 0.5)), schema_1(record(200, 0.9))]
     # The rerun: other wall times, the same training, 100 test episodes at the end.
     _recorded_run(study / "runs" / "new", 0,
                   [record(0, 0.0, wall=7.0), record(100, 0.5, wall=8.0), record(200, 0.88, 100)])
-    _recorded_run(study / "runs" / "old", 0, earlier)
-    _recorded_run(study / "runs" / "orphan", 1, earlier)  # no grid run of seed 1 yet
+    _recorded_run(study / "runs" / "old", 0, earlier, schema=1)
+    _recorded_run(study / "runs" / "orphan", 1, earlier, schema=1)  # no grid run of seed 1
     (study / "study.json").write_text(json.dumps({"runs": [{"directory": "runs/new"}]}))
     pairs = verify.earlier_runs(study)
     assert [(a.name, b.name) for a, b in pairs] == [("old", "new")]
     agreement = verify.compare_runs(*pairs[0])
     assert (agreement.records, agreement.identical) == (3, 2)
     assert agreement.detail == ("identical through env step 100; at env step 200 differs in "
-                                "episodes, success_rate (20 v 100 test episodes)")
+                                "episodes, success_rate (20 v 100 test episodes); not compared, "
+                                "recorded by the later run only: q_upper_bound")
+    tampered = [*earlier[:1], {**earlier[1], "episodes": 3.0}, earlier[2]]
+    (study / "runs" / "old" / "curve.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in tampered))
+    assert verify.compare_runs(*pairs[0]).detail.startswith(
+        "identical through env step 0; at env step 100 differs in collected_episodes;")
+    (study / "runs" / "old" / "curve.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in earlier))
     out = tmp_path / "reruns.md"
     assert verify.main(["--earlier-in", str(study), "--out", str(out)]) == 0
     assert "| `runs/old` | `runs/new` | 3 | 2 | identical through env step 100;" in (
