@@ -15,9 +15,9 @@ def test_test_episodes_of_old_records_come_from_the_spec() -> None:
     spec = {"budget_env_steps": 1000, "eval_episodes": 20, "eval_final_episodes": 100}
     old = {"schema_version": 2, "spec": spec}
     # In schema 2 the curve's "episodes" held the training episodes so far (here 40).
-    assert results._test_episodes(old, _record(500, 40)) == 20
-    assert results._test_episodes(old, _record(1000, 40)) == 100
+    assert results.test_episodes(old, _record(500, 40)) == 20
+    assert results.test_episodes(old, _record(1000, 40)) == 100
     plain = {"schema_version": 2, "spec": {"budget_env_steps": 1000, "eval_episodes": 20}}
-    assert results._test_episodes(plain, _record(1000, 40)) == 20
+    assert results.test_episodes(plain, _record(1000, 40)) == 20
     new = {"schema_version": 3, "spec": spec}
-    assert results._test_episodes(new, _record(1000, 100)) == 100
+    assert results.test_episodes(new, _record(1000, 100)) == 100
