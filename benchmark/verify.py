@@ -118,7 +118,8 @@ def verify_run(directory: Path | str, steps: int) -> Verification:
 
 @dataclasses.dataclass(frozen=True)
 class Agreement:
-    """How far a run's records repeat those of an earlier run of its cell and seed."""
+    """How far a run's records repeat those of an earlier run of its cell and seed: which
+    fields differ, each from the env step it first differs at."""
 
     earlier: Path
     later: Path
@@ -149,19 +150,28 @@ def compare_runs(earlier: Path | str, later: Path | str) -> Agreement:
     pairs = list(zip(*rows, strict=False))
     if not pairs:
         return Agreement(earlier, later, 0, 0, "no records to compare")
-    identical = 0
-    for a, b in pairs:
-        if any(a[k] != b[k] for k in set(a) & set(b)):
-            break
-        identical += 1
-    detail = (f"identical through env step {pairs[identical - 1][0]['env_steps']}" if identical
-              else "differs from the first record")
-    if identical < len(pairs):
-        a, b = pairs[identical]
-        differing = sorted(k for k in set(a) & set(b) if a[k] != b[k])
-        detail += f"; at env step {a['env_steps']} differs in {', '.join(differing[:4])}"
-        if a.get("episodes") != b.get("episodes"):
-            detail += f" ({a.get('episodes')} v {b.get('episodes')} test episodes)"
+    first_difference: dict[str, int] = {}  # field -> the env step it first differs at
+    identical = None
+    for index, (a, b) in enumerate(pairs):
+        differing = [k for k in set(a) & set(b) if a[k] != b[k]]
+        for field in differing:
+            first_difference.setdefault(field, a["env_steps"])
+        if differing and identical is None:
+            identical = index
+    identical = len(pairs) if identical is None else identical
+    if not first_difference:
+        detail = f"identical through env step {pairs[-1][0]['env_steps']}"
+    else:
+        by_step: dict[int, list[str]] = {}
+        for field, step in first_difference.items():
+            by_step.setdefault(step, []).append(field)
+        parts = []
+        for step, fields in sorted(by_step.items()):
+            a, b = next((a, b) for a, b in pairs if a["env_steps"] == step)
+            episodes = (f" ({a['episodes']} v {b['episodes']} test episodes)"
+                        if "episodes" in fields else "")
+            parts.append(f"from env step {step}{episodes}: {', '.join(sorted(fields))}")
+        detail = "differs " + "; ".join(parts) + " (every other field identical throughout)"
     extra = sorted(set().union(*(set(b) - set(a) for a, b in pairs)))
     if extra:
         detail += f"; not compared, recorded by the later run only: {', '.join(extra)}"

@@ -73,19 +73,23 @@ def test_earlier_runs_are_paired_with_the_grid_and_compared_exactly(tmp_path: Pa
     assert [(a.name, b.name) for a, b in pairs] == [("old", "new")]
     agreement = verify.compare_runs(*pairs[0])
     assert (agreement.records, agreement.identical) == (3, 2)
-    assert agreement.detail == ("identical through env step 100; at env step 200 differs in "
-                                "episodes, success_rate (20 v 100 test episodes); not compared, "
-                                "recorded by the later run only: q_upper_bound")
+    assert agreement.detail == ("differs from env step 200 (20 v 100 test episodes): "
+                                "episodes, success_rate (every other field identical "
+                                "throughout); not compared, recorded by the later run only: "
+                                "q_upper_bound")
     tampered = [*earlier[:1], {**earlier[1], "episodes": 3.0}, earlier[2]]
     (study / "runs" / "old" / "curve.jsonl").write_text(
         "".join(json.dumps(r) + "\n" for r in tampered))
-    assert verify.compare_runs(*pairs[0]).detail.startswith(
-        "identical through env step 0; at env step 100 differs in collected_episodes;")
+    tampered_agreement = verify.compare_runs(*pairs[0])
+    assert tampered_agreement.identical == 1
+    assert tampered_agreement.detail.startswith(
+        "differs from env step 100: collected_episodes; from env step 200 (20 v 100 test "
+        "episodes): episodes, success_rate (every other")
     (study / "runs" / "old" / "curve.jsonl").write_text(
         "".join(json.dumps(r) + "\n" for r in earlier))
     out = tmp_path / "reruns.md"
     assert verify.main(["--earlier-in", str(study), "--out", str(out)]) == 0
-    assert "| `runs/old` | `runs/new` | 3 | 2 | identical through env step 100;" in (
+    assert "| `runs/old` | `runs/new` | 3 | 2 | differs from env step 200 (20 v 100" in (
         out.read_text())
     with pytest.raises(FileNotFoundError, match="not a study directory"):
         verify.earlier_runs(tmp_path)
