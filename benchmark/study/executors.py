@@ -51,12 +51,18 @@ def usable_cpus() -> int:
         (os.cpu_count() or 1)
 
 
+def _ignore_signal(signum: int, frame: object) -> None:
+    """A Python-level no-op. Not ``SIG_IGN``: a signal already delivered but not yet handled
+    when the handler changes (Ctrl-C's SIGINT, then the runner's SIGTERM) would make
+    CPython raise ``OSError: Signal 15 ignored due to race condition`` in the clean-up."""
+
+
 def _stop_worker(signum: int, frame: object) -> None:
     """SIGTERM/SIGINT in a worker: stop like Ctrl-C (the run records 'interrupted' and its
     atomic writes remove their temp files), and ignore the signals that follow, so the
     clean-up itself is never cut short."""
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _ignore_signal)
+    signal.signal(signal.SIGINT, _ignore_signal)
     raise KeyboardInterrupt
 
 
