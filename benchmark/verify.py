@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import subprocess
 import sys
@@ -187,12 +186,12 @@ def earlier_runs(study: Path | str) -> list[tuple[Path, Path]]:
     """(earlier run, the grid's run) pairs of a study directory: each run under it that
     ``study.json`` does not list, beside the listed run of the same cell and seed (runs
     whose cell has no listed run yet are left out)."""
+    from benchmark.report.curves import indexed_directories
+
     study = Path(study)
-    index = study / "study.json"
-    if not index.exists():
-        raise FileNotFoundError(f"{index}: not a study directory (no study.json)")
-    listed = {(study / run["directory"]).resolve()
-              for run in json.loads(index.read_text())["runs"]}
+    listed = indexed_directories(study)
+    if listed is None:
+        raise FileNotFoundError(f"{study / 'study.json'}: not a study directory (no study.json)")
     grid = {_cell_and_seed(d): d for d in find_run_directories(study) if d.resolve() in listed}
     return [(d, grid[_cell_and_seed(d)]) for d in find_run_directories(study)
             if d.resolve() not in listed and _cell_and_seed(d) in grid]

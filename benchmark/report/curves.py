@@ -52,7 +52,7 @@ class RunRecord:
         return float(np.mean([r.success_rate for r in self.records[-LAST_EVALUATIONS:]]))
 
 
-def _indexed_directories(root: Path) -> set[Path] | None:
+def indexed_directories(root: Path) -> set[Path] | None:
     """The run directories ``root/study.json`` lists, or None if ``root`` is no study."""
     index = root / "study.json"
     if not index.exists():
@@ -64,7 +64,7 @@ def _indexed_directories(root: Path) -> set[Path] | None:
 def load_runs(root: Path | str) -> list[RunRecord]:
     """Every run directory (a folder with run.json) under ``root``, sorted by path."""
     root = Path(root)
-    indexed = _indexed_directories(root)
+    indexed = indexed_directories(root)
     runs = []
     for directory in find_run_directories(root):
         data = read_run_record(directory)
