@@ -461,6 +461,22 @@ class RAILNoDiscConfig(RAILConfig):
 
 SWITCHES = ("variable_reward", "hindsight_copy", "weight_schedule", "adversarial")
 """The config fields a registered RAIL variant fixes."""
+PARTS = ("task reward", "weight schedule", "discriminator", "hindsight copy")
+"""RAIL's parts, by their effect on training (what a variant keeps or removes)."""
+
+
+def parts_kept(config: RAILConfig) -> frozenset[str]:
+    """The :data:`PARTS` a config trains with. The switches interact: without VR there is
+    no task reward and no schedule (w is fixed); without the discriminator there is no
+    weight to schedule. Two variants whose parts differ in one isolate that part."""
+    kept = {
+        "task reward": config.variable_reward,
+        "weight schedule": (config.variable_reward and config.weight_schedule
+                            and config.adversarial),
+        "discriminator": config.adversarial,
+        "hindsight copy": config.hindsight_copy,
+    }
+    return frozenset(part for part in PARTS if kept[part])
 
 
 def _variant(name: str, config_type: type[RAILConfig]) -> type[RAIL]:
@@ -482,5 +498,5 @@ RAILNoVRNoHC = _variant("rail-no-vr-no-hc", RAILNoVRNoHCConfig)
 RAILFixedW = _variant("rail-fixed-w", RAILFixedWConfig)
 RAILNoDisc = _variant("rail-no-disc", RAILNoDiscConfig)
 
-__all__ = ["RAIL", "RAILConfig", "RAILLearner", "combined_reward", "smoothed_success",
-           "variable_reward_weight"]
+__all__ = ["PARTS", "RAIL", "RAILConfig", "RAILLearner", "combined_reward", "parts_kept",
+           "smoothed_success", "variable_reward_weight"]

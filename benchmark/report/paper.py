@@ -30,6 +30,7 @@ from benchmark.report.tables import (
     ablation_table,
     diagnostics_table,
     final_success_tables,
+    one_part_table,
     summaries,
     to_latex,
     to_markdown,
@@ -134,7 +135,8 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
                                  inputs.demo_success))
         written += write_tables(
             tables_dir / f"ablation_{task}", f"Ablation of RAIL on {task}", lines,
-            [ablation_table(task, inputs.cells, summary, seed=seed, reps=reps)])
+            [ablation_table(task, inputs.cells, summary, seed=seed, reps=reps),
+             one_part_table(task, inputs.cells, summary, seed=seed, reps=reps)])
         written += write_tables(
             tables_dir / f"diagnostics_{task}", f"Convergence diagnostics on {task}", lines,
             [diagnostics_table(task, inputs.results, inputs.grid)])

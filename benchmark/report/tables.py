@@ -41,6 +41,17 @@ ABLATION_CONTROLS: Mapping[str, str] = {
     "rail-no-disc": "the discriminator (w = 0: HER and the demonstration copies)",
 }
 """RAIL's controls, and what each removes from it."""
+ONE_PART_PAIRS: tuple[tuple[str, str, str], ...] = (
+    ("rail", "rail-no-hc", "hindsight copy"),
+    ("rail-no-vr", "rail-no-vr-no-hc", "hindsight copy"),
+    ("rail", "rail-fixed-w", "weight schedule"),
+    ("rail-fixed-w", "rail-no-vr", "task reward"),
+    ("rail-fixed-w", "rail-no-disc", "discriminator"),
+)
+"""(with, without, part): the pairs of RAIL variants that differ in one part only (a test
+checks each against ``benchmark.methods.rail.parts_kept`` and that none is missing). Some
+of RAIL's controls remove two parts at once (``rail-no-disc`` drops the discriminator and,
+with it, the schedule of its weight); these pairs isolate one."""
 DIAGNOSTICS: Mapping[str, str] = {
     "diag_d_expert": "D(demo)",
     "diag_d_agent": "D(agent)",
@@ -264,45 +275,83 @@ def compare(cells: Mapping[CellKey, Cell], method: str, control: str, *, seed: i
     return Comparison(method, control, tuple(pairs), difference, improvement)
 
 
+def _comparison_rows(task: str, cells: Mapping[CellKey, Cell],
+                     summary: Mapping[CellKey, CellSummary], method: str, control: str,
+                     *, seed: int, reps: int) -> list[tuple[str, ...]]:
+    """``method`` against ``control`` on one task, a row per demo level of ``method`` and
+    one over all of them (with several): demos, seeds, both IQMs, the IQM difference and
+    P(method > control), each with its 95% interval; a side without runs prints
+    ``no runs``."""
+    levels = sorted({lv for t, m, lv in cells if t == task and m == method},
+                    key=level_sort_key)
+    if not levels:
+        return [("-", "-", NO_RUNS, "-", "-", "-")]
+    rows = []
+    for level in [*levels, *([None] if len(levels) > 1 else [])]:
+        comparison = compare(cells, method, control, seed=seed, reps=reps, task=task,
+                             level=level)
+        demos = "all levels" if level is None else level
+        if comparison.iqm_difference is None or comparison.improvement is None:
+            own = summary.get((task, method, level)) if level is not None else None
+            rows.append((demos, f"{own.cell.runs} v 0" if own else "-",
+                         number(own.iqm.point) if own else "-", NO_RUNS, "-", "-"))
+            continue
+        xs = [a.finals for a, _ in comparison.cells]
+        ys = [b.finals for _, b in comparison.cells]
+        seeds = " + ".join(f"{a.runs} v {b.runs}" for a, b in comparison.cells)
+        rows.append((demos, seeds, number(iqm(xs)), number(iqm(ys)),
+                     with_interval(comparison.iqm_difference, signed=True),
+                     with_interval(comparison.improvement)))
+    return rows
+
+
+_INTERVAL_NOTE = (
+    "IQM over seeds (and, for `all levels`, over the levels where both have runs, pooled); "
+    "intervals: 95% percentile intervals of a stratified bootstrap (strata = demo levels; "
+    "the two methods' runs resampled independently). A side with a single seed per level "
+    "has nothing to resample: the interval then shows the other side's spread only, and no "
+    "claim rests on it (the claims need 3 seeds per cell).")
+
+
 def ablation_table(task: str, cells: Mapping[CellKey, Cell],
                    summary: Mapping[CellKey, CellSummary], *, seed: int, reps: int,
                    method: str = "rail") -> Table:
     """``method`` against each of :data:`ABLATION_CONTROLS` on one task, per demo level of
     ``method`` and over all of them: IQMs, the IQM difference and P(method > control),
     with 95% intervals; a control without runs prints ``no runs``."""
-    levels = sorted({lv for t, m, lv in cells if t == task and m == method},
-                    key=level_sort_key)
-    header = ("control", "removes", "demos", "seeds (rail v control)", f"IQM {method}",
-              "IQM control", f"IQM difference {method} - control [95% CI]",
+    header = ("control", "removes", "demos", f"seeds ({method} v control)",
+              f"IQM {method}", "IQM control", f"IQM difference {method} - control [95% CI]",
               f"P({method} > control) [95% CI]")
-    rows = []
-    for control, removes in ABLATION_CONTROLS.items():
-        if not levels:
-            rows.append((control, removes, "-", "-", NO_RUNS, "-", "-", "-"))
-        for level in [*levels, *([None] if len(levels) > 1 else [])]:
-            comparison = compare(cells, method, control, seed=seed, reps=reps, task=task,
-                                 level=level)
-            demos = "all levels" if level is None else level
-            if comparison.iqm_difference is None or comparison.improvement is None:
-                own = summary.get((task, method, level)) if level is not None else None
-                rows.append((control, removes, demos,
-                             f"{own.cell.runs} v 0" if own else "-",
-                             number(own.iqm.point) if own else "-", NO_RUNS, "-", "-"))
-                continue
-            xs = [a.finals for a, _ in comparison.cells]
-            ys = [b.finals for _, b in comparison.cells]
-            seeds = " + ".join(f"{a.runs} v {b.runs}" for a, b in comparison.cells)
-            rows.append((control, removes, demos, seeds, number(iqm(xs)), number(iqm(ys)),
-                         with_interval(comparison.iqm_difference, signed=True),
-                         with_interval(comparison.improvement)))
-    notes = ("IQM over seeds (and, for `all levels`, over the levels where both have runs, "
-             "pooled); intervals: 95% percentile intervals of a stratified bootstrap "
-             "(strata = demo levels; rail's and the control's runs resampled independently). "
-             "A side with a single seed per level has nothing to resample: the interval then "
-             "shows the other side's spread only, and no claim rests on it (the claims need "
-             "3 seeds per cell). P(rail > control): the probability that a rail run beats a "
-             "control run at the same level, ties counting one half, averaged over levels.",)
+    rows = [(control, removes, *row)
+            for control, removes in ABLATION_CONTROLS.items()
+            for row in _comparison_rows(task, cells, summary, method, control, seed=seed,
+                                        reps=reps)]
+    notes = (_INTERVAL_NOTE + f" P({method} > control): the probability that a {method} "
+             "run beats a control run at the same level, ties counting one half, averaged "
+             "over levels.",)
     return Table(f"{task}: ablation of {method}", header, tuple(rows), notes)
+
+
+def one_part_table(task: str, cells: Mapping[CellKey, Cell],
+                   summary: Mapping[CellKey, CellSummary], *, seed: int,
+                   reps: int) -> Table:
+    """Each of :data:`ONE_PART_PAIRS` on one task: the variant with the part against the
+    variant without it, laid out as :func:`ablation_table`."""
+    header = ("part", "with", "without", "demos", "seeds (with v without)", "IQM with",
+              "IQM without", "IQM difference with - without [95% CI]",
+              "P(with > without) [95% CI]")
+    rows = [(part, with_, without, *row)
+            for with_, without, part in ONE_PART_PAIRS
+            for row in _comparison_rows(task, cells, summary, with_, without, seed=seed,
+                                        reps=reps)]
+    notes = ("Each pair differs in the one part named, by its effect on training: "
+             "`rail-fixed-w` v `rail-no-vr` adds the task reward to a fixed-weight imitation "
+             "reward; `rail-fixed-w` v `rail-no-disc` adds the fixed-weight imitation reward "
+             "to the task reward.",
+             _INTERVAL_NOTE + " P(with > without): the probability that a run with the part "
+             "beats one without it at the same level, ties counting one half, averaged over "
+             "levels.")
+    return Table(f"{task}: one part at a time", header, tuple(rows), notes)
 
 
 # --- convergence diagnostics -----------------------------------------------------------------

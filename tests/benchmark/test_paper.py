@@ -21,7 +21,13 @@ from benchmark.report.claims import (
 )
 from benchmark.report.leaderboard import leaderboard_entries, leaderboard_table
 from benchmark.report.paper import prepare, write_leaderboard, write_paper
-from benchmark.report.tables import final_success_tables, latex_escape, summaries, to_latex
+from benchmark.report.tables import (
+    final_success_tables,
+    latex_escape,
+    one_part_table,
+    summaries,
+    to_latex,
+)
 
 REPS = 400
 DEMO_SUCCESS = {"expert": 1.0, "good": 0.75, "medium": 0.5, "poor": 0.25}
@@ -164,6 +170,27 @@ def test_latex_is_escaped():
 
 
 # --- claims --------------------------------------------------------------------------------
+
+
+def test_one_part_table_by_hand():
+    frame = table(final_runs("rail-fixed-w", "expert", [0.8, 0.8, 0.8]),
+                  final_runs("rail-no-vr", "expert", [0.2, 0.2, 0.2]),
+                  final_runs("rail-no-vr", "poor", [0.1, 0.1, 0.1]))
+    inputs = inputs_of(frame)
+    summary = summaries(inputs.cells, seed=0, reps=REPS)
+    rows = {(r[0], r[1], r[2], r[3]): r[4:] for r in
+            one_part_table("Push", inputs.cells, summary, seed=0, reps=REPS).rows}
+    # constant seeds: every resample gives the same difference, and fixed-w wins every pair
+    assert rows[("task reward", "rail-fixed-w", "rail-no-vr", "expert")] == (
+        "3 v 3", "0.80", "0.20", "+0.60 [+0.60, +0.60]", "1.00 [1.00, 1.00]")
+    # rail-no-vr has poor runs, but the 'with' side does not: its levels lead
+    assert ("task reward", "rail-fixed-w", "rail-no-vr", "poor") not in rows
+    assert rows[("discriminator", "rail-fixed-w", "rail-no-disc", "expert")] == (
+        "3 v 0", "0.80", "no runs", "-", "-")
+    assert rows[("hindsight copy", "rail-no-vr", "rail-no-vr-no-hc", "all levels")] == (
+        "-", "-", "no runs", "-", "-")
+    assert rows[("hindsight copy", "rail", "rail-no-hc", "-")] == ("-", "no runs", "-", "-",
+                                                                   "-")
 
 
 def test_comparison_claims_each_verdict():

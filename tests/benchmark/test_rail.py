@@ -132,6 +132,27 @@ def test_each_ablation_changes_only_its_switch() -> None:
         assert config_to_dict(method.default_config()) == config
 
 
+def test_parts_kept_by_hand() -> None:
+    parts = {name: rail.parts_kept(get_method(name).config_type()) for name in RAIL_NAMES}
+    assert parts["rail"] == set(rail.PARTS)
+    assert parts["rail-no-vr"] == {"discriminator", "hindsight copy"}
+    assert parts["rail-no-vr-no-hc"] == {"discriminator"}
+    assert parts["rail-fixed-w"] == {"task reward", "discriminator", "hindsight copy"}
+    assert parts["rail-no-disc"] == {"task reward", "hindsight copy"}  # no weight to schedule
+
+
+def test_one_part_pairs_differ_in_their_part_and_none_is_missing() -> None:
+    from benchmark.report.tables import ONE_PART_PAIRS
+
+    parts = {name: rail.parts_kept(get_method(name).config_type()) for name in RAIL_NAMES}
+    for with_, without, part in ONE_PART_PAIRS:
+        assert parts[with_] - parts[without] == {part}, (with_, without)
+        assert parts[without] < parts[with_], (with_, without)
+    one_apart = {(a, b) for a in RAIL_NAMES for b in RAIL_NAMES
+                 if parts[b] < parts[a] and len(parts[a] - parts[b]) == 1}
+    assert one_apart == {(a, b) for a, b, _ in ONE_PART_PAIRS}
+
+
 class _FixedRewardTrainer:
     """Stands in for the discriminator: r_D of the i-th row is ``rewards[i]``."""
 
