@@ -282,7 +282,7 @@ def _paper(args: argparse.Namespace) -> int:
     if args.readme is not None:
         from benchmark.report.paper import splice_readme
 
-        print(splice_readme(args.readme, Path(out) / "tables" / "claims.md"))
+        print(splice_readme(args.readme, Path(out) / "tables"))
     return 0
 
 
@@ -330,8 +330,8 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
         parser.add_argument("--reps", type=int, default=None,
                             help="bootstrap resamples per interval (default: 50000)")
     paper.add_argument("--readme", type=Path, default=None,
-                       help="also fill this README's generated claims block from the new "
-                            "claims table")
+                       help="also fill this README's generated blocks (claims, final "
+                            "success per task) from the new tables")
     leaderboard.add_argument("--method", default=None,
                              help="first run this registered method under the protocol "
                                   "(resumable) into ENTRIES/<method>/, then rank it")

@@ -177,23 +177,51 @@ def _without_column(table: str, column: str) -> str:
 
 README_BEGIN = "<!-- railbench paper: claims (generated; do not edit) -->"
 README_END = "<!-- railbench paper: end of claims -->"
+README_FINALS_BEGIN = "<!-- railbench paper: final success (generated; do not edit) -->"
+README_FINALS_END = "<!-- railbench paper: end of final success -->"
 
 
-def splice_readme(readme: Path | str, claims_markdown: Path | str) -> Path:
-    """Replace the block between :data:`README_BEGIN` and :data:`README_END` of ``readme``
-    with the claims table of ``claims_markdown`` (a file ``write_paper`` wrote), so the
-    README shows the generated table, not a copy typed in."""
-    readme, claims_markdown = Path(readme), Path(claims_markdown)
+def _splice_block(text: str, where: Path, begin: str, end: str, body: str) -> str:
+    """``text`` with what stands between the markers ``begin`` and ``end`` replaced."""
+    if begin not in text or end not in text:
+        raise ValueError(f"{where}: no block {begin!r} ... {end!r} to fill")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return f"{head}{begin}\n{body}\n{end}{tail}"
+
+
+def _first_table(markdown: str, starting: str) -> str:
+    """The paragraph of ``markdown`` that begins with ``starting`` (a table)."""
+    return markdown[markdown.index(starting):].split("\n\n")[0]
+
+
+def splice_readme(readme: Path | str, tables_dir: Path | str) -> Path:
+    """Fill ``readme``'s two generated blocks from the tables ``write_paper`` wrote into
+    ``tables_dir``: the claims table (without its rules column) and, per task, the
+    method x demonstrations matrix of final success, so the README shows the generated
+    tables, not copies typed in."""
+    readme, tables_dir = Path(readme), Path(tables_dir)
     text = readme.read_text()
-    if README_BEGIN not in text or README_END not in text:
-        raise ValueError(f"{readme}: no block {README_BEGIN!r} ... {README_END!r} to fill")
-    claims = claims_markdown.read_text()
-    table = _without_column(claims[claims.index("| claim |"):].split("\n\n")[0], "rule")
-    head, rest = text.split(README_BEGIN, 1)
-    _, tail = rest.split(README_END, 1)
-    body = (f"{README_BEGIN}\n_From `{claims_markdown.as_posix()}` "
-            f"(`railbench paper --readme {readme.name}`)._\n\n{table}\n{README_END}")
-    return atomic_write_text(readme, head + body + tail)
+    command = f"`railbench paper --readme {readme.name}`"
+    claims_file = tables_dir / "claims.md"
+    claims = _without_column(_first_table(claims_file.read_text(), "| claim |"), "rule")
+    text = _splice_block(text, readme, README_BEGIN, README_END,
+                         f"_From `{claims_file.as_posix()}` ({command})._\n\n{claims}")
+    finals, legend = [], ""
+    for path in sorted(tables_dir.glob("final_success_*.md"),
+                       key=lambda p: task_sort_key(p.stem.removeprefix("final_success_"))):
+        matrix = path.read_text()
+        heading = matrix[matrix.index("### "):].split("\n", 1)[0].removeprefix("### ")
+        table = _first_table(matrix, "| method |")
+        finals.append(f"**{heading}** (`{path.as_posix()}`)\n\n{table}")
+        legend = legend or _first_table(matrix, "`-`:")
+    if not finals:
+        raise FileNotFoundError(f"{tables_dir}: no final_success_<task>.md; run "
+                                "`railbench paper` first")
+    text = _splice_block(text, readme, README_FINALS_BEGIN, README_FINALS_END,
+                         f"_From `{tables_dir.as_posix()}/` ({command})._\n\n"
+                         + "\n\n".join([*finals, legend]))
+    return atomic_write_text(readme, text)
 
 
 def write_leaderboard(inputs: PaperInputs, out: Path | str = DEFAULT_LEADERBOARD, *,

@@ -362,22 +362,45 @@ def test_a_spec_adds_its_planned_cells(tmp_path):
     assert "| - | rail-no-vr-no-hc | no runs |" in path.read_text()
 
 
-def test_the_readme_block_is_filled_from_the_claims_file(tmp_path) -> None:
-    from benchmark.report.paper import README_BEGIN, README_END, splice_readme
+def test_the_readme_blocks_are_filled_from_the_tables(tmp_path) -> None:
+    from benchmark.report.paper import (
+        README_BEGIN,
+        README_END,
+        README_FINALS_BEGIN,
+        README_FINALS_END,
+        splice_readme,
+    )
 
-    claims = tmp_path / "claims.md"
-    claims.write_text("# Claims\n\n> provenance\n\n| claim | verdict |\n|---|---|\n| a | ok |\n")
+    tables = tmp_path / "tables"
+    tables.mkdir()
+    (tables / "claims.md").write_text(
+        "# Claims\n\n> provenance\n\n| claim | rule | verdict |\n|---|---|---|\n"
+        "| a | r | ok |\n\nrules below\n")
+    for task, cell in (("PickAndPlace", "0.50"), ("Push", "0.90")):
+        (tables / f"final_success_{task}.md").write_text(
+            f"# Final success on {task}\n\n> provenance\n\n### {task}: final success\n\n"
+            f"| method | expert |\n|---|---|\n| rail | {cell} |\n\n`-`: not planned.\n\n"
+            "### per seed\n\n| method | seeds |\n|---|---|\n| rail | 3 |\n")
     readme = tmp_path / "README.md"
-    readme.write_text(f"intro\n{README_BEGIN}\nold\n{README_END}\nrest\n")
-    splice_readme(readme, claims)
+    readme.write_text(f"intro\n{README_BEGIN}\nold\n{README_END}\nmid\n"
+                      f"{README_FINALS_BEGIN}\nstale\n{README_FINALS_END}\nrest\n")
+    splice_readme(readme, tables)
     text = readme.read_text()
-    assert text.startswith("intro\n") and text.endswith(f"{README_END}\nrest\n")
-    assert "| a | ok |" in text and "old" not in text and "provenance" not in text
-    splice_readme(readme, claims)
+    assert text.startswith("intro\n") and text.endswith(f"{README_FINALS_END}\nrest\n")
+    claims_block = text[text.index(README_BEGIN):text.index(README_END)]
+    assert "| claim | verdict |\n|---|---|\n| a | ok |" in claims_block  # rules dropped
+    assert "provenance" not in text and "rules below" not in text
+    finals = text[text.index(README_FINALS_BEGIN):text.index(README_FINALS_END)]
+    assert "old" not in text and "stale" not in text and "| seeds |" not in finals
+    # Push before PickAndPlace (the tasks' order, not the files'), the legend once.
+    assert finals.index("**Push: final success**") < finals.index("**PickAndPlace: final")
+    assert "| rail | 0.90 |" in finals and "| rail | 0.50 |" in finals
+    assert finals.count("`-`: not planned.") == 1
+    splice_readme(readme, tables)
     assert readme.read_text() == text  # idempotent
-    readme.write_text("no block")
-    with pytest.raises(ValueError, match="no block"):
-        splice_readme(readme, claims)
+    readme.write_text(f"{README_BEGIN}\n{README_END}\n")
+    with pytest.raises(ValueError, match="final success"):
+        splice_readme(readme, tables)
 
 
 def test_claims_are_judged_pooled_and_on_each_task() -> None:
