@@ -190,8 +190,12 @@ def _splice_block(text: str, where: Path, begin: str, end: str, body: str) -> st
     return f"{head}{begin}\n{body}\n{end}{tail}"
 
 
-def _first_table(markdown: str, starting: str) -> str:
-    """The paragraph of ``markdown`` that begins with ``starting`` (a table)."""
+def _paragraph(path: Path, starting: str) -> str:
+    """The paragraph of the Markdown file ``path`` that begins with ``starting``."""
+    markdown = path.read_text()
+    if starting not in markdown:
+        raise ValueError(f"{path}: no paragraph starting {starting!r}; is it a file "
+                         "`railbench paper` wrote?")
     return markdown[markdown.index(starting):].split("\n\n")[0]
 
 
@@ -204,17 +208,16 @@ def splice_readme(readme: Path | str, tables_dir: Path | str) -> Path:
     text = readme.read_text()
     command = f"`railbench paper --readme {readme.name}`"
     claims_file = tables_dir / "claims.md"
-    claims = _without_column(_first_table(claims_file.read_text(), "| claim |"), "rule")
+    claims = _without_column(_paragraph(claims_file, "| claim |"), "rule")
     text = _splice_block(text, readme, README_BEGIN, README_END,
                          f"_From `{claims_file.as_posix()}` ({command})._\n\n{claims}")
     finals, legend = [], ""
     for path in sorted(tables_dir.glob("final_success_*.md"),
                        key=lambda p: task_sort_key(p.stem.removeprefix("final_success_"))):
-        matrix = path.read_text()
-        heading = matrix[matrix.index("### "):].split("\n", 1)[0].removeprefix("### ")
-        table = _first_table(matrix, "| method |")
+        heading = _paragraph(path, "### ").removeprefix("### ")
+        table = _paragraph(path, "| method |")
         finals.append(f"**{heading}** (`{path.as_posix()}`)\n\n{table}")
-        legend = legend or _first_table(matrix, "`-`:")
+        legend = legend or _paragraph(path, "`-`:")
     if not finals:
         raise FileNotFoundError(f"{tables_dir}: no final_success_<task>.md; run "
                                 "`railbench paper` first")

@@ -401,6 +401,11 @@ def test_the_readme_blocks_are_filled_from_the_tables(tmp_path) -> None:
     readme.write_text(f"{README_BEGIN}\n{README_END}\n")
     with pytest.raises(ValueError, match="final success"):
         splice_readme(readme, tables)
+    (tables / "final_success_Push.md").write_text("# Final success on Push\n\nnothing\n")
+    readme.write_text(text)
+    with pytest.raises(ValueError, match=r"final_success_Push.md: no paragraph starting '### '"):
+        splice_readme(readme, tables)
+    assert readme.read_text() == text  # nothing written on bad input
 
 
 def test_claims_are_judged_pooled_and_on_each_task() -> None:
