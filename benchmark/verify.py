@@ -14,7 +14,9 @@ The same exact comparison, with no training, answers a second question: when a c
 identity changed (a new config field, another final evaluation) and a study trained the
 cell again, did the new run repeat the earlier one's training? ``--earlier-in STUDY_DIR``
 pairs each run under the study that its index no longer lists with the listed run of the
-same task, method, demo level and seed, and says how many leading records are identical.
+same task, method, demo level and seed, and says how many leading records are identical,
+beside the CPU each run was trained on: floating-point kernels differ between CPU models,
+so two runs of one seed repeat each other only on the same model.
 
 ``python -m benchmark.verify --earlier-in results/studies/reduced --out results/audit/reruns.md``
 """
@@ -127,6 +129,16 @@ class Agreement:
     identical: int
     """Leading records equal in every field but wall times."""
     detail: str
+    cpus: tuple[str, str] = ("unknown", "unknown")
+    """The CPU models each run was trained on (earlier, later)."""
+
+
+def run_cpus(run: dict) -> str:
+    """The CPU models a run record's segments were trained on, in order, without repeats
+    (``unknown`` where its provenance has none)."""
+    segments = run.get("segments") or [run]
+    models = [s.get("provenance", {}).get("host", {}).get("cpu") or "unknown" for s in segments]
+    return " + ".join(dict.fromkeys(models))
 
 
 def _in_todays_schema(run: dict, record) -> dict:
@@ -147,8 +159,9 @@ def compare_runs(earlier: Path | str, later: Path | str) -> Agreement:
     rows = [[_in_todays_schema(run, r) for r in read_curve(d)]
             for run, d in zip(runs, (earlier, later), strict=True)]
     pairs = list(zip(*rows, strict=False))
+    cpus = (run_cpus(runs[0]), run_cpus(runs[1]))
     if not pairs:
-        return Agreement(earlier, later, 0, 0, "no records to compare")
+        return Agreement(earlier, later, 0, 0, "no records to compare", cpus)
     first_difference: dict[str, int] = {}  # field -> the env step it first differs at
     identical = None
     for index, (a, b) in enumerate(pairs):
@@ -174,7 +187,7 @@ def compare_runs(earlier: Path | str, later: Path | str) -> Agreement:
     extra = sorted(set().union(*(set(b) - set(a) for a, b in pairs)))
     if extra:
         detail += f"; not compared, recorded by the later run only: {', '.join(extra)}"
-    return Agreement(earlier, later, len(pairs), identical, detail)
+    return Agreement(earlier, later, len(pairs), identical, detail, cpus)
 
 
 def _cell_and_seed(directory: Path) -> tuple:
@@ -206,12 +219,16 @@ def render_agreements(agreements: Sequence[Agreement], study: Path,
              f"Each run under `{study.as_posix()}` that its `study.json` no longer lists (its "
              "run identity changed), beside the listed run of the same task, method, demo "
              "level and seed; their evaluation records compared in order, every field but "
-             "wall times, exactly.", "",
-             "| earlier run | grid's run | records | identical leading records | detail |",
-             "|---|---|---|---|---|"]
+             "wall times, exactly. Runs of one seed repeat each other on the same CPU model "
+             "only (its floating-point kernels differ from another's), so each run's CPU "
+             "stands beside it.", "",
+             "| earlier run | grid's run | CPU (earlier; grid's) | records | "
+             "identical leading records | detail |",
+             "|---|---|---|---|---|---|"]
     for a in agreements:
         lines.append(f"| `{a.earlier.relative_to(study).as_posix()}` | "
-                     f"`{a.later.relative_to(study).as_posix()}` | {a.records} | "
+                     f"`{a.later.relative_to(study).as_posix()}` | "
+                     f"{a.cpus[0]}; {a.cpus[1]} | {a.records} | "
                      f"{a.identical} | {a.detail} |")
     return "\n".join(lines) + "\n"
 

@@ -41,12 +41,15 @@ def test_a_run_of_the_commit_reproduces_and_a_tampered_one_does_not(tmp_path: Pa
     assert not tampered.reproduced and "critic_loss" in tampered.detail
 
 
-def _recorded_run(directory: Path, seed: int, rows: list[dict], schema: int = 3) -> None:
+def _recorded_run(directory: Path, seed: int, rows: list[dict], schema: int = 3,
+                  cpus: tuple[str, ...] = ()) -> None:
     directory.mkdir(parents=True)
     spec = {"task": "Push", "method": "rail", "demo_level": "poor", "seed": seed,
             "budget_env_steps": 200, "eval_episodes": 20}
+    segments = [{"provenance": {"host": {"cpu": cpu}}} for cpu in cpus]
     (directory / "run.json").write_text(json.dumps(
-        {"spec": spec, "method_config": {}, "provenance": {}, "schema_version": schema}))
+        {"spec": spec, "method_config": {}, "provenance": {}, "schema_version": schema,
+         **({"segments": segments} if segments else {})}))
     (directory / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
@@ -65,7 +68,8 @@ def test_earlier_runs_are_paired_with_the_grid_and_compared_exactly(tmp_path: Pa
     earlier = [schema_1(record(0, 0.0)), schema_1(record(100, 0.5)), schema_1(record(200, 0.9))]
     # The rerun: other wall times, the same training, 100 test episodes at the end.
     _recorded_run(study / "runs" / "new", 0,
-                  [record(0, 0.0, wall=7.0), record(100, 0.5, wall=8.0), record(200, 0.88, 100)])
+                  [record(0, 0.0, wall=7.0), record(100, 0.5, wall=8.0), record(200, 0.88, 100)],
+                  cpus=("Intel Xeon", "AMD EPYC", "AMD EPYC"))  # resumed on another machine
     _recorded_run(study / "runs" / "old", 0, earlier, schema=1)
     _recorded_run(study / "runs" / "orphan", 1, earlier, schema=1)  # no grid run of seed 1
     (study / "study.json").write_text(json.dumps({"runs": [{"directory": "runs/new"}]}))
@@ -73,6 +77,7 @@ def test_earlier_runs_are_paired_with_the_grid_and_compared_exactly(tmp_path: Pa
     assert [(a.name, b.name) for a, b in pairs] == [("old", "new")]
     agreement = verify.compare_runs(*pairs[0])
     assert (agreement.records, agreement.identical) == (3, 2)
+    assert agreement.cpus == ("unknown", "Intel Xeon + AMD EPYC")
     assert agreement.detail == ("differs from env step 200 (20 v 100 test episodes): "
                                 "episodes, success_rate (every other field identical "
                                 "throughout); not compared, recorded by the later run only: "
@@ -89,8 +94,8 @@ def test_earlier_runs_are_paired_with_the_grid_and_compared_exactly(tmp_path: Pa
         "".join(json.dumps(r) + "\n" for r in earlier))
     out = tmp_path / "reruns.md"
     assert verify.main(["--earlier-in", str(study), "--out", str(out)]) == 0
-    assert "| `runs/old` | `runs/new` | 3 | 2 | differs from env step 200 (20 v 100" in (
-        out.read_text())
+    assert ("| `runs/old` | `runs/new` | unknown; Intel Xeon + AMD EPYC | 3 | 2 | differs "
+            "from env step 200 (20 v 100") in out.read_text()
     with pytest.raises(FileNotFoundError, match="not a study directory"):
         verify.earlier_runs(tmp_path)
     with pytest.raises(SystemExit):
