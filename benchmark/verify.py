@@ -5,8 +5,10 @@ Runs are deterministic (same seed, same machine, same numbers), so training the 
 spec for its first ``steps`` env steps with the code of that commit, in a scratch git
 worktree, must give the recorded curve's first records exactly (every field but wall
 time: success, returns, distances and the diagnostics' means, all floats). Equal: the
-commit holds the run's code (for the path the prefix exercises). Different: it does not,
-and the run cannot stand behind a table.
+commit holds the run's code (for the path the prefix exercises). Different, on the CPU
+model the run was recorded on: it does not, and the run cannot stand behind a table.
+Different on another CPU model says nothing about the code (floating-point kernels differ
+between models), and the row says so.
 
 ``python -m benchmark.verify RUN_DIR... --steps 10000 --out results/audit/reproduction.md``
 
@@ -52,6 +54,20 @@ class Verification:
     """Env steps replayed."""
     reproduced: bool
     detail: str
+    cpus: tuple[str, str] = ("unknown", "unknown")
+    """The CPU models the run's replayed steps were recorded on and replayed on."""
+
+
+def segment_cpus(run: dict) -> list[str]:
+    """The CPU model each segment of a run record was trained on, in order (``unknown``
+    where its provenance has none; a run never resumed is one segment)."""
+    segments = run.get("segments") or [run]
+    return [s.get("provenance", {}).get("host", {}).get("cpu") or "unknown" for s in segments]
+
+
+def run_cpus(run: dict) -> str:
+    """A run's CPU models, in order, without repeats: ``A + B`` for a run resumed on B."""
+    return " + ".join(dict.fromkeys(segment_cpus(run)))
 
 
 def train_command(spec: dict, steps: int, out: Path) -> list[str]:
@@ -85,6 +101,7 @@ def verify_run(directory: Path | str, steps: int) -> Verification:
     if not commit:
         return Verification(directory, None, dirty, 0, steps, False, "no commit recorded")
     recorded = [r for r in read_curve(directory) if r.env_steps <= steps]
+    cpus = (segment_cpus(run)[0], provenance.cpu_model())
     with tempfile.TemporaryDirectory(prefix="railbench-verify-") as scratch:
         source = Path(scratch) / "source"
         subprocess.run(["git", "worktree", "add", "--detach", "-q", str(source), commit],
@@ -98,7 +115,7 @@ def verify_run(directory: Path | str, steps: int) -> Verification:
             if done.returncode != 0:
                 tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["?"]
                 return Verification(directory, commit, dirty, 0, steps, False,
-                                    f"the commit's code does not run the spec: {tail[0]}")
+                                    f"the commit's code does not run the spec: {tail[0]}", cpus)
             replayed = [r for r in read_curve(out) if r.env_steps <= steps]
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(source)],
@@ -108,13 +125,17 @@ def verify_run(directory: Path | str, steps: int) -> Verification:
         a, b = _comparable(ours), _comparable(theirs)
         if a != b:
             differing = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-            return Verification(directory, commit, dirty, len(pairs), steps, False,
-                                f"differs at env step {ours.env_steps} in {differing[:4]}")
+            detail = f"differs at env step {ours.env_steps} in {differing[:4]}"
+            if cpus[0] != cpus[1]:
+                detail += (f"; recorded on {cpus[0]}, replayed on {cpus[1]}: another CPU "
+                           "model's floating-point kernels differ, so this does not show "
+                           "that the commit's code differs")
+            return Verification(directory, commit, dirty, len(pairs), steps, False, detail, cpus)
     if len(recorded) != len(replayed) or not pairs:
         return Verification(directory, commit, dirty, len(pairs), steps, False,
-                            f"{len(recorded)} recorded vs {len(replayed)} replayed records")
+                            f"{len(recorded)} recorded vs {len(replayed)} replayed records", cpus)
     return Verification(directory, commit, dirty, len(pairs), steps, True,
-                        f"identical through env step {pairs[-1][0].env_steps}")
+                        f"identical through env step {pairs[-1][0].env_steps}", cpus)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,14 +152,6 @@ class Agreement:
     detail: str
     cpus: tuple[str, str] = ("unknown", "unknown")
     """The CPU models each run was trained on (earlier, later)."""
-
-
-def run_cpus(run: dict) -> str:
-    """The CPU models a run record's segments were trained on, in order, without repeats
-    (``unknown`` where its provenance has none)."""
-    segments = run.get("segments") or [run]
-    models = [s.get("provenance", {}).get("host", {}).get("cpu") or "unknown" for s in segments]
-    return " + ".join(dict.fromkeys(models))
 
 
 def _in_todays_schema(run: dict, record) -> dict:
@@ -245,11 +258,12 @@ def render(results: Sequence[Verification], steps: int,
              "commit it records (a scratch git worktree), then every field of its first "
              "evaluation records but wall times compared exactly with the recorded curve.",
              "",
-             "| run | commit | tree was dirty | env steps replayed | records compared | "
-             "reproduced | detail |", "|---|---|---|---|---|---|---|"]
+             "| run | commit | tree was dirty | CPU (recorded; replay) | env steps replayed | "
+             "records compared | reproduced | detail |", "|---|---|---|---|---|---|---|---|"]
     for result in results:
         lines.append(f"| `{result.directory.as_posix()}` | `{(result.commit or '-')[:7]}` | "
-                     f"{'yes' if result.dirty else 'no'} | {result.steps} | {result.compared} | "
+                     f"{'yes' if result.dirty else 'no'} | {result.cpus[0]}; {result.cpus[1]} | "
+                     f"{result.steps} | {result.compared} | "
                      f"{'yes' if result.reproduced else '**no**'} | {result.detail} |")
     return "\n".join(lines) + "\n"
 

@@ -39,6 +39,15 @@ def test_a_run_of_the_commit_reproduces_and_a_tampered_one_does_not(tmp_path: Pa
     curve.write_text("".join(json.dumps(row) + "\n" for row in rows))
     tampered = verify.verify_run(directory, 200)
     assert not tampered.reproduced and "critic_loss" in tampered.detail
+    assert "replayed on" not in tampered.detail  # same machine: the code differs
+    record = json.loads((directory / "run.json").read_text())
+    record["segments"][0]["provenance"]["host"]["cpu"] = "Some Other CPU"
+    (directory / "run.json").write_text(json.dumps(record))
+    elsewhere = verify.verify_run(directory, 200)
+    assert elsewhere.cpus == ("Some Other CPU", provenance.cpu_model())
+    assert not elsewhere.reproduced
+    assert "recorded on Some Other CPU, replayed on" in elsewhere.detail
+    assert "does not show that the commit's code differs" in elsewhere.detail
 
 
 def _recorded_run(directory: Path, seed: int, rows: list[dict], schema: int = 3,
