@@ -522,7 +522,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = argv
     handler: Handler = args.handler
     try:
-        return handler(args)
+        code = handler(args)
+        sys.stdout.flush()  # a reader that has gone shows here, not at interpreter exit
+        return code
+    except BrokenPipeError:
+        # ``railbench ... | head``: the reader closed the pipe; stop quietly, as Unix tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print(f"railbench {args.command}: interrupted; rerun the same command to continue "
               "(runs resume from their last checkpoint)", file=sys.stderr)
