@@ -156,3 +156,43 @@ def test_exploration_sources_mark_the_random_rows() -> None:
     np.testing.assert_array_equal(actions, plain)  # the same draws, the same actions
     np.testing.assert_array_equal(actions[~random_rows], np.float32(0.9))  # the policy's own
     assert (actions[random_rows] != np.float32(0.9)).all() and 30 < random_rows.sum() < 90
+
+
+def _zero_target_critic(agent: DDPGAgent) -> None:
+    """Q'(s', g, a) = 0 everywhere, so the TD target is the (clipped) reward itself."""
+    with torch.no_grad():
+        for parameter in agent.critic_target.parameters():
+            parameter.zero_()
+
+
+def test_the_hooks_reward_is_the_td_target() -> None:
+    # With Q' = 0 and no clipping above, y = r: the critic's loss and gradient must be those
+    # of mean((Q(s, g, a) - r_hook)^2), with the hook's per-row reward, not the task's.
+    agent = _agent(clip_positive_returns=False)
+    _zero_target_critic(agent)
+    batch = _batch(np.random.default_rng(4), size=6)
+    agent.update_normalizers(batch)
+    hooked = torch.tensor([3.0, -1.0, 0.5, 2.0, -0.25, 7.0])
+    t = agent.to_torch(batch)
+    hand_loss = (agent.critic(t.obs_goal, t.action) - hooked).square().mean()
+    expected = torch.autograd.grad(hand_loss, list(agent.critic.parameters()))
+    diagnostics = agent.train_step(batch, reward_hook=lambda _: hooked.clone())
+    assert diagnostics["target_mean"] == pytest.approx(float(hooked.mean()))
+    assert diagnostics["critic_loss"] == pytest.approx(float(hand_loss))
+    for gradient, parameter in zip(expected, agent.critic.parameters(), strict=True):
+        torch.testing.assert_close(parameter.grad, gradient)
+
+
+def test_the_td_target_clips_the_hooks_reward() -> None:
+    # The same with the default clip to [-1/(1-gamma), 0]: y = clip(r_hook, -50, 0).
+    agent = _agent()
+    _zero_target_critic(agent)
+    batch = _batch(np.random.default_rng(5), size=4)
+    agent.update_normalizers(batch)
+    hooked = torch.tensor([3.0, -1.0, -80.0, -0.5])
+    clipped = torch.tensor([0.0, -1.0, -50.0, -0.5])
+    t = agent.to_torch(batch)
+    hand_loss = (agent.critic(t.obs_goal, t.action) - clipped).square().mean()
+    diagnostics = agent.train_step(batch, reward_hook=lambda _: hooked.clone())
+    assert diagnostics["target_mean"] == pytest.approx(float(clipped.mean()))
+    assert diagnostics["critic_loss"] == pytest.approx(float(hand_loss))

@@ -323,3 +323,75 @@ def test_policy_only_discriminator_rows_need_policy_actions() -> None:
         rail.RAILConfig(discriminator_agent_actions="policy", random_action_probability=1.0)
     with pytest.raises(ValueError, match="discriminator_agent_actions"):
         rail.RAILConfig(discriminator_agent_actions="noise")
+
+
+CriticStepCase = tuple[dict[str, float], torch.Tensor, list[torch.Tensor], list[torch.Tensor]]
+
+
+def _critic_step_case(bound: bool, target_q: float) -> CriticStepCase:
+    """One ``RAILLearner.critic_step`` with a real agent and discriminator, the target
+    critic made to output ``target_q`` everywhere; returns the diagnostics, the reward
+    computed by hand (r_task + w * min(softplus(D), max_r_D) on the very rows the learner
+    samples), the gradient of the hand-built critic loss with TD target
+    ``clip(r + gamma * target_q, -50, upper)`` and the critic's actual gradient."""
+    from benchmark.core.ddpg import DDPGAgent, EnvDims
+    from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
+
+    config = dataclasses.replace(
+        rail.RAILConfig(), hidden_sizes=(16, 16), batch_size=5, demo_batch_size=3,
+        max_imitation_reward=0.7, bound_positive_returns=bound,
+        discriminator=rail.DiscriminatorConfig(hidden_sizes=(8,)))
+    generator = torch.Generator().manual_seed(0)
+    agent = DDPGAgent(EnvDims(6, 3, 4), config, generator)
+    with torch.no_grad():
+        for parameter in agent.critic_target.parameters():
+            parameter.zero_()
+        agent.critic_target.body.layers[-1].bias.fill_(target_q)
+    trainer = DiscriminatorTrainer(6 + 3 + 4, config.discriminator, generator)
+    schedule = rail.VariableRewardSchedule(config)
+    schedule.update(0.5)  # w = 0.1 + 0.9 * (1 - 0.05) = 0.955
+    agent_buffer = EpisodeReplayBuffer(2, HORIZON, 6, 3, 4, _never_reached, 0.8)
+    agent_buffer.store(dataclasses.replace(_tagged_demos(2), actions=np.full(
+        (2, HORIZON, 4), 0.3, np.float32)))
+    demo_buffer = _demo_buffer(_tagged_demos(3))
+    agent.update_normalizers(demo_buffer.sample(32, np.random.default_rng(1)))
+    learner = rail.RAILLearner(agent, trainer, schedule, agent_buffer, demo_buffer, config,
+                               np.random.default_rng(9))
+    # The rows critic_step will draw, from a generator in the same state.
+    rng = np.random.default_rng(9)
+    rows = rail.critic_batch(agent_buffer.sample(config.batch_size, rng), demo_buffer, config,
+                             rng)
+    t = agent.to_torch(rows)
+    imitation = trainer.reward(discriminator_inputs(t.obs_goal, t.action)).clamp(max=0.7)
+    reward = t.reward + schedule.weight * imitation
+    upper = rail.return_upper_bound(schedule.weight, config) if bound else None
+    target = (reward + config.gamma * target_q).clamp(-config.clip_return, upper)
+    loss = (agent.critic(t.obs_goal, t.action) - target).square().mean()
+    expected = list(torch.autograd.grad(loss, list(agent.critic.parameters())))
+    diagnostics = learner.critic_step()
+    return diagnostics, reward, expected, [p.grad for p in agent.critic.parameters()]
+
+
+def test_the_critic_learns_from_the_variable_reward() -> None:
+    # Q' = 0: the TD target is RAIL's reward r_task + w * r_D itself, row by row.
+    diagnostics, reward, expected, actual = _critic_step_case(bound=False, target_q=0.0)
+    assert diagnostics["reward_mean"] == pytest.approx(float(reward.mean()))
+    assert diagnostics["target_mean"] == pytest.approx(float(reward.mean()))
+    assert torch.unique(reward).numel() > 2  # per-row rewards, not one constant
+    for gradient, got in zip(expected, actual, strict=True):
+        torch.testing.assert_close(got, gradient)
+
+
+def test_bound_positive_returns_clips_targets_at_the_return_bound() -> None:
+    # Q' = 1000: y = r + 980 exceeds w * 0.7 / 0.02 = 33.4 on every row, so the bounded
+    # target is the bound; unbounded, it is r + 980.
+    bounded, _, expected, actual = _critic_step_case(bound=True, target_q=1000.0)
+    bound = 0.955 * 0.7 / (1 - 0.98)
+    assert bounded["q_upper_bound"] == pytest.approx(bound)
+    assert bounded["target_mean"] == pytest.approx(bound)
+    for gradient, got in zip(expected, actual, strict=True):
+        torch.testing.assert_close(got, gradient)
+    unbounded, reward, expected, actual = _critic_step_case(bound=False, target_q=1000.0)
+    assert unbounded["target_mean"] == pytest.approx(float(reward.mean()) + 980.0, rel=1e-5)
+    for gradient, got in zip(expected, actual, strict=True):
+        torch.testing.assert_close(got, gradient)
