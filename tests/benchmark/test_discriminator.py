@@ -86,3 +86,52 @@ def test_training_separates_expert_from_agent_inputs() -> None:
     assert last["d_expert"] > 0.8 > 0.2 > last["d_agent"]
     assert last["discriminator_bce"] < first["discriminator_bce"]
     assert (trainer.reward(expert).mean() > trainer.reward(agent).mean()).item()
+
+
+class _Quadratic(torch.nn.Module):
+    """logit = a * sum(x^2): the input gradient 2 a x differs at every point."""
+
+    def __init__(self, a: float) -> None:
+        super().__init__()
+        self.a = torch.nn.Parameter(torch.tensor(a))
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        return self.a * inputs.square().sum(dim=-1)
+
+
+def test_wgan_gp_is_taken_at_the_interpolates() -> None:
+    expert = torch.tensor([[1.0, 0.0], [0.0, 2.0], [3.0, 1.0], [-1.0, -1.0]])
+    agent = torch.tensor([[0.0, 0.5], [1.0, 1.0], [-2.0, 0.0], [0.5, 0.25]])
+    discriminator = _Quadratic(0.75)
+    penalty = gradient_penalty(discriminator, expert, agent, "wgan-gp",
+                               torch.Generator().manual_seed(3))
+    # The same draw: one u per pair, x_hat = u x_E + (1 - u) x_A, |grad| = 2 a |x_hat|.
+    u = torch.rand(4, 1, generator=torch.Generator().manual_seed(3))
+    assert len(set(u.flatten().tolist())) == 4
+    norms = (u * expert + (1 - u) * agent).norm(dim=-1)
+    assert penalty.item() == pytest.approx(((2 * 0.75 * norms - 1) ** 2).mean().item())
+    # Not the expert inputs' gradient (the penalty there is another number).
+    at_expert = ((2 * 0.75 * expert.norm(dim=-1) - 1) ** 2).mean().item()
+    assert abs(penalty.item() - at_expert) > 1.0
+    # Differentiable w.r.t. D's weights: d/da mean((2a|x|-1)^2) = mean(2 (2a|x|-1) 2|x|).
+    penalty.backward()
+    assert discriminator.a.grad.item() == pytest.approx(
+        (2 * (2 * 0.75 * norms - 1) * 2 * norms).mean().item())
+
+
+def test_r1_is_taken_at_the_expert_inputs() -> None:
+    expert = torch.tensor([[1.0, 0.0], [0.0, 2.0], [3.0, 1.0]])
+    agent = torch.tensor([[5.0, 5.0], [4.0, 4.0], [6.0, 6.0]])
+    discriminator = _Quadratic(0.5)
+    penalty = gradient_penalty(discriminator, expert, agent, "r1")
+    # |grad|^2 = |2 a x_E|^2 = |x_E|^2 at a = 0.5: 1, 4, 10.
+    assert penalty.item() == pytest.approx(5.0)
+    penalty.backward()  # d/da mean(4 a^2 |x|^2) = mean(8 a |x|^2) = 4 * 5
+    assert discriminator.a.grad.item() == pytest.approx(20.0)
+
+
+def test_gradient_penalty_refuses_bad_input() -> None:
+    with pytest.raises(ValueError, match="equal expert and agent batch shapes"):
+        gradient_penalty(_Quadratic(1.0), torch.zeros(3, 2), torch.zeros(2, 2), "wgan-gp")
+    with pytest.raises(ValueError, match="unknown gradient penalty 'l2'"):
+        gradient_penalty(_Quadratic(1.0), torch.zeros(3, 2), torch.zeros(3, 2), "l2")
