@@ -251,3 +251,30 @@ def test_profile_bands_agree_with_rliable(reference):
             low, high = np.array(run[algo])
             assert np.max(np.abs(ours.low - low)) <= PROFILE_TOLERANCE, algo
             assert np.max(np.abs(ours.high - high)) <= PROFILE_TOLERANCE, algo
+
+
+def test_difference_interval_resamples_x_and_y_independently():
+    # X = Y = [0, 1] in one stratum. Resampled independently, mean(X*) - mean(Y*) is -1 with
+    # probability 1/16 (X* = [0, 0], Y* = [1, 1]) and +1 likewise, so at 20,000 resamples the
+    # 2.5% and 97.5% quantiles are -1 and +1 (about 1,250 draws at each end, 500 needed).
+    # Resampled with the same indices (paired), every difference would be 0.
+    diff = stats.difference_interval([[0.0, 1.0]], [[0.0, 1.0]], "mean", rng=0, reps=20_000)
+    assert (diff.point, diff.low, diff.high) == (0.0, -1.0, 1.0)
+
+
+def test_difference_interval_equals_its_draws_reproduced_by_hand():
+    # Two strata of 3 runs each; the draws are X's strata in order, then Y's, each an
+    # integers(0, 3, (reps, 3)) array of one generator; the statistic is the mean of the
+    # stratum means; the interval the 2.5/97.5 percentiles (linear interpolation).
+    x = np.array([[0.1, 0.7], [0.4, 0.2], [0.9, 0.5]])
+    y = np.array([[0.3, 0.0], [0.8, 0.6], [0.2, 0.1]])
+    reps = 9
+    rng = np.random.default_rng(11)
+    draws = [rng.integers(0, 3, size=(reps, 3)) for _ in range(4)]
+    x_means = (x[draws[0], 0].mean(axis=1) + x[draws[1], 1].mean(axis=1)) / 2
+    y_means = (y[draws[2], 0].mean(axis=1) + y[draws[3], 1].mean(axis=1)) / 2
+    low, high = np.percentile(x_means - y_means, [2.5, 97.5])
+    diff = stats.difference_interval(x, y, "mean", rng=np.random.default_rng(11), reps=reps)
+    assert diff.point == pytest.approx(x.mean() - y.mean(), abs=EXACT)
+    assert (diff.low, diff.high) == pytest.approx((low, high), abs=EXACT)
+    assert diff.low < diff.high
