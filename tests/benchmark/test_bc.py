@@ -119,3 +119,37 @@ def test_bc_learns_reach_from_fifty_expert_demos() -> None:
           f"{wall_s:.1f} s wall")
     assert record.success_rate >= 0.8
     assert record.diagnostics["validation_loss"] < 0.01
+
+
+def test_bc_evaluates_the_weights_of_its_best_validation_epoch(monkeypatch) -> None:
+    # The policy BC evaluates, run again on the validation transitions (the same split,
+    # from the run's "method" stream), must score the best validation loss of the fit,
+    # not the loss of the last epoch it trained.
+    from benchmark.common.seeding import numpy_generator
+
+    evaluated = []
+
+    class CapturingEvaluator(bc.Evaluator):
+        def evaluate(self, env_steps, policy, diagnostics=None):
+            evaluated.append(policy)
+            return super().evaluate(env_steps, policy, diagnostics)
+
+    monkeypatch.setattr(bc, "Evaluator", CapturingEvaluator)
+    demos = _reach_demos(4)
+    config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(32,), max_epochs=60, patience=3,
+                                 learning_rate=3e-2, batch_size=32)
+    seed = 5
+    records = bc.BC().train(lambda: tasks.make("Reach"), demos, 0, seed, config,
+                            evaluation=EvaluationConfig(episodes=1))
+    diagnostics = records[0].diagnostics
+    # Training went on past the best epoch, so the last weights are not the best ones.
+    assert diagnostics["epochs"] == diagnostics["best_epoch"] + 1 + 3 < 60
+    episodes = EpisodeArrays.from_episodes(demos)
+    _, validation = bc.split_episodes(4, config.validation_fraction,
+                                      numpy_generator(seed, "method"))
+    obs, goal, action = bc.transitions(episodes, validation)
+    (policy,) = evaluated
+    predicted = np.stack([policy({"observation": o, "desired_goal": g})
+                          for o, g in zip(obs, goal, strict=True)])
+    loss = float(np.mean((predicted - action) ** 2))
+    assert loss == pytest.approx(diagnostics["validation_loss"], rel=1e-5)
