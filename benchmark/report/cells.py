@@ -1,12 +1,14 @@
-"""The results table, read for the paper: finished runs, their final success, and the grid
-of cells (task x method x demonstration level) they fall in.
+"""The results table, read for the paper: finished runs, their learning curves and final
+success, and the grid of cells (task x method x demonstration level) they fall in.
 
 Every paper output reads the table built by :mod:`benchmark.results` through this module,
 so the choices made here hold for all of them:
 
 - only runs whose ``run_state`` is ``done`` count (an unfinished run would pull its cell
   down; a failed one says nothing about the method);
-- a run's *final success* is :func:`final_success` (one function, one choice);
+- a run's *final success* is :func:`final_success` (one function, one choice), and its
+  curve (:func:`run_curve`) ends at that value, so every metric of
+  :mod:`benchmark.report.metrics` reads the same final point;
 - a method that uses no demonstrations has one cell per task, at level ``none``;
 - the grid is every cell of the table (whatever its runs' states) plus every cell an
   optional study spec plans, so that a planned cell without finished runs is printed as
@@ -23,6 +25,7 @@ import pandas as pd
 
 import tasks
 from benchmark.demos.quality import LEVELS
+from benchmark.report.metrics import Curve, Metric, get_metric, make_curve
 from benchmark.report.stats import Interval, interval_estimate, keyed_generator
 
 REQUIRED_COLUMNS = ("study", "task", "method", "demo_level", "seed", "env_steps",
@@ -113,10 +116,23 @@ def final_success(run: pd.DataFrame) -> float:
     return float(last["success_rate"])
 
 
+def run_curve(run: pd.DataFrame) -> Curve:
+    """One run's learning curve (:class:`benchmark.report.metrics.Curve`): success at each
+    evaluated env step, the last point replaced by :func:`final_success`, and the run's
+    budget (its last evaluated env step where the table records no budget)."""
+    budget = _optional_int(run.iloc[0], "budget_env_steps")
+    curve = make_curve(run["env_steps"], run["success_rate"],
+                       int(run["env_steps"].max()) if budget is None else budget)
+    success = curve.success.copy()
+    success[-1] = final_success(run)
+    return Curve(curve.env_steps, success, curve.budget)
+
+
 def final_success_table(results: pd.DataFrame) -> pd.DataFrame:
     """One row per finished run: task, method, demo_level (``none`` without demos), seed,
     demo_success_rate, budget_env_steps, env_steps (of its last evaluation),
-    final_success, and git_commit/git_dirty where recorded; sorted by cell and seed."""
+    final_success, curve (:func:`run_curve`), and git_commit/git_dirty where recorded;
+    sorted by cell and seed."""
     check_columns(results)
     done = _with_labels(results[results["run_state"] == DONE])
     rows = []
@@ -130,11 +146,13 @@ def final_success_table(results: pd.DataFrame) -> pd.DataFrame:
             "budget_env_steps": _optional_int(first, "budget_env_steps"),
             "env_steps": int(run["env_steps"].max()),
             "final_success": final_success(run),
+            "curve": run_curve(run),
             "git_commit": first.get("git_commit") if "git_commit" in run.columns else None,
             "git_dirty": first.get("git_dirty") if "git_dirty" in run.columns else None,
         })
     columns = ["task", "method", "demo_level", "seed", "demo_success_rate",
-               "budget_env_steps", "env_steps", "final_success", "git_commit", "git_dirty"]
+               "budget_env_steps", "env_steps", "final_success", "curve", "git_commit",
+               "git_dirty"]
     table = pd.DataFrame(rows, columns=columns)
     if table.empty:
         return table
@@ -168,6 +186,8 @@ class Cell:
     demo_success: float | None
     """The demonstrations' measured success (None without demos or when unrecorded)."""
     budget_env_steps: int | None
+    curves: tuple[Curve, ...] = ()
+    """Each seed's learning curve, in the order of ``seeds`` (what every metric reads)."""
 
     @property
     def key(self) -> CellKey:
@@ -176,6 +196,23 @@ class Cell:
     @property
     def runs(self) -> int:
         return len(self.seeds)
+
+    def values(self, metric: str | Metric) -> np.ndarray:
+        """One value per seed of a metric (:mod:`benchmark.report.metrics`) by name."""
+        metric = get_metric(metric) if isinstance(metric, str) else metric
+        if metric.name == "final_success":
+            return self.finals
+        if len(self.curves) != len(self.seeds):
+            raise ValueError(f"cell {'/'.join(self.key)}: no learning curves to compute "
+                             f"{metric.name} from")
+        return np.array([metric(curve) for curve in self.curves], dtype=float)
+
+    def reached(self, metric: str | Metric) -> int:
+        """How many seeds reached a steps-to-threshold metric's threshold (all seeds for
+        an uncensored metric)."""
+        metric = get_metric(metric) if isinstance(metric, str) else metric
+        return sum(metric.reached(curve) for curve in self.curves) if metric.censored \
+            else self.runs
 
 
 def cells(finals: pd.DataFrame) -> dict[CellKey, Cell]:
@@ -198,7 +235,8 @@ def cells(finals: pd.DataFrame) -> dict[CellKey, Cell]:
         out[key] = Cell(*key, seeds=tuple(int(s) for s in seeds),
                         finals=group["final_success"].to_numpy(dtype=float),
                         demo_success=float(demo.mean()) if len(demo) else None,
-                        budget_env_steps=budgets[0] if budgets else None)
+                        budget_env_steps=budgets[0] if budgets else None,
+                        curves=tuple(group["curve"]) if "curve" in group.columns else ())
     return out
 
 
@@ -280,19 +318,33 @@ def cell_curves(results: pd.DataFrame, key: CellKey, column: str = "success_rate
 
 @dataclasses.dataclass(frozen=True)
 class CellSummary:
-    """A cell's final success: mean and IQM over its seeds with 95% bootstrap intervals."""
+    """A cell's metric: mean and IQM over its seeds with 95% bootstrap intervals."""
 
     cell: Cell
     mean: Interval
     iqm: Interval
+    metric: str = "final_success"
+    reached: int | None = None
+    """Seeds that reached the threshold of a steps-to-threshold metric (else None)."""
 
 
-def summarize(cell: Cell, *, seed: int, reps: int) -> CellSummary:
-    """Mean and IQM of a cell's final success over seeds, with percentile intervals of a
+def metric_key(metric: str) -> str:
+    """The bootstrap generator's key of a metric (``final`` for final success, as before
+    the other metrics existed, so its intervals did not move)."""
+    return "final" if metric == "final_success" else metric
+
+
+def summarize(cell: Cell, *, seed: int, reps: int, metric: str = "final_success",
+              ) -> CellSummary:
+    """Mean and IQM of a cell's metric over seeds, with percentile intervals of a
     bootstrap over its seeds (the cell is one stratum), each from its own generator keyed
-    by the cell, so a cell's interval does not depend on which other cells exist."""
-    mean = interval_estimate([cell.finals], "mean", reps=reps,
-                             rng=keyed_generator(seed, "final", *cell.key, "mean"))
-    iqm = interval_estimate([cell.finals], "iqm", reps=reps,
-                            rng=keyed_generator(seed, "final", *cell.key, "iqm"))
-    return CellSummary(cell, mean, iqm)
+    by the cell and metric, so a cell's interval does not depend on which other cells
+    exist."""
+    values = cell.values(metric)
+    key = metric_key(metric)
+    mean = interval_estimate([values], "mean", reps=reps,
+                             rng=keyed_generator(seed, key, *cell.key, "mean"))
+    iqm = interval_estimate([values], "iqm", reps=reps,
+                            rng=keyed_generator(seed, key, *cell.key, "iqm"))
+    censored = get_metric(metric).censored
+    return CellSummary(cell, mean, iqm, metric, cell.reached(metric) if censored else None)

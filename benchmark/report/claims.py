@@ -6,13 +6,20 @@ sub-optimal demonstrator by a large margin, (c) gains from its variable reward (
 from its hindsight copy (HC), (e) beats GAIL and (f) BC, (g) converges. Claim (c2), the
 discriminator's part, is ours: it makes the "adversarial" in RAIL a claim that can fail.
 
-Every verdict is computed here from final success (:func:`benchmark.report.cells.
-final_success`) with the statistics of :mod:`benchmark.report.stats`; a verdict is
-``supported``, ``not supported`` or ``inconclusive`` (with the reason), and the rule that
-gave it is printed beside it. A claim whose control has no runs is ``inconclusive (no runs
-of X)``, never silently dropped. Each claim is judged on the cells of all tasks pooled
-(strata are task x demo level) and, when there are several tasks, on each task alone: a
-pooled verdict could hide a task where the claim fails.
+Each claim is judged on the quantity the paper names (:data:`CLAIM_METRICS`): the hindsight
+copy is "designed to speed up the learning" and the discriminator is ours, so (c2) and (d)
+are judged on learning speed (``auc``, ``steps_to_0.8``) as well as final success; (c), VR
+letting the agent outperform the demonstrator, on final success and ``auc``; (e) "sample-
+efficiently" at equal env steps (GAIL's success at rail's budget) beside final v final.
+Every metric comes from :mod:`benchmark.report.metrics` and every statistic from
+:mod:`benchmark.report.stats`; a claim judged on two metrics has a row and a verdict per
+metric, never one merged word. A verdict is ``supported``, ``not supported`` or
+``inconclusive`` (with the reason), and the rule that gave it (worded once, by
+:func:`comparison_rule`, :func:`robustness_rule`, :func:`margin_rule` and
+:data:`CONVERGENCE_RULE`) is printed beside it. A claim whose control has no runs is
+``inconclusive (no runs of X)``, never silently dropped. Each claim is judged on the cells
+of all tasks pooled (strata are task x demo level) and, when there are several tasks, on
+each task alone: a pooled verdict could hide a task where the claim fails.
 """
 
 from __future__ import annotations
@@ -32,13 +39,23 @@ from benchmark.report.cells import (
     level_label,
     task_sort_key,
 )
+from benchmark.report.metrics import get_metric
 from benchmark.report.stats import (
     Interval,
     difference_interval,
     interval_estimate,
     keyed_generator,
 )
-from benchmark.report.tables import Comparison, Table, compare, number, with_interval
+from benchmark.report.tables import (
+    METRIC_NOTE,
+    Comparison,
+    Table,
+    compare,
+    metric_interval,
+    metric_number,
+    number,
+    with_interval,
+)
 
 SUPPORTED = "supported"
 NOT_SUPPORTED = "not supported"
@@ -60,22 +77,58 @@ PLATEAU_WINDOW = 5
 CONVERGENCE_COLUMNS = ("diag_d_expert", "diag_d_agent", "diag_imitation_weight",
                        "diag_critic_loss", "diag_discriminator_loss", "diag_q_mean")
 
-COMPARISON_RULE = (f"supported if the 95% CI of IQM(rail) - IQM(X) over the cells both ran "
-                   f"lies above 0; not supported if it lies below 0; inconclusive otherwise, "
-                   f"or when a cell has fewer than {MIN_SEEDS} seeds of either")
+FINAL = "final_success"
+AUC = "auc"
+STEPS = "steps_to_0.8"
+CLAIM_METRICS: dict[str, tuple[str, ...]] = {
+    "a": (FINAL, AUC), "b": (FINAL, AUC), "c": (FINAL, AUC), "c2": (AUC, STEPS, FINAL),
+    "d": (AUC, STEPS, FINAL), "e": (FINAL, "success at rail's budget"), "f": (FINAL,),
+    "g": (FINAL,),
+}
+"""The metrics each claim is judged on, in the order its rows are printed (fixed before
+the tables were rebuilt on them)."""
+AT_RAILS_BUDGET = "success at rail's budget"
+"""(e) at equal env steps: rail's final success against X's success at rail's budget."""
+
+
+def comparison_rule(metric: str = FINAL) -> str:
+    """The comparison rule on ``metric``, with X for the control."""
+    if metric == AT_RAILS_BUDGET:
+        difference = "IQM(rail's final success) - IQM(X's success at rail's budget)"
+    elif get_metric(metric).higher_is_better:
+        difference = f"IQM(rail) - IQM(X) of {metric}"
+    else:
+        difference = f"IQM(X) - IQM(rail) of {metric} (env steps rail saves)"
+    return (f"supported if the 95% CI of {difference} over the cells both ran lies above 0; "
+            f"not supported if it lies below 0; inconclusive otherwise, or when a cell has "
+            f"fewer than {MIN_SEEDS} seeds of either")
+
+
+COMPARISON_RULE = comparison_rule(FINAL)
 SEVERAL_CONTROLS_RULE = ("judged against each control by the comparison rule; supported if "
                          "supported against every control; not supported if not supported "
                          "against any; inconclusive otherwise (a control without runs "
                          "leaves it inconclusive)")
-ROBUSTNESS_RULE = (f"for each level below expert, the 95% CI of IQM(rail at that level) - "
-                   f"IQM(rail, expert) of the same task: supported if every CI lies above "
-                   f"-{ROBUSTNESS_MARGIN:.2f}; not supported if any lies below "
-                   f"-{ROBUSTNESS_MARGIN:.2f}; inconclusive otherwise, without expert and "
-                   f"lower-level cells, or with fewer than {MIN_SEEDS} seeds in one")
-MARGIN_RULE = (f"for each level below expert, the 95% CI of IQM(rail) minus the "
-               f"demonstrations' measured success: supported if every CI lies above "
-               f"{LARGE_MARGIN:.2f}; not supported if any lies below {LARGE_MARGIN:.2f}; "
-               f"inconclusive otherwise or with fewer than {MIN_SEEDS} seeds in a cell")
+
+
+def robustness_rule(metric: str = FINAL) -> str:
+    return (f"for each level below expert, the 95% CI of IQM(rail at that level) - "
+            f"IQM(rail, expert) of {metric} on the same task: supported if every CI lies "
+            f"above -{ROBUSTNESS_MARGIN:.2f}; not supported if any lies below "
+            f"-{ROBUSTNESS_MARGIN:.2f}; inconclusive otherwise, without expert and "
+            f"lower-level cells, or with fewer than {MIN_SEEDS} seeds in one")
+
+
+def margin_rule(metric: str = FINAL) -> str:
+    return (f"for each level below expert, the 95% CI of IQM(rail's {metric}) minus the "
+            f"demonstrations' measured success: supported if every CI lies above "
+            f"{LARGE_MARGIN:.2f}; not supported if any lies below {LARGE_MARGIN:.2f}; "
+            f"inconclusive otherwise or with fewer than {MIN_SEEDS} seeds in a cell; the "
+            f"verdict at each level is printed in the evidence")
+
+
+ROBUSTNESS_RULE = robustness_rule(FINAL)
+MARGIN_RULE = margin_rule(FINAL)
 CONVERGENCE_RULE = (f"over rail's finished runs: not supported if a diagnostic turns "
                     f"non-finite after its first record, or mean Q exceeds "
                     f"diag_q_upper_bound where recorded; else, with d = mean success of "
@@ -109,6 +162,8 @@ class ClaimResult:
     verdict: Verdict
     tasks: str = ""
     """The tasks whose cells were judged (``Push + PickAndPlace`` when pooled)."""
+    metric: str = FINAL
+    """The metric the verdict is computed on."""
 
 
 # --- verdict rules ------------------------------------------------------------------------
@@ -157,12 +212,33 @@ def _worst(verdicts: Sequence[Verdict], missing: str) -> Verdict:
 # --- the claims ----------------------------------------------------------------------------
 
 
+def _at_rails_budget(cells: Mapping[CellKey, Cell], control: str) -> str | None:
+    """The metric reading ``control``'s curve at rail's budget on the cells both ran (None
+    when rail's budgets differ between those cells, or without common cells)."""
+    budgets = {cell.budget_env_steps for (t, m, lv), cell in cells.items()
+               if m == METHOD and (t, control, lv) in cells}
+    if len(budgets) != 1 or None in budgets:
+        return None
+    (budget,) = budgets
+    return f"success_at_{budget // 1000}k" if budget % 1000 == 0 else None
+
+
 def _comparison_claim(key: str, claim: str, controls: Sequence[str],
-                      cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> ClaimResult:
+                      cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
+                      metric: str = FINAL) -> ClaimResult:
     methods_with_runs = {m for _, m, _ in cells}
     parts, verdicts = [], []
     for control in controls:
-        comparison = compare(cells, METHOD, control, seed=seed, reps=reps)
+        own_metric, control_metric = metric, None
+        if metric == AT_RAILS_BUDGET:
+            own_metric, control_metric = FINAL, _at_rails_budget(cells, control)
+            if control_metric is None and control in methods_with_runs:
+                verdicts.append(Verdict(INCONCLUSIVE, f"no single rail budget on the cells "
+                                                      f"of rail and {control}"))
+                parts.append(f"{control}: no single rail budget")
+                continue
+        comparison = compare(cells, METHOD, control, seed=seed, reps=reps, metric=own_metric,
+                             control_metric=control_metric)
         verdict = comparison_verdict(comparison, control in methods_with_runs)
         verdicts.append(verdict)
         if comparison.iqm_difference is None or comparison.improvement is None:
@@ -170,15 +246,33 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
                          else f"{control}: no runs")
             continue
         budgets = _budgets(comparison)
-        parts.append(f"{control}, cells {comparison.cells_text()}: IQM {METHOD} - {control} = "
-                     f"{with_interval(comparison.iqm_difference, signed=True)}; "
-                     f"P({METHOD} > {control}) = {with_interval(comparison.improvement)}"
-                     + (f"; {budgets}" if budgets else ""))
+        better = ">" if get_metric(own_metric).higher_is_better else "faster than"
+        read = f" (X's {control_metric})" if control_metric else ""
+        parts.append(f"{control}, cells {comparison.cells_text()}: "
+                     f"{comparison.difference_text()}{read} = "
+                     f"{metric_interval(own_metric, comparison.iqm_difference, signed=True)}"
+                     f"; P({METHOD} {better} {control}) = "
+                     f"{with_interval(comparison.improvement)}"
+                     + _reached_text(comparison) + (f"; {budgets}" if budgets else ""))
     verdict = verdicts[0] if len(verdicts) == 1 else combine(verdicts)
-    rule = COMPARISON_RULE.replace("X", controls[0]) if len(controls) == 1 else (
-        f"X in {', '.join(controls)}: " + SEVERAL_CONTROLS_RULE + "; comparison rule: "
-        + COMPARISON_RULE)
-    return ClaimResult(key, claim, ", ".join(controls), "; ".join(parts), rule, verdict)
+    rule = comparison_rule(metric)
+    rule = rule.replace("X", controls[0]) if len(controls) == 1 else (
+        f"X in {', '.join(controls)}: " + SEVERAL_CONTROLS_RULE + "; comparison rule: " + rule)
+    return ClaimResult(key, claim, ", ".join(controls), "; ".join(parts), rule, verdict,
+                       metric=metric)
+
+
+def _reached_text(comparison: Comparison) -> str:
+    """For a censored metric, how many seeds of each side reached the threshold."""
+    metric = get_metric(comparison.metric)
+    if not metric.censored:
+        return ""
+    own = sum(a.reached(metric) for a, _ in comparison.cells)
+    other = sum(b.reached(metric) for _, b in comparison.cells)
+    runs = (sum(a.runs for a, _ in comparison.cells), sum(b.runs for _, b in comparison.cells))
+    return (f"; reached {metric.threshold:g}: {comparison.method} {own}/{runs[0]}, "
+            f"{comparison.control} {other}/{runs[1]} seeds (the others counted at their "
+            "budget)")
 
 
 def _budgets(comparison: Comparison) -> str:
@@ -193,15 +287,18 @@ def _budgets(comparison: Comparison) -> str:
             "env steps")
 
 
-def robustness_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> ClaimResult:
-    """(a): :data:`ROBUSTNESS_RULE`."""
+def robustness_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
+                     metric: str = FINAL) -> ClaimResult:
+    """(a): :func:`robustness_rule`."""
     parts, verdicts, few = [], [], False
+    key = "robust" if metric == FINAL else f"robust-{metric}"
     for (task, method, level), cell in cells.items():
         expert = cells.get((task, METHOD, EXPERT))
         if method != METHOD or level == EXPERT or expert is None:
             continue
-        difference = difference_interval([cell.finals], [expert.finals], "iqm", reps=reps,
-                                         rng=keyed_generator(seed, "robust", task, level))
+        difference = difference_interval([cell.values(metric)], [expert.values(metric)],
+                                         "iqm", reps=reps,
+                                         rng=keyed_generator(seed, key, task, level))
         few |= min(cell.runs, expert.runs) < MIN_SEEDS
         verdicts.append(_margin_verdict(difference, -ROBUSTNESS_MARGIN))
         parts.append(f"{task}/{level} - {task}/expert ({cell.runs} v {expert.runs} seeds): "
@@ -211,7 +308,7 @@ def robustness_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> 
         verdict = Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell")
     return ClaimResult("a", "robust to the quality of the demonstrations",
                        "rail with expert demonstrations", "; ".join(parts) or "none",
-                       ROBUSTNESS_RULE, verdict)
+                       robustness_rule(metric), verdict, metric=metric)
 
 
 def _margin_verdict(interval: Interval, margin: float) -> Verdict:
@@ -222,9 +319,12 @@ def _margin_verdict(interval: Interval, margin: float) -> Verdict:
     return Verdict(INCONCLUSIVE, f"a CI contains {number(margin, signed=margin < 0)}")
 
 
-def margin_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> ClaimResult:
-    """(b): :data:`MARGIN_RULE`."""
+def margin_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
+                 metric: str = FINAL) -> ClaimResult:
+    """(b): :func:`margin_rule`, with the verdict at each level in the evidence, so that a
+    level whose demonstrator leaves no room cannot hide the others."""
     parts, verdicts, few = [], [], False
+    key = "final" if metric == FINAL else metric
     for (task, method, level), cell in cells.items():
         if method != METHOD or level in (EXPERT, level_label(None)):
             continue
@@ -232,21 +332,22 @@ def margin_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int) -> Clai
             parts.append(f"{task}/{level}: demonstrations' success not recorded")
             verdicts.append(Verdict(INCONCLUSIVE, "a demonstrator's success is unrecorded"))
             continue
-        own = interval_estimate([cell.finals], "iqm", reps=reps,
-                                rng=keyed_generator(seed, "final", *cell.key, "iqm"))
+        own = interval_estimate([cell.values(metric)], "iqm", reps=reps,
+                                rng=keyed_generator(seed, key, *cell.key, "iqm"))
         margin = Interval(own.point - cell.demo_success, own.low - cell.demo_success,
                           own.high - cell.demo_success)
         few |= cell.runs < MIN_SEEDS
-        verdicts.append(_margin_verdict(margin, LARGE_MARGIN))
+        level_verdict = _margin_verdict(margin, LARGE_MARGIN)
+        verdicts.append(level_verdict)
         parts.append(f"{task}/{level} ({cell.runs} seeds): IQM {number(own.point)} vs the "
                      f"demonstrations' {number(cell.demo_success)}, margin "
-                     f"{with_interval(margin, signed=True)}")
+                     f"{with_interval(margin, signed=True)}: {level_verdict.verdict}")
     verdict = _worst(verdicts, "no rail runs with sub-optimal demonstrations")
     if few and verdict.verdict != INCONCLUSIVE:
         verdict = Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell")
     return ClaimResult("b", "outperforms a sub-optimal demonstrator by a large margin",
                        "the demonstrations' measured success", "; ".join(parts) or "none",
-                       MARGIN_RULE, verdict)
+                       margin_rule(metric), verdict, metric=metric)
 
 
 def _diverged(values: np.ndarray) -> bool:
@@ -297,6 +398,11 @@ def convergence_claim(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, s
                                    rng=keyed_generator(seed, "plateau", *labels))
         parts.append(f"cells {', '.join(labels)}: change of success over the last "
                      f"{PLATEAU_WINDOW} evaluations {with_interval(change, signed=True)}")
+    steps = [f"{key[0]}/{key[2]} {metric_number(STEPS, float(np.mean(cell.values(STEPS))))} "
+             f"({cell.reached(STEPS)}/{cell.runs} reached)"
+             for key, cell in cells.items() if key[1] == METHOD and cell.curves]
+    if steps:
+        parts.append(f"{STEPS} (mean of min(T, budget)): " + ", ".join(steps))
     parts.append("diagnostics finite throughout" if not diverged else
                  "non-finite: " + ", ".join(diverged))
     if failed_runs:
@@ -337,33 +443,53 @@ def evaluate_claims(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, see
 
 def _claims_on(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: int,
                reps: int) -> list[ClaimResult]:
-    def comparison(key: str, claim: str, *controls: str) -> ClaimResult:
-        return _comparison_claim(key, claim, controls, cells, seed=seed, reps=reps)
+    def comparison(key: str, claim: str, *controls: str) -> list[ClaimResult]:
+        return [_comparison_claim(key, claim, controls, cells, seed=seed, reps=reps,
+                                  metric=metric) for metric in CLAIM_METRICS[key]]
 
     return [
-        robustness_claim(cells, seed=seed, reps=reps),
-        margin_claim(cells, seed=seed, reps=reps),
-        comparison("c", "the variable reward (VR) helps", "rail-no-vr", "rail-fixed-w"),
-        comparison("c2", "the discriminator's imitation reward helps (ours: the "
-                   "'adversarial' part)", "rail-no-disc"),
-        comparison("d", "the hindsight copy (HC) helps", "rail-no-hc"),
-        comparison("e", "beats GAIL", "gail"),
-        comparison("f", "beats BC", "bc"),
+        *(robustness_claim(cells, seed=seed, reps=reps, metric=m) for m in CLAIM_METRICS["a"]),
+        *(margin_claim(cells, seed=seed, reps=reps, metric=m) for m in CLAIM_METRICS["b"]),
+        *comparison("c", "the variable reward (VR) helps", "rail-no-vr", "rail-fixed-w"),
+        *comparison("c2", "the discriminator's imitation reward helps (ours: the "
+                    "'adversarial' part)", "rail-no-disc"),
+        *comparison("d", "the hindsight copy (HC) helps (speeds up learning)", "rail-no-hc"),
+        *comparison("e", "beats GAIL (sample-efficiently: at equal env steps)", "gail"),
+        *comparison("f", "beats BC", "bc"),
         convergence_claim(results, cells, seed=seed, reps=reps),
     ]
 
 
 def claims_table(claims: Sequence[ClaimResult]) -> Table:
-    rows = tuple((f"({c.key}) {c.claim}", c.tasks, c.control, c.evidence, c.rule,
+    rows = tuple((f"({c.key}) {c.claim}", c.tasks, c.metric, c.control, c.evidence, c.rule,
                   str(c.verdict)) for c in claims)
-    notes = ("Final success = success at a run's last evaluation; only finished runs count. "
-             "IQM: 25% trimmed mean over seeds (and cells); with 3 values nothing is trimmed "
-             "and it is the mean. Intervals: 95% percentile intervals of a stratified "
-             "bootstrap over seeds (strata = task x demo level; the two methods' runs "
-             "resampled independently). P(rail > X): the probability that a rail run beats "
-             "an X run in the same cell, ties counting one half, averaged over cells. Tasks: "
-             "the cells judged (a row per task follows the pooled one when there are "
-             "several).",)
+    notes = ("Only finished runs count. Each row is one claim on one metric: a claim judged "
+             "on several metrics has a row and a verdict per metric. IQM: 25% trimmed mean "
+             "over seeds (and cells); with 3 values nothing is trimmed and it is the mean. "
+             "Intervals: 95% percentile intervals of a stratified bootstrap over seeds "
+             "(strata = task x demo level; the two methods' runs resampled independently). "
+             "P(rail > X): the probability that a rail run beats an X run in the same cell, "
+             "ties counting one half, averaged over cells; for `steps_to_0.8` (lower is "
+             "better) the difference is X - rail, the env steps rail saves, and P counts the "
+             "faster run as the better. `success at rail's budget`: rail's final success "
+             "against X's success at the last evaluation at or before rail's budget (equal "
+             "env steps). Tasks: the cells judged (a row per task follows the pooled one "
+             "when there are several).", METRIC_NOTE)
     return Table("Claims of the paper, judged on our runs",
-                 ("claim", "tasks", "against", "evidence", "rule", "verdict"), rows,
+                 ("claim", "tasks", "metric", "against", "evidence", "rule", "verdict"), rows,
                  notes)
+
+
+def verdict_matrix(claims: Sequence[ClaimResult]) -> Table:
+    """Claim x metric (rows) by tasks judged (columns): the verdict word only, for the
+    README; the evidence and the reasons are in :func:`claims_table`."""
+    scopes = list(dict.fromkeys(c.tasks for c in claims))
+    rows: dict[tuple[str, str], dict[str, str]] = {}
+    for c in claims:
+        rows.setdefault((f"({c.key}) {c.claim}", c.metric), {})[c.tasks] = c.verdict.verdict
+    return Table("Claims: verdict per metric and task",
+                 ("claim", "metric", *scopes),
+                 tuple((claim, metric, *(verdicts.get(s, "-") for s in scopes))
+                       for (claim, metric), verdicts in rows.items()),
+                 ("The rules, the evidence and the reason for each inconclusive verdict: "
+                  "`paper/tables/claims.md`.",))

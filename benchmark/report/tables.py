@@ -1,5 +1,7 @@
-"""The paper's tables: final success by method x demo level, the ablation, the convergence
-diagnostics at the end of training; each a :class:`Table`, rendered to Markdown and LaTeX.
+"""The paper's tables: final success and learning speed by method x demo level, the
+ablation, the convergence diagnostics at the end of training; each a :class:`Table`,
+rendered to Markdown and LaTeX. Every table that compares takes its metric by name from
+:mod:`benchmark.report.metrics`; :data:`TABLE_METRICS` are the ones the paper prints.
 
 Tables are text built from numbers formatted with fixed precision, so the same results
 table gives byte-identical files (a test checks it).
@@ -23,6 +25,7 @@ from benchmark.report.cells import (
     method_sort_key,
     summarize,
 )
+from benchmark.report.metrics import Metric, get_metric
 from benchmark.report.stats import (
     Interval,
     difference_interval,
@@ -33,6 +36,11 @@ from benchmark.report.stats import (
 
 NO_RUNS = "no runs"
 NOT_PLANNED = "-"
+SPEED_METRICS = ("auc", "steps_to_0.8")
+"""The learning-speed metrics every comparison table prints beside final success."""
+TABLE_METRICS = ("final_success", *SPEED_METRICS)
+OFFLINE = "- (no env steps)"
+"""A steps-to-threshold metric of a method that trains without env steps (bc)."""
 ABLATION_CONTROLS: Mapping[str, str] = {
     "rail-no-vr": "variable reward (task reward and weight schedule; imitation reward only)",
     "rail-no-hc": "hindsight copy of the demonstrations",
@@ -101,6 +109,66 @@ def cell_interval(interval: Interval, runs: int) -> str:
     return with_interval(interval) if runs > 1 else f"{number(interval.point)} (1 seed: no CI)"
 
 
+def _as_metric(metric: str | Metric) -> Metric:
+    return get_metric(metric) if isinstance(metric, str) else metric
+
+
+def steps_text(value: float, signed: bool = False) -> str:
+    """Env steps as ``45k`` / ``1.20M`` (``+35k`` signed; no ``-0k``)."""
+    size = abs(value)
+    text = f"{size / 1e6:.2f}M" if size >= 1e6 else f"{size / 1e3:.0f}k"
+    if text in ("0k", "0.00M"):
+        return "+0k" if signed else "0k"
+    sign = "-" if value < 0 else ("+" if signed else "")
+    return sign + text
+
+
+def metric_number(metric: str | Metric, value: float, signed: bool = False) -> str:
+    """A metric's value in its unit: env steps for steps-to-threshold, else a rate."""
+    return steps_text(value, signed) if _as_metric(metric).censored else number(value, signed)
+
+
+def metric_interval(metric: str | Metric, interval: Interval, signed: bool = False) -> str:
+    """:func:`with_interval` in the metric's unit."""
+    return (f"{metric_number(metric, interval.point, signed)} "
+            f"[{metric_number(metric, interval.low, signed)}, "
+            f"{metric_number(metric, interval.high, signed)}]")
+
+
+def summary_text(summary: CellSummary) -> str:
+    """A cell's IQM [95% CI] in its metric's unit, with the seeds behind it; for a
+    censored metric how many seeds reached the threshold, ``>budget`` where none did."""
+    metric, runs = get_metric(summary.metric), summary.cell.runs
+    if metric.censored and not summary.cell.budget_env_steps:
+        return OFFLINE
+    if metric.censored and summary.reached == 0:
+        budget = summary.cell.budget_env_steps or 0
+        return f">{steps_text(budget)} (0/{runs} reached)"
+    text = (metric_interval(metric, summary.iqm) if runs > 1 else
+            f"{metric_number(metric, summary.iqm.point)} (1 seed: no CI)")
+    if metric.censored:
+        return f"{text} ({summary.reached}/{runs} reached)"
+    return text + (f" ({runs})" if runs > 1 else "")
+
+
+def metric_heading(metric: str | Metric) -> str:
+    """``auc (higher is better)``: the metric's name and sign convention."""
+    metric = _as_metric(metric)
+    return f"{metric.name} ({metric.sign_note})"
+
+
+METRIC_NOTE = ("Metrics (`benchmark/report/metrics.py`): `final_success` = success of the "
+               "final evaluation (100 test episodes at the budget); `auc` = area under the "
+               "success curve over [0, budget] divided by the budget (trapezoid over the "
+               "20-episode evaluations, the final evaluation as the point at the budget); "
+               "`steps_to_0.8` = env steps of the first evaluation with success >= 0.8, a run "
+               "that never reaches it counted at its budget (right-censored), so its IQM "
+               "over seeds is that of min(T, budget) (with 3 seeds, the restricted mean), "
+               "printed with how many seeds reached it and as `>budget` where none did; "
+               "lower is better. `success_at_50k` = success of the last evaluation at or "
+               "before 50k env steps.")
+
+
 def demos_label(level: str, demo_success: float | None) -> str:
     if level == NO_DEMOS:
         return "none"
@@ -150,10 +218,11 @@ def to_latex(table: Table) -> str:
 # --- final success -------------------------------------------------------------------------
 
 
-def summaries(cells: Mapping[CellKey, Cell], *, seed: int,
-              reps: int) -> dict[CellKey, CellSummary]:
-    """:func:`benchmark.report.cells.summarize` of every cell."""
-    return {key: summarize(cell, seed=seed, reps=reps) for key, cell in cells.items()}
+def summaries(cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
+              metric: str = "final_success") -> dict[CellKey, CellSummary]:
+    """:func:`benchmark.report.cells.summarize` of every cell, for one metric."""
+    return {key: summarize(cell, seed=seed, reps=reps, metric=metric)
+            for key, cell in cells.items()}
 
 
 def _budget(cells: Sequence[Cell]) -> str:
@@ -161,19 +230,10 @@ def _budget(cells: Sequence[Cell]) -> str:
     return ", ".join(str(b) for b in budgets) or "-"
 
 
-def final_success_tables(task: str, grid: Sequence[CellKey],
-                         summary: Mapping[CellKey, CellSummary],
-                         unfinished: Mapping[CellKey, Mapping[str, int]],
-                         demo_success: Mapping[tuple[str, str], float] | None = None,
-                         ) -> list[Table]:
-    """For one task: the method x level matrix of IQM [95% CI] (seeds), and the long table
-    with the mean, the IQM and every seed's final success. Planned cells without finished
-    runs print ``no runs``. ``demo_success``: (task, level) -> the demonstrations' measured
-    success (default: what the finished runs record)."""
-    keys = [key for key in grid if key[0] == task]
-    methods = sorted({m for _, m, _ in keys}, key=method_sort_key)
-    levels = sorted({lv for _, _, lv in keys}, key=level_sort_key)
-    matrix = []
+def _matrix_rows(task: str, keys: Sequence[CellKey], methods: Sequence[str],
+                 levels: Sequence[str], summary: Mapping[CellKey, CellSummary],
+                 ) -> tuple[tuple[str, ...], ...]:
+    rows = []
     for method in methods:
         row = [method]
         for level in levels:
@@ -183,10 +243,27 @@ def final_success_tables(task: str, grid: Sequence[CellKey],
             elif key not in summary:
                 row.append(NO_RUNS)
             else:
-                runs = summary[key].cell.runs
-                row.append(cell_interval(summary[key].iqm, runs) + (f" ({runs})" if runs > 1
-                                                                    else ""))
-        matrix.append(tuple(row))
+                row.append(summary_text(summary[key]))
+        rows.append(tuple(row))
+    return tuple(rows)
+
+
+def final_success_tables(task: str, grid: Sequence[CellKey],
+                         summary: Mapping[CellKey, CellSummary],
+                         unfinished: Mapping[CellKey, Mapping[str, int]],
+                         demo_success: Mapping[tuple[str, str], float] | None = None,
+                         speed: Mapping[str, Mapping[CellKey, CellSummary]] | None = None,
+                         ) -> list[Table]:
+    """For one task: the method x level matrix of final success IQM [95% CI] (seeds), one
+    such matrix per learning-speed metric of ``speed`` (metric -> summaries), and the long
+    table with the mean, the IQM and every seed's final success (and, with ``speed``, every
+    seed's value of each speed metric). Planned cells without finished runs print
+    ``no runs``. ``demo_success``: (task, level) -> the demonstrations' measured success
+    (default: what the finished runs record)."""
+    speed = dict(speed or {})
+    keys = [key for key in grid if key[0] == task]
+    methods = sorted({m for _, m, _ in keys}, key=method_sort_key)
+    levels = sorted({lv for _, _, lv in keys}, key=level_sort_key)
     recorded = {(k[0], k[2]): s.cell.demo_success for k, s in summary.items()
                 if s.cell.demo_success is not None}
     known = {**recorded, **(demo_success or {})}
@@ -198,14 +275,16 @@ def final_success_tables(task: str, grid: Sequence[CellKey],
         _, method, level = key
         if key in summary:
             s = summary[key]
+            per_seed = [", ".join(metric_number(name, v) for v in s.cell.values(name))
+                        for name in speed]
             long_rows.append((method, demos_label(level, s.cell.demo_success),
                               _budget([s.cell]), str(s.cell.runs),
                               cell_interval(s.mean, s.cell.runs),
                               cell_interval(s.iqm, s.cell.runs),
-                              ", ".join(number(v) for v in s.cell.finals)))
+                              ", ".join(number(v) for v in s.cell.finals), *per_seed))
         else:
             long_rows.append((method, demos_label(level, demo_of.get(level)), "-", "0", NO_RUNS,
-                              NO_RUNS, ""))
+                              NO_RUNS, "", *([""] * len(speed))))
     notes = [f"`{NOT_PLANNED}`: the method was not run and is not planned at that level; "
              f"`{NO_RUNS}`: planned (or run) but no run finished. Levels: the demonstrations' "
              "quality, with their measured success in parentheses; `none`: the method uses "
@@ -214,14 +293,20 @@ def final_success_tables(task: str, grid: Sequence[CellKey],
                 for (t, m, lv), s in sorted(unfinished.items()) if t == task]
     if left_out:
         notes.append("Unfinished runs left out: " + "; ".join(left_out) + ".")
-    return [
-        Table(f"{task}: final success, IQM [95% CI] (seeds), method x demonstrations",
-              matrix_header, tuple(matrix), tuple(notes)),
-        Table(f"{task}: final success per method and demonstrations",
-              ("method", "demos (demonstrator's success)", "env steps", "seeds",
-               "mean [95% CI]", "IQM [95% CI]", "final success per seed"),
-              tuple(long_rows)),
-    ]
+    tables = [Table(f"{task}: final success, IQM [95% CI] (seeds), method x demonstrations",
+                    matrix_header, _matrix_rows(task, keys, methods, levels, summary),
+                    tuple(notes))]
+    for name, metric_summary in speed.items():
+        tables.append(Table(f"{task}: {metric_heading(name)}, IQM [95% CI], method x "
+                            "demonstrations", matrix_header,
+                            _matrix_rows(task, keys, methods, levels, metric_summary),
+                            (METRIC_NOTE,)))
+    tables.append(Table(f"{task}: final success per method and demonstrations",
+                        ("method", "demos (demonstrator's success)", "env steps", "seeds",
+                         "mean [95% CI]", "IQM [95% CI]", "final success per seed",
+                         *(f"{name} per seed" for name in speed)),
+                        tuple(long_rows)))
+    return tables
 
 
 # --- ablation ------------------------------------------------------------------------------
@@ -229,16 +314,21 @@ def final_success_tables(task: str, grid: Sequence[CellKey],
 
 @dataclasses.dataclass(frozen=True)
 class Comparison:
-    """Method X against Y over the cells where both have finished runs."""
+    """Method X against Y over the cells where both have finished runs, on one metric."""
 
     method: str
     control: str
     cells: tuple[tuple[Cell, Cell], ...]
     """(X's cell, Y's cell) per common task x level, in grid order."""
     iqm_difference: Interval | None
-    """IQM(X) - IQM(Y) over the cells (strata), None without common cells."""
+    """The IQM difference in X's favour over the cells (strata), None without common cells:
+    IQM(X) - IQM(Y) for a metric where higher is better, IQM(Y) - IQM(X) where lower is
+    (env steps X saves), so a positive difference always favours X."""
     improvement: Interval | None
-    """P(X > Y) averaged over the cells, None without common cells."""
+    """P(X better than Y) averaged over the cells, None without common cells."""
+    metric: str = "final_success"
+    control_metric: str | None = None
+    """Y's metric when it differs from X's (e.g. GAIL's success at rail's budget)."""
 
     @property
     def min_seeds(self) -> int:
@@ -248,13 +338,27 @@ class Comparison:
         return ", ".join(f"{x.task}/{x.level} ({x.runs} v {y.runs} seeds)"
                          for x, y in self.cells) or "none"
 
+    def values(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """X's and Y's per-seed values per common cell, in the metrics' own units."""
+        return ([a.values(self.metric) for a, _ in self.cells],
+                [b.values(self.control_metric or self.metric) for _, b in self.cells])
+
+    def difference_text(self) -> str:
+        """``IQM rail - X`` (or ``X - rail`` for a lower-is-better metric)."""
+        if get_metric(self.metric).higher_is_better:
+            return f"IQM {self.method} - {self.control}"
+        return f"IQM {self.control} - {self.method}"
+
 
 def compare(cells: Mapping[CellKey, Cell], method: str, control: str, *, seed: int,
-            reps: int, task: str | None = None, level: str | None = None) -> Comparison:
+            reps: int, task: str | None = None, level: str | None = None,
+            metric: str = "final_success", control_metric: str | None = None) -> Comparison:
     """X = ``method`` against Y = ``control`` on every (task, level) where both have
-    finished runs (optionally one task / level): the IQM difference with its stratified-
-    bootstrap interval (strata = task x level, X and Y resampled independently) and the
-    probability of improvement with its interval."""
+    finished runs (optionally one task / level), on ``metric`` (Y on ``control_metric``
+    when given): the IQM difference in X's favour with its stratified-bootstrap interval
+    (strata = task x level, X and Y resampled independently) and the probability of
+    improvement with its interval. A lower-is-better metric is compared on its negated
+    values, so the difference is Y - X and P is P(X < Y)."""
     pairs = []
     for key, cell in cells.items():
         t, m, lv = key
@@ -263,44 +367,50 @@ def compare(cells: Mapping[CellKey, Cell], method: str, control: str, *, seed: i
                 and (level is None or lv == level)):
             pairs.append((cell, other))
     if not pairs:
-        return Comparison(method, control, (), None, None)
-    x = [a.finals for a, _ in pairs]
-    y = [b.finals for _, b in pairs]
+        return Comparison(method, control, (), None, None, metric, control_metric)
+    sign = 1.0 if get_metric(metric).higher_is_better else -1.0
+    x = [sign * a.values(metric) for a, _ in pairs]
+    y = [sign * b.values(control_metric or metric) for _, b in pairs]
     label = ",".join(f"{a.task}/{a.level}" for a, _ in pairs)
+    keys = () if metric == "final_success" and control_metric is None else (
+        metric, control_metric or metric)
     difference = difference_interval(x, y, "iqm", reps=reps,
                                      rng=keyed_generator(seed, "iqm-diff", method, control,
-                                                         label))
+                                                         label, *keys))
     improvement = probability_of_improvement_interval(
-        x, y, reps=reps, rng=keyed_generator(seed, "poi", method, control, label))
-    return Comparison(method, control, tuple(pairs), difference, improvement)
+        x, y, reps=reps, rng=keyed_generator(seed, "poi", method, control, label, *keys))
+    return Comparison(method, control, tuple(pairs), difference, improvement, metric,
+                      control_metric)
 
 
 def _comparison_rows(task: str, cells: Mapping[CellKey, Cell],
                      summary: Mapping[CellKey, CellSummary], method: str, control: str,
-                     *, seed: int, reps: int) -> list[tuple[str, ...]]:
-    """``method`` against ``control`` on one task, a row per demo level of ``method`` and
-    one over all of them (with several): demos, seeds, both IQMs, the IQM difference and
-    P(method > control), each with its 95% interval; a side without runs prints
-    ``no runs``."""
+                     *, seed: int, reps: int, metric: str = "final_success",
+                     ) -> list[tuple[str, ...]]:
+    """``method`` against ``control`` on one task and metric, a row per demo level of
+    ``method`` and one over all of them (with several): metric, demos, seeds, both IQMs,
+    the IQM difference in ``method``'s favour and P(method better), each with its 95%
+    interval; a side without runs prints ``no runs``."""
     levels = sorted({lv for t, m, lv in cells if t == task and m == method},
                     key=level_sort_key)
     if not levels:
-        return [("-", "-", NO_RUNS, "-", "-", "-")]
+        return [(metric, "-", "-", NO_RUNS, "-", "-", "-")]
     rows = []
     for level in [*levels, *([None] if len(levels) > 1 else [])]:
         comparison = compare(cells, method, control, seed=seed, reps=reps, task=task,
-                             level=level)
+                             level=level, metric=metric)
         demos = "all levels" if level is None else level
         if comparison.iqm_difference is None or comparison.improvement is None:
-            own = summary.get((task, method, level)) if level is not None else None
-            rows.append((demos, f"{own.cell.runs} v 0" if own else "-",
-                         number(own.iqm.point) if own else "-", NO_RUNS, "-", "-"))
+            own = cells.get((task, method, level)) if level is not None else None
+            rows.append((metric, demos, f"{own.runs} v 0" if own else "-",
+                         metric_number(metric, iqm([own.values(metric)])) if own else "-",
+                         NO_RUNS, "-", "-"))
             continue
-        xs = [a.finals for a, _ in comparison.cells]
-        ys = [b.finals for _, b in comparison.cells]
+        xs, ys = comparison.values()
         seeds = " + ".join(f"{a.runs} v {b.runs}" for a, b in comparison.cells)
-        rows.append((demos, seeds, number(iqm(xs)), number(iqm(ys)),
-                     with_interval(comparison.iqm_difference, signed=True),
+        rows.append((metric, demos, seeds, metric_number(metric, iqm(xs)),
+                     metric_number(metric, iqm(ys)),
+                     metric_interval(metric, comparison.iqm_difference, signed=True),
                      with_interval(comparison.improvement)))
     return rows
 
@@ -310,47 +420,54 @@ _INTERVAL_NOTE = (
     "intervals: 95% percentile intervals of a stratified bootstrap (strata = demo levels; "
     "the two methods' runs resampled independently). A side with a single seed per level "
     "has nothing to resample: the interval then shows the other side's spread only, and no "
-    "claim rests on it (the claims need 3 seeds per cell).")
+    "claim rests on it (the claims need 3 seeds per cell). Sign convention: a positive "
+    "difference favours the first method (for `steps_to_0.8`, lower is better, so the "
+    "difference is control - method: the env steps the first method saves), and P(... "
+    "better) counts a lower `steps_to_0.8` as better.")
 
 
 def ablation_table(task: str, cells: Mapping[CellKey, Cell],
                    summary: Mapping[CellKey, CellSummary], *, seed: int, reps: int,
-                   method: str = "rail") -> Table:
-    """``method`` against each of :data:`ABLATION_CONTROLS` on one task, per demo level of
-    ``method`` and over all of them: IQMs, the IQM difference and P(method > control),
-    with 95% intervals; a control without runs prints ``no runs``."""
-    header = ("control", "removes", "demos", f"seeds ({method} v control)",
-              f"IQM {method}", "IQM control", f"IQM difference {method} - control [95% CI]",
-              f"P({method} > control) [95% CI]")
+                   method: str = "rail", metrics: Sequence[str] = TABLE_METRICS) -> Table:
+    """``method`` against each of :data:`ABLATION_CONTROLS` on one task, per metric of
+    ``metrics`` and per demo level of ``method`` and over all of them: IQMs, the IQM
+    difference and P(method better), with 95% intervals; a control without runs prints
+    ``no runs``."""
+    header = ("control", "removes", "metric", "demos", f"seeds ({method} v control)",
+              f"IQM {method}", "IQM control",
+              f"IQM difference in {method}'s favour [95% CI]",
+              f"P({method} better) [95% CI]")
     rows = [(control, removes, *row)
             for control, removes in ABLATION_CONTROLS.items()
+            for metric in metrics
             for row in _comparison_rows(task, cells, summary, method, control, seed=seed,
-                                        reps=reps)]
-    notes = (_INTERVAL_NOTE + f" P({method} > control): the probability that a {method} "
+                                        reps=reps, metric=metric)]
+    notes = (_INTERVAL_NOTE + f" P({method} better): the probability that a {method} "
              "run beats a control run at the same level, ties counting one half, averaged "
-             "over levels.",)
+             "over levels.", METRIC_NOTE)
     return Table(f"{task}: ablation of {method}", header, tuple(rows), notes)
 
 
 def one_part_table(task: str, cells: Mapping[CellKey, Cell],
                    summary: Mapping[CellKey, CellSummary], *, seed: int,
-                   reps: int) -> Table:
+                   reps: int, metrics: Sequence[str] = TABLE_METRICS) -> Table:
     """Each of :data:`ONE_PART_PAIRS` on one task: the variant with the part against the
-    variant without it, laid out as :func:`ablation_table`."""
-    header = ("part", "with", "without", "demos", "seeds (with v without)", "IQM with",
-              "IQM without", "IQM difference with - without [95% CI]",
-              "P(with > without) [95% CI]")
+    variant without it, per metric, laid out as :func:`ablation_table`."""
+    header = ("part", "with", "without", "metric", "demos", "seeds (with v without)",
+              "IQM with", "IQM without", "IQM difference in with's favour [95% CI]",
+              "P(with better) [95% CI]")
     rows = [(part, with_, without, *row)
             for with_, without, part in ONE_PART_PAIRS
+            for metric in metrics
             for row in _comparison_rows(task, cells, summary, with_, without, seed=seed,
-                                        reps=reps)]
+                                        reps=reps, metric=metric)]
     notes = ("Each pair differs in the one part named, by its effect on training: "
              "`rail-fixed-w` v `rail-no-vr` adds the task reward to a fixed-weight imitation "
              "reward; `rail-fixed-w` v `rail-no-disc` adds the fixed-weight imitation reward "
              "to the task reward.",
-             _INTERVAL_NOTE + " P(with > without): the probability that a run with the part "
+             _INTERVAL_NOTE + " P(with better): the probability that a run with the part "
              "beats one without it at the same level, ties counting one half, averaged over "
-             "levels.")
+             "levels.", METRIC_NOTE)
     return Table(f"{task}: one part at a time", header, tuple(rows), notes)
 
 

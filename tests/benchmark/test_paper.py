@@ -14,12 +14,13 @@ import pytest
 from benchmark.cli import main
 from benchmark.report import cells as cells_module
 from benchmark.report.claims import (
+    CLAIM_METRICS,
     INCONCLUSIVE,
     NOT_SUPPORTED,
     SUPPORTED,
     evaluate_claims,
 )
-from benchmark.report.leaderboard import leaderboard_entries, leaderboard_table
+from benchmark.report.leaderboard import Protocol, leaderboard_entries, leaderboard_tables
 from benchmark.report.paper import prepare, write_leaderboard, write_paper
 from benchmark.report.tables import (
     final_success_tables,
@@ -73,7 +74,8 @@ def inputs_of(frame: pd.DataFrame, planned=()):
 
 def claims_by_key(frame: pd.DataFrame) -> dict:
     inputs = inputs_of(frame)
-    return {c.key: c for c in evaluate_claims(inputs.results, inputs.cells, seed=0, reps=REPS)}
+    return {c.key: c for c in evaluate_claims(inputs.results, inputs.cells, seed=0, reps=REPS)
+            if c.metric == "final_success"}
 
 
 GOOD = [0.9, 0.95, 1.0]
@@ -178,8 +180,9 @@ def test_one_part_table_by_hand():
                   final_runs("rail-no-vr", "poor", [0.1, 0.1, 0.1]))
     inputs = inputs_of(frame)
     summary = summaries(inputs.cells, seed=0, reps=REPS)
-    rows = {(r[0], r[1], r[2], r[3]): r[4:] for r in
-            one_part_table("Push", inputs.cells, summary, seed=0, reps=REPS).rows}
+    rows = {(r[0], r[1], r[2], r[4]): r[5:] for r in
+            one_part_table("Push", inputs.cells, summary, seed=0, reps=REPS).rows
+            if r[3] == "final_success"}
     # constant seeds: every resample gives the same difference, and fixed-w wins every pair
     assert rows[("task reward", "rail-fixed-w", "rail-no-vr", "expert")] == (
         "3 v 3", "0.80", "0.20", "+0.60 [+0.60, +0.60]", "1.00 [1.00, 1.00]")
@@ -268,21 +271,37 @@ def test_convergence_claim():
 # --- leaderboard ---------------------------------------------------------------------------
 
 
-def test_leaderboard_ranks_by_iqm_over_levels_and_seeds():
-    frame = table(final_runs("gail", "expert", [0.5, 0.6, 0.7]),
+def test_leaderboard_ranks_complete_entries_by_auc_and_lists_incomplete_ones():
+    frame = table(final_runs("gail", "expert", [0.5, 0.6, 0.7]),  # lacks Push/poor
                   final_runs("rail", "expert", BAD), final_runs("rail", "poor", BAD),
                   final_runs("bc", "expert", GOOD), final_runs("bc", "poor", [0.8, 0.8, 0.8]),
                   final_runs("ddpg-her", None, [0.0, 0.0, 0.0]))
     inputs = inputs_of(frame, planned=[("Push", "rail-no-disc", "expert")])
-    entries = leaderboard_entries(inputs.cells, inputs.grid, seed=0, reps=REPS)
-    assert [e.method for e in entries] == ["bc", "gail", "rail", "ddpg-her", "rail-no-disc"]
+    protocol = Protocol(tasks=("Push",))
+    entries = leaderboard_entries(inputs.cells, inputs.grid, seed=0, reps=REPS,
+                                  protocol=protocol)
+    assert [e.method for e in entries] == ["bc", "rail", "ddpg-her", "rail-no-disc", "gail"]
     bc = entries[0]
-    # 6 runs pooled, one cut at each end: mean of 0.8, 0.8, 0.9, 0.95.
-    assert bc.iqm.point == pytest.approx(0.8625) and bc.runs == 6
-    assert bc.levels == ("expert", "poor")
-    rows = leaderboard_table(entries, "Push").rows
-    assert [row[0] for row in rows] == ["1", "2", "3", "4", "-"]
-    assert rows[-1][1:3] == ("rail-no-disc", "no runs")
+    # a flat run at f after 0.05 at step 0: auc = (100 (0.05 + f) / 2 + 1000 f) / 1100;
+    # 6 runs pooled, one cut at each end: f = mean of 0.8, 0.8, 0.9, 0.95 = 0.8625
+    assert bc.scores["auc"].point == pytest.approx((2.5 + 1050 * 0.8625) / 1100)
+    assert bc.scores["final_success"].point == pytest.approx(0.8625) and bc.runs == 6
+    assert bc.cells == (("Push", "bc", "expert"), ("Push", "bc", "poor"))
+    gail = entries[-1]
+    assert not gail.complete and gail.missing == ("Push/poor (0 seeds)",)
+    methods, ablations = leaderboard_tables(entries, protocol)
+    assert [row[:2] for row in methods.rows] == [("1", "bc"), ("2", "rail"),
+                                                 ("3", "ddpg-her"), ("-", "gail")]
+    assert methods.rows[-1][-1] == "lacks Push/poor (0 seeds)"
+    assert ablations.rows == (("-", "rail-no-disc", "no runs", "no runs", "no runs",
+                               "no runs", "-", "0", "-",
+                               "lacks Push/expert (0 seeds), Push/poor (0 seeds)"),)
+    # a cell with fewer than the protocol's seeds counts as missing
+    short = inputs_of(table(final_runs("rail", "expert", GOOD), final_runs("rail", "poor",
+                                                                            GOOD[:2])))
+    (rail,) = leaderboard_entries(short.cells, short.grid, seed=0, reps=REPS,
+                                  protocol=protocol)
+    assert rail.missing == ("Push/poor (2 seeds)",) and rail.runs == 3
 
 
 # --- the whole paper -----------------------------------------------------------------------
@@ -416,12 +435,67 @@ def test_claims_are_judged_pooled_and_on_each_task() -> None:
                   final_runs("gail", "expert", GOOD, task="PickAndPlace"))
     inputs = inputs_of(frame)
     claims = evaluate_claims(inputs.results, inputs.cells, seed=0, reps=REPS)
-    beats_gail = [c for c in claims if c.key == "e"]
+    beats_gail = [c for c in claims if c.key == "e" and c.metric == "final_success"]
     assert [c.tasks for c in beats_gail] == ["Push + PickAndPlace", "Push", "PickAndPlace"]
     assert [c.verdict.verdict for c in beats_gail] == [INCONCLUSIVE, SUPPORTED, NOT_SUPPORTED]
     assert "IQM rail - gail = +0.75 [" in beats_gail[1].evidence
     assert "PickAndPlace" not in beats_gail[1].evidence
-    assert len(claims) == 3 * 8
+    rows_per_scope = sum(len(metrics) for metrics in CLAIM_METRICS.values())
+    assert len(claims) == 3 * rows_per_scope
     single = evaluate_claims(*[getattr(inputs_of(table(final_runs("rail", "expert", GOOD))), n)
                                for n in ("results", "cells")], seed=0, reps=REPS)
-    assert {c.tasks for c in single} == {"Push"} and len(single) == 8
+    assert {c.tasks for c in single} == {"Push"} and len(single) == rows_per_scope
+
+
+def claims_by_metric(frame: pd.DataFrame) -> dict:
+    inputs = inputs_of(frame)
+    return {(c.key, c.metric): c
+            for c in evaluate_claims(inputs.results, inputs.cells, seed=0, reps=REPS)}
+
+
+FAST = [0.0, 0.5] + [0.9] * 10  # reaches 0.8 at 20k
+SLOW = [0.0] * 6 + [0.3, 0.6] + [0.9] * 4  # reaches 0.8 at 80k, the same final success
+NEVER = [0.0] * 6 + [0.5] * 6  # never reaches 0.8: censored at its budget (110k)
+
+
+def speed_runs(method: str, curve: Sequence[float], level: str = "poor") -> list[dict]:
+    return [row for seed in range(3)
+            for row in run_rows(method, level, seed, curve, every=10_000)]
+
+
+def test_two_metrics_that_disagree_give_two_verdicts():
+    # rail and rail-no-hc end at 0.9, but rail gets there 60k env steps sooner:
+    # auc (0, 0.5, 0.9 x10 over 110k) = 90.5/110 = 0.823; (0 x6, 0.3, 0.6, 0.9 x4) = 40.5/110
+    claims = claims_by_metric(table(speed_runs("rail", FAST), speed_runs("rail-no-hc", SLOW)))
+    final, auc, steps = (claims[("d", m)] for m in ("final_success", "auc", "steps_to_0.8"))
+    assert final.verdict.verdict == INCONCLUSIVE and "contains 0.00" in str(final.verdict)
+    assert auc.verdict.verdict == SUPPORTED
+    assert "IQM rail - rail-no-hc = +0.45 [+0.45, +0.45]" in auc.evidence
+    assert steps.verdict.verdict == SUPPORTED
+    assert "IQM rail-no-hc - rail = +60k [+60k, +60k]" in steps.evidence
+    assert "reached 0.8: rail 3/3, rail-no-hc 3/3" in steps.evidence
+    assert "IQM(rail-no-hc) - IQM(rail) of steps_to_0.8" in steps.rule
+
+
+def test_a_censored_control_counts_at_its_budget():
+    claims = claims_by_metric(table(speed_runs("rail", FAST), speed_runs("rail-no-disc", NEVER)))
+    steps = claims[("c2", "steps_to_0.8")]
+    # min(T, budget): rail 20k, the control never reaches 0.8 and counts 110k
+    assert "IQM rail-no-disc - rail = +90k [+90k, +90k]" in steps.evidence
+    assert "rail-no-disc 0/3" in steps.evidence
+    assert steps.verdict.verdict == SUPPORTED
+    # the other way round: a censored rail is not supported against a fast control
+    reverse = claims_by_metric(table(speed_runs("rail", NEVER),
+                                     speed_runs("rail-no-disc", FAST)))
+    assert reverse[("c2", "steps_to_0.8")].verdict.verdict == NOT_SUPPORTED
+
+
+def test_beats_gail_at_equal_env_steps_reads_gails_curve_at_rails_budget():
+    # gail trains 4x longer and ends higher, but at rail's budget (110k) it is at 0.2
+    gail = [row for seed in range(3) for row in run_rows(
+        "gail", "poor", seed, [0.0] + [0.2] * 11 + [1.0] * 33, every=10_000)]
+    claims = claims_by_metric(table(speed_runs("rail", FAST), gail))
+    assert claims[("e", "final_success")].verdict.verdict == NOT_SUPPORTED
+    at_budget = claims[("e", "success at rail's budget")]
+    assert at_budget.verdict.verdict == SUPPORTED
+    assert "(X's success_at_110k) = +0.70" in at_budget.evidence
