@@ -1,4 +1,5 @@
-"""nox sessions: tests, lint, ablation (the study), paper, leaderboard, tune, parity, bench.
+"""nox sessions: tests, lint, ablation (the study), paper, leaderboard, tune, parity, bench,
+mutation.
 
 Every session installs the project with the exact pins of constraints.txt.
 """
@@ -137,3 +138,16 @@ def paper(session: nox.Session) -> None:
                 *session.posargs, env=env)
     session.run("railbench", "leaderboard", "--out", "results/leaderboard.md",
                 *session.posargs, env=env)
+
+
+@nox.session(python=PYTHON)
+def mutation(session: nox.Session) -> None:
+    """mutmut over the modules whose numbers the paper prints, each against its own tests,
+    one module at a time with one worker (benchmark/measure/mutation_report.py lists them);
+    writes results/audit/mutation.json and mutation.md, survivors judged equivalent read
+    from results/audit/mutation_equivalent.toml. Scratch copies go to build/mutation/.
+    ``-- --module core/replay`` tests one module (repeatable; the others keep their stored
+    results), ``-- --incremental`` reuses the scratch copies and mutmut's kept verdicts."""
+    install_project(session, "dev", "mutation")
+    session.run("python", "-m", "benchmark.measure.mutation_report", "run", *session.posargs,
+                env={"MUJOCO_GL": "disable"})

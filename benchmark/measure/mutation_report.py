@@ -1,0 +1,380 @@
+"""Mutation testing of the modules whose numbers the paper prints (``nox -s mutation``).
+
+Each module of :data:`TARGETS` is mutated by mutmut (pinned in constraints.txt) against its
+own fast tests only, one module at a time and with one worker (the machine is shared with
+training runs), in a scratch copy of the tree under ``build/mutation/<module>/``, so the
+working tree is never touched. Per module the counts (mutants, killed, survived, untested,
+timeout) and each survivor's description go to ``results/audit/mutation.json``; the
+Markdown report ``results/audit/mutation.md`` is rendered from it and from
+``results/audit/mutation_equivalent.toml``, the survivors judged equivalent (no test can
+tell them from the original), each with its one-line reason. A survivor not listed there is
+shown as unexplained; a listed mutant that no longer survives is shown as stale.
+
+A survivor is described by its function and the source lines the mutation changes
+(``Class.method: old -> new``), not by mutmut's mutant number, which shifts when the code
+or mutmut's operators change.
+
+``python -m benchmark.measure.mutation_report run [--module NAME ...] [--incremental]``
+tests the named modules (default: all) and re-renders the report with the others' stored
+results; ``render`` only re-renders it; ``list`` prints the modules.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import difflib
+import fnmatch
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from benchmark.common.fileio import atomic_write_text
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "results" / "audit" / "mutation.json"
+REPORT = ROOT / "results" / "audit" / "mutation.md"
+EQUIVALENT = ROOT / "results" / "audit" / "mutation_equivalent.toml"
+WORK = ROOT / "build" / "mutation"
+PYTEST_ARGS = ("-m", "not slow", "-p", "no:cacheprovider")
+"""Every mutant's pytest run: the learning checks (``slow``) are left out."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """One module, the tests that should kill its mutants, and which of its functions."""
+
+    name: str
+    """Short name (``core/replay``), also the scratch directory's (``core-replay``)."""
+    path: str
+    """The module's file, relative to the repository root."""
+    tests: tuple[str, ...]
+    """Test files run against each mutant (those covering the mutated function)."""
+    functions: tuple[str, ...] = ()
+    """Globs of mutmut's mangled function names to mutate (``x_gae*``, ``xǁClassǁ*``);
+    empty: every function of the module."""
+    scope: str = "the whole module"
+    """What of the module is mutated, as the report says it."""
+
+    @property
+    def dotted(self) -> str:
+        return self.path.removesuffix(".py").replace("/", ".")
+
+    @property
+    def slug(self) -> str:
+        return self.name.replace("/", "-")
+
+    def selects(self, mutant: str) -> bool:
+        """Whether a mutant name (``benchmark.core.replay.x_f__mutmut_3``) is in scope."""
+        if not self.functions:
+            return True
+        function = mutant.removeprefix(self.dotted + ".").rpartition("__mutmut_")[0]
+        return any(fnmatch.fnmatchcase(function, glob) for glob in self.functions)
+
+
+TESTS = "tests/benchmark/"
+TARGETS: tuple[Target, ...] = (
+    Target("core/replay", "benchmark/core/replay.py", (TESTS + "test_replay.py",)),
+    Target("core/ddpg", "benchmark/core/ddpg.py", (TESTS + "test_ddpg.py",)),
+    Target("core/discriminator", "benchmark/core/discriminator.py",
+           (TESTS + "test_discriminator.py",)),
+    Target("core/normalizer", "benchmark/core/normalizer.py", (TESTS + "test_normalizer.py",)),
+    Target("report/stats", "benchmark/report/stats.py", (TESTS + "test_stats.py",)),
+    Target("methods/rail", "benchmark/methods/rail.py", (TESTS + "test_rail.py",)),
+    Target("methods/bc", "benchmark/methods/bc.py", (TESTS + "test_bc.py",)),
+    Target("methods/ddpg_her_bc", "benchmark/methods/ddpg_her_bc.py",
+           (TESTS + "test_ddpg_her_bc.py",)),
+    Target("core/onpolicy", "benchmark/core/onpolicy.py", (TESTS + "test_gae.py",),
+           scope="the whole module (GAIL's GAE and PPO losses)"),
+    Target("methods/gail", "benchmark/methods/gail.py",
+           (TESTS + "test_gae.py", TESTS + "test_gail_reward.py"),
+           functions=("x_rollout_advantages", "x_standardize", "x_explained_variance"),
+           scope="the reward and GAE path: rollout_advantages, standardize, "
+                 "explained_variance"),
+    Target("report/claims", "benchmark/report/claims.py",
+           (TESTS + "test_claims_qbound.py", TESTS + "test_paper.py")),
+    Target("report/metrics", "benchmark/report/metrics.py", (TESTS + "test_metrics.py",)),
+)
+"""The modules, in the order they are tested and reported."""
+
+KILLED, SURVIVED, UNTESTED, TIMEOUT, OTHER = "killed", "survived", "untested", "timeout", "other"
+COUNTS = (KILLED, SURVIVED, UNTESTED, TIMEOUT, OTHER)
+_STATUS = {"killed": KILLED, "caught by type check": KILLED, "survived": SURVIVED,
+           "no tests": UNTESTED, "timeout": TIMEOUT}
+"""mutmut's statuses, folded into the report's columns (the rest: segfault, suspicious,
+skipped, interrupted, not checked are ``other``)."""
+
+
+# --- running mutmut --------------------------------------------------------------------
+
+
+def mutmut_config(target: Target) -> str:
+    """The ``[tool.mutmut]`` table of a target's scratch copy."""
+    def array(values: Iterable[str]) -> str:
+        return "[" + ", ".join(json.dumps(v) for v in values) + "]"
+
+    return "\n".join([
+        "[tool.mutmut]",
+        'source_paths = ["benchmark"]',
+        f"only_mutate = {array([target.path])}",
+        f"pytest_add_cli_args_test_selection = {array(target.tests)}",
+        f"pytest_add_cli_args = {array(PYTEST_ARGS)}",
+        "",
+    ])
+
+
+def prepare_scratch(target: Target, scratch: Path, incremental: bool) -> None:
+    """A copy of the package, the tests and pyproject.toml (with the target's mutmut table)
+    in ``scratch``; from scratch unless ``incremental`` (then mutmut reuses the verdicts
+    its change detection keeps)."""
+    if scratch.exists() and not incremental:
+        shutil.rmtree(scratch)
+    scratch.mkdir(parents=True, exist_ok=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for name in ("benchmark", "tests"):
+        shutil.copytree(ROOT / name, scratch / name, dirs_exist_ok=True, ignore=ignore)
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    if "[tool.mutmut]" in pyproject:
+        raise ValueError("pyproject.toml: [tool.mutmut] is written per module by "
+                         "benchmark.measure.mutation_report; remove it from pyproject.toml")
+    (scratch / "pyproject.toml").write_text(pyproject.rstrip() + "\n\n" + mutmut_config(target),
+                                            encoding="utf-8")
+
+
+def run_mutmut(target: Target, scratch: Path) -> float:
+    """``mutmut run`` with one worker in ``scratch``; its output goes to ``mutmut.log``
+    there. Returns the wall time in seconds."""
+    globs = [f"{target.dotted}.{glob}__mutmut_*" for glob in target.functions]
+    env = {**os.environ, "MUJOCO_GL": "disable", "PYTHONDONTWRITEBYTECODE": "1"}
+    start = time.perf_counter()
+    with open(scratch / "mutmut.log", "w", encoding="utf-8") as log:
+        completed = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children",
+                                    "1", *globs], cwd=scratch, env=env, stdout=log,
+                                   stderr=subprocess.STDOUT, check=False)
+    seconds = time.perf_counter() - start
+    if completed.returncode != 0:
+        raise RuntimeError(f"mutmut run of {target.path} exited {completed.returncode}; see "
+                           f"{scratch / 'mutmut.log'}")
+    return seconds
+
+
+# --- reading its results -----------------------------------------------------------------
+
+
+def readable_function(mangled: str) -> str:
+    """mutmut's ``x_f`` / ``xǁClassǁmethod`` as ``f`` / ``Class.method``."""
+    if mangled.startswith("xǁ"):
+        return ".".join(part for part in mangled[2:].split("ǁ") if part)
+    return mangled.removeprefix("x_")
+
+
+def _changed_lines(original: Sequence[str], mutant: Sequence[str]) -> tuple[str, str]:
+    def significant(lines: Sequence[str]) -> list[str]:
+        return [line.strip() for line in lines if line.strip()]
+
+    old, new = [], []
+    for line in difflib.unified_diff(significant(original), significant(mutant), n=0,
+                                     lineterm=""):
+        if line.startswith(("---", "+++", "@@")):
+            continue
+        (old if line.startswith("-") else new).append(line[1:])
+    return " / ".join(old), " / ".join(new)
+
+
+def describe(function: str, original: Sequence[str], mutant: Sequence[str]) -> str:
+    """``Function: old -> new``: the stable description of a mutant."""
+    old, new = _changed_lines(original, mutant)
+    return f"{readable_function(function)}: {old or '(nothing)'} -> {new or '(nothing)'}"
+
+
+def read_results(target: Target, scratch: Path) -> tuple[dict[str, int], list[str]]:
+    """The target's counts per report column and its survivors' descriptions (sorted),
+    from mutmut's ``.meta`` (verdicts) and ``.spans`` (where each mutant's code is) files
+    of the mutated module."""
+    from mutmut.stats import status_by_exit_code
+
+    mutated = scratch / "mutants" / target.path
+    meta = json.loads(Path(f"{mutated}.meta").read_text(encoding="utf-8"))
+    spans = json.loads(Path(f"{mutated}.spans").read_text(encoding="utf-8"))["spans"]
+    lines = mutated.read_text(encoding="utf-8").splitlines()
+    counts = dict.fromkeys(COUNTS, 0)
+    survivors: list[str] = []
+    for mutant, exit_code in sorted(meta["exit_code_by_key"].items()):
+        if not target.selects(mutant):
+            continue
+        status = _STATUS.get(status_by_exit_code[exit_code], OTHER)
+        counts[status] += 1
+        if status != SURVIVED:
+            continue
+        local = mutant.removeprefix(target.dotted + ".")
+        function = local.rpartition("__mutmut_")[0]
+        (a, b), (c, d) = spans[f"{function}__mutmut_orig"], spans[local]
+        survivors.append(describe(function, _code(lines[a:b], f"{function}__mutmut_orig"),
+                                  _code(lines[c:d], local)))
+    return counts, _numbered(sorted(survivors))
+
+
+def _code(lines: Sequence[str], name: str) -> list[str]:
+    """A mutant's (or the original's) lines with its mangled name removed from the def."""
+    return [line.replace(name, "") for line in lines]
+
+
+def _numbered(descriptions: Sequence[str]) -> list[str]:
+    """Equal descriptions (one line mutated the same way twice) made distinct: `` #2``..."""
+    seen: dict[str, int] = {}
+    out = []
+    for text in descriptions:
+        seen[text] = seen.get(text, 0) + 1
+        out.append(text if seen[text] == 1 else f"{text} #{seen[text]}")
+    return out
+
+
+# --- the equivalence list and the report ----------------------------------------------------
+
+
+def load_equivalents(path: Path = EQUIVALENT) -> dict[str, dict[str, str]]:
+    """``{module path: {mutant description: reason}}`` from the TOML list
+    (``[[equivalent]]`` tables with ``module``, ``mutant`` and ``reason``)."""
+    if not path.exists():
+        return {}
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    equivalents: dict[str, dict[str, str]] = {}
+    for i, entry in enumerate(data.get("equivalent", [])):
+        missing = [k for k in ("module", "mutant", "reason") if not str(entry.get(k, "")).strip()]
+        if missing:
+            raise ValueError(f"{path}: equivalent entry {i + 1} lacks {', '.join(missing)} "
+                             "(each needs module, mutant and a one-line reason)")
+        module = equivalents.setdefault(entry["module"], {})
+        if entry["mutant"] in module:
+            raise ValueError(f"{path}: equivalent entry {i + 1} repeats {entry['mutant']!r}")
+        module[entry["mutant"]] = entry["reason"]
+    return equivalents
+
+
+def load_results(path: Path = RESULTS) -> dict[str, Any]:
+    return json.loads(path.read_text(encoding="utf-8")) if path.exists() else {"modules": {}}
+
+
+def _escape(text: str) -> str:
+    return text.replace("|", "\\|").replace("`", "'")
+
+
+def render(results: Mapping[str, Any], equivalents: Mapping[str, Mapping[str, str]]) -> str:
+    """The Markdown report."""
+    modules = results.get("modules", {})
+    out = ["# Mutation testing", "",
+           "Generated by `nox -s mutation` (`python -m benchmark.measure.mutation_report "
+           "run`) from `results/audit/mutation.json` and the equivalence list "
+           "`results/audit/mutation_equivalent.toml`; do not edit by hand.", "",
+           f"mutmut {results.get('mutmut', '?')}, one worker, each module against its own "
+           f"tests (pytest {' '.join(PYTEST_ARGS)}). Killed: a test failed (or timed out "
+           "past mutmut's limit: *timeout*). Survived: every test passed; a survivor is "
+           "either *equivalent* (listed with its reason: no test can tell it from the "
+           "original) or *unexplained*. Untested: no selected test runs the function.", "",
+           "| module | scope | tests | mutants | killed | survived | equivalent | "
+           "unexplained | untested | timeout | other | run | minutes |",
+           "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- "
+           "| ---: |"]
+    unexplained: list[tuple[str, str]] = []
+    listed: list[tuple[str, str, str]] = []
+    stale: list[tuple[str, str]] = []
+    for target in TARGETS:
+        entry = modules.get(target.path)
+        if entry is None:
+            out.append(f"| `{target.path}` | {target.scope} | "
+                       f"{', '.join(Path(t).name for t in target.tests)} | not run yet |"
+                       + " |" * 9)
+            continue
+        known = equivalents.get(target.path, {})
+        survivors = entry["survivors"]
+        equivalent = [s for s in survivors if s in known]
+        unexplained += [(target.path, s) for s in survivors if s not in known]
+        listed += [(target.path, s, known[s]) for s in equivalent]
+        stale += [(target.path, s) for s in known if s not in survivors]
+        c = entry["counts"]
+        total = sum(c.values())
+        out.append(f"| `{target.path}` | {entry['scope']} | "
+                   f"{', '.join(Path(t).name for t in entry['tests'])} | {total} | "
+                   f"{c[KILLED]} | {c[SURVIVED]} | {len(equivalent)} | "
+                   f"{c[SURVIVED] - len(equivalent)} | {c[UNTESTED]} | {c[TIMEOUT]} | "
+                   f"{c[OTHER]} | {entry['run']} {entry['date']} | "
+                   f"{entry['seconds'] / 60:.1f} |")
+    out += ["", "## Unexplained survivors", ""]
+    out += [f"- `{path}`: `{_escape(s)}`" for path, s in unexplained] or ["None."]
+    out += ["", "## Equivalent survivors", "",
+            "| module | mutant | why no test can kill it |", "| --- | --- | --- |"]
+    out += [f"| `{path}` | `{_escape(s)}` | {_escape(reason)} |" for path, s, reason in listed]
+    if stale:
+        out += ["", "## Stale equivalence entries (no longer survivors)", ""]
+        out += [f"- `{path}`: `{_escape(s)}`" for path, s in stale]
+    return "\n".join(out) + "\n"
+
+
+def write_report(results: Mapping[str, Any]) -> None:
+    atomic_write_text(REPORT, render(results, load_equivalents()))
+
+
+# --- command line -------------------------------------------------------------------------
+
+
+def _mutmut_version() -> str:
+    from importlib.metadata import version
+
+    return version("mutmut")
+
+
+def run(names: Sequence[str], incremental: bool) -> None:
+    """Test the named targets (all if none), storing each one's results as it finishes."""
+    by_name = {t.name: t for t in TARGETS}
+    unknown = [n for n in names if n not in by_name]
+    if unknown:
+        raise SystemExit(f"unknown module(s) {', '.join(unknown)}; known: "
+                         f"{', '.join(by_name)}")
+    results = load_results()
+    results["mutmut"] = _mutmut_version()
+    for target in [by_name[n] for n in names] or list(TARGETS):
+        scratch = WORK / target.slug
+        print(f"mutmut: {target.path} against {', '.join(target.tests)}", flush=True)
+        prepare_scratch(target, scratch, incremental)
+        seconds = run_mutmut(target, scratch)
+        counts, survivors = read_results(target, scratch)
+        results["modules"][target.path] = {
+            "scope": target.scope, "tests": list(target.tests), "counts": counts,
+            "survivors": survivors, "seconds": round(seconds, 1),
+            "run": "incremental" if incremental else "fresh",
+            "date": time.strftime("%Y-%m-%d", time.gmtime())}
+        atomic_write_text(RESULTS, json.dumps(results, indent=1, ensure_ascii=False) + "\n")
+        write_report(results)
+        print(f"    {counts} in {seconds / 60:.1f} min", flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmark.measure.mutation_report",
+                                     description=__doc__.split("\n\n")[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    run_parser = commands.add_parser("run", help="mutate modules and re-render the report")
+    run_parser.add_argument("--module", action="append", default=[], metavar="NAME",
+                            help="a module of `list` (repeatable; default: all)")
+    run_parser.add_argument("--incremental", action="store_true",
+                            help="reuse build/mutation/<module>/ and mutmut's kept verdicts")
+    commands.add_parser("render", help="re-render mutation.md from the stored results")
+    commands.add_parser("list", help="the modules and their tests")
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        run(args.module, args.incremental)
+    elif args.command == "render":
+        write_report(load_results())
+    else:
+        for target in TARGETS:
+            print(f"{target.name}: {target.path} ({target.scope}) <- {', '.join(target.tests)}")
+
+
+if __name__ == "__main__":
+    main()

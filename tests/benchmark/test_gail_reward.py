@@ -1,0 +1,43 @@
+"""GAIL's reward and advantage path on hand-computed numbers: GAE over whole truncated
+episodes, per-rollout reward standardisation, the value function's explained variance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmark.methods import gail
+
+
+def test_rollout_advantages_by_hand() -> None:
+    # gamma = lam = 0.5, two episodes of two steps, V(s_T) last in each row of values.
+    rewards = np.array([[1.0, 2.0], [0.0, 1.0]])
+    values = np.array([[0.5, 1.0, 4.0], [2.0, 1.0, 3.0]])
+    advantages, returns = gail.rollout_advantages(rewards, values, gamma=0.5, lam=0.5)
+    # Episode 0: deltas 1 + .5 * 1 - .5 = 1 and 2 + .5 * 4 - 1 = 3 (bootstrapped by V(s_T));
+    # A_1 = 3, A_0 = 1 + .25 * 3 = 1.75. Episode 1: deltas 0 + .5 - 2 = -1.5 and
+    # 1 + 1.5 - 1 = 1.5; A_1 = 1.5, A_0 = -1.5 + .25 * 1.5 = -1.125.
+    np.testing.assert_allclose(advantages, [[1.75, 3.0], [-1.125, 1.5]])
+    np.testing.assert_allclose(returns, [[2.25, 4.0], [0.875, 2.5]])
+    assert advantages.shape == rewards.shape == returns.shape
+
+
+def test_standardize_uses_the_population_std_of_all_entries() -> None:
+    rewards = np.array([[1.0, 2.0], [3.0, 4.0]])
+    expected = (rewards - 2.5) / math.sqrt(1.25)
+    np.testing.assert_allclose(gail.standardize(rewards), expected, rtol=1e-7)
+    # Constant rewards: zeros, not a division by zero.
+    np.testing.assert_array_equal(gail.standardize(np.full(3, 7.0)), np.zeros(3))
+    # The eps is added to the std: (2e-8 - 1e-8) / (1e-8 + 1e-8) = 0.5.
+    assert gail.standardize(np.array([0.0, 2e-8]))[1] == pytest.approx(0.5, rel=1e-6)
+
+
+def test_explained_variance_by_hand() -> None:
+    target = np.array([1.0, 2.0, 4.0])
+    # Var(target) = 42/27, Var(target - predicted) = Var([0, 0, 1]) = 6/27: 1 - 6/42.
+    assert gail.explained_variance(np.array([1.0, 2.0, 3.0]), target) == pytest.approx(6 / 7)
+    assert gail.explained_variance(target, target) == 1.0
+    assert gail.explained_variance(np.zeros(3), target) == pytest.approx(0.0, abs=1e-12)
+    assert math.isnan(gail.explained_variance(np.zeros(2), np.ones(2)))

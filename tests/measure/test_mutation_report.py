@@ -1,0 +1,61 @@
+"""The mutation report's pure pieces: mutant descriptions, scope, the equivalence list
+and what the report marks (equivalent, unexplained, stale)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from benchmark.measure import mutation_report as mr
+
+
+def test_mutant_names_and_descriptions() -> None:
+    assert mr.readable_function("x_sample_her_transitions") == "sample_her_transitions"
+    assert mr.readable_function("xǁEpisodeReplayBufferǁstore") == "EpisodeReplayBuffer.store"
+    original = ["def f(x):", "    y = x + 1", "", "    return y"]
+    mutant = ["def f(x):", "    y = x - 1", "    return y"]
+    assert mr.describe("x_f", original, mutant) == "f: y = x + 1 -> y = x - 1"
+    assert mr.describe("x_f", ["a = 1", "b = 2"], ["b = 2"]) == "f: a = 1 -> (nothing)"
+    assert mr._numbered(["f: a -> b", "f: a -> b", "g: c -> d"]) == [
+        "f: a -> b", "f: a -> b #2", "g: c -> d"]
+
+
+def test_a_target_selects_its_functions() -> None:
+    target = mr.Target("methods/gail", "benchmark/methods/gail.py", ("t.py",),
+                       functions=("x_standardize", "xǁGAILǁ*"))
+    assert target.dotted == "benchmark.methods.gail" and target.slug == "methods-gail"
+    assert target.selects("benchmark.methods.gail.x_standardize__mutmut_3")
+    assert target.selects("benchmark.methods.gail.xǁGAILǁtrain__mutmut_12")
+    assert not target.selects("benchmark.methods.gail.x_standardize_all__mutmut_1")
+    assert mr.Target("a", "benchmark/a.py", ()).selects("benchmark.a.x_anything__mutmut_1")
+
+
+def test_equivalence_list_needs_module_mutant_and_reason(tmp_path: Path) -> None:
+    path = tmp_path / "eq.toml"
+    path.write_text('[[equivalent]]\nmodule = "benchmark/a.py"\nmutant = "f: a -> b"\n'
+                    'reason = "dtype only"\n', encoding="utf-8")
+    assert mr.load_equivalents(path) == {"benchmark/a.py": {"f: a -> b": "dtype only"}}
+    path.write_text('[[equivalent]]\nmodule = "benchmark/a.py"\nmutant = "f: a -> b"\n',
+                    encoding="utf-8")
+    with pytest.raises(ValueError, match="entry 1 lacks reason"):
+        mr.load_equivalents(path)
+    assert mr.load_equivalents(tmp_path / "missing.toml") == {}
+
+
+def test_report_marks_equivalent_unexplained_and_stale() -> None:
+    target = mr.TARGETS[0]
+    counts = {mr.KILLED: 7, mr.SURVIVED: 2, mr.UNTESTED: 1, mr.TIMEOUT: 0, mr.OTHER: 0}
+    results = {"mutmut": "3.10.0", "modules": {target.path: {
+        "scope": "all", "tests": list(target.tests), "counts": counts,
+        "survivors": ["f: a -> b", "g: x | y -> z"], "seconds": 90.0, "run": "fresh",
+        "date": "2026-01-01"}}}
+    text = mr.render(results, {target.path: {"f: a -> b": "same value", "h: old -> new": "r"}})
+    row = next(line for line in text.splitlines() if line.startswith(f"| `{target.path}`"))
+    cells = [cell.strip() for cell in row.split(" | ")]
+    # mutants, killed, survived, equivalent, unexplained, untested, timeout, other
+    assert cells[3:11] == ["10", "7", "2", "1", "1", "1", "0", "0"]
+    assert "`g: x \\| y -> z`" in text.split("## Unexplained survivors")[1].split("##")[0]
+    assert "| `f: a -> b` | same value |" in text
+    assert "`h: old -> new`" in text.split("## Stale")[1]
+    assert f"| `{mr.TARGETS[1].path}` |" in text and "not run yet" in text
