@@ -190,3 +190,146 @@ def test_random_action_flags_are_stored_sampled_and_checkpointed() -> None:
     old = {k: v for k, v in buffer.state_dict().items() if k != "random_actions"}
     restored.load_state_dict(old)  # a checkpoint from before the flags: none random
     assert not restored.episodes.random_actions.any()
+
+
+def _zero_reward(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
+    return np.zeros(len(achieved))  # float64: the batch must still hold float32 rewards
+
+
+def _buffer(capacity: int = 5, horizon: int = 3, **kwargs) -> EpisodeReplayBuffer:
+    return EpisodeReplayBuffer(capacity, horizon, 6, 3, 4, _zero_reward, **kwargs)
+
+
+def _tags(tags: list[int], horizon: int = 3) -> EpisodeArrays:
+    """Episodes whose every entry is their tag (observations, goals and actions)."""
+    base = np.asarray(tags, np.float32)[:, None, None]
+    return EpisodeArrays(observations=np.broadcast_to(base, (len(tags), horizon + 1, 6)).copy(),
+                         achieved_goals=np.broadcast_to(base, (len(tags), horizon + 1, 3)).copy(),
+                         desired_goals=np.broadcast_to(base, (len(tags), horizon, 3)).copy(),
+                         actions=np.broadcast_to(base, (len(tags), horizon, 4)).copy())
+
+
+def _held(buffer: EpisodeReplayBuffer) -> list[int]:
+    """Tags in slot order, checked to agree across every stored array."""
+    episodes = buffer.episodes
+    tags = episodes.observations[:, 0, 0]
+    for array in (episodes.observations, episodes.achieved_goals, episodes.desired_goals,
+                  episodes.actions):
+        np.testing.assert_array_equal(array, np.broadcast_to(
+            tags.reshape(-1, *([1] * (array.ndim - 1))), array.shape))
+    return tags.astype(int).tolist()
+
+
+def test_storage_and_batches_are_float32_and_bool() -> None:
+    buffer = _buffer()
+    assert buffer.relabel_probability == 0.8  # the default: baselines' replay_k = 4
+    buffer.store(_tags([1, 2]), is_demo=True)
+    episodes = buffer.episodes
+    for array in (episodes.observations, episodes.achieved_goals, episodes.desired_goals,
+                  episodes.actions):
+        assert array.dtype == np.float32
+    assert episodes.random_actions.dtype == bool and buffer.is_demo.dtype == bool
+    batch = buffer.sample(8, np.random.default_rng(0))
+    for name in ("obs", "action", "next_obs", "achieved_goal", "next_achieved_goal", "goal",
+                 "reward"):
+        assert getattr(batch, name).dtype == np.float32, name
+    for name in ("relabelled", "is_demo", "random_action"):
+        assert getattr(batch, name).dtype == bool, name
+    assert batch.is_demo.all() and not batch.random_action.any()
+    plain = sample_her_transitions(_tags([1]), 4, 0.5, _zero_reward, np.random.default_rng(0))
+    assert plain.is_demo.dtype == bool and not plain.is_demo.any()
+    assert plain.random_action.dtype == bool and not plain.random_action.any()
+
+
+def test_bad_buffers_and_episodes_are_refused_with_their_numbers() -> None:
+    with pytest.raises(ValueError, match=r"^capacity_episodes must be >= 1; got 0$"):
+        _buffer(capacity=0)
+    with pytest.raises(ValueError, match=r"^relabel_probability must be in \[0, 1\]; got 1.5$"):
+        _buffer(relabel_probability=1.5)
+    one = _buffer(capacity=1, relabel_probability=1.0)  # both bounds are allowed
+    one.store(_tags([7]))
+    assert _held(one) == [7] and one.sample(4, np.random.default_rng(0)).relabelled.all()
+    with pytest.raises(ValueError, match=r"^episodes have 2 steps, buffer expects 3$"):
+        one.store(_tags([1], horizon=2))
+    with pytest.raises(ValueError, match=r"^cannot sample from an empty replay$"):
+        _buffer().sample(1, np.random.default_rng(0))
+
+
+def test_permanent_episodes_fill_a_prefix_up_to_the_capacity() -> None:
+    buffer = _buffer(capacity=4)
+    buffer.store(_tags([1, 2]), permanent=True)
+    buffer.store(_tags([3]), permanent=True)  # a second permanent block follows the first
+    buffer.store(_tags([10]))  # the last free slot
+    assert _held(buffer) == [1, 2, 3, 10]
+    buffer.store(_tags([11, 12]))  # a ring of one slot: only the newest stays
+    assert _held(buffer) == [1, 2, 3, 12]
+    assert buffer.episodes_stored == 6
+    with pytest.raises(ValueError, match=r"^permanent episodes must be stored before any "
+                                         r"other episode$"):
+        buffer.store(_tags([4]), permanent=True)
+    full = _buffer(capacity=2)
+    full.store(_tags([1, 2]), permanent=True)  # exactly the capacity is allowed
+    with pytest.raises(ValueError, match=r"^the buffer holds only permanent episodes$"):
+        full.store(_tags([3]))
+    with pytest.raises(ValueError, match=r"^permanent episodes exceed the buffer's capacity$"):
+        full.store(_tags([3]), permanent=True)
+
+
+def test_the_ring_after_a_permanent_prefix_by_hand() -> None:
+    buffer = _buffer(capacity=5)
+    buffer.store(_tags([1, 2]), permanent=True)  # slots 0, 1 for good; a ring of 3
+    buffer.store(_tags([10, 11]))  # slots 2, 3
+    assert _held(buffer) == [1, 2, 10, 11]
+    buffer.store(_tags([12, 13]))  # slots 4, then 2 (the oldest)
+    assert _held(buffer) == [1, 2, 13, 11, 12]
+    buffer.store(_tags([14]))  # slot 3
+    assert _held(buffer) == [1, 2, 13, 14, 12]
+    buffer.store(_tags([15, 16, 17, 18]))  # 4, 2, 3, 4: the newest three stay
+    assert _held(buffer) == [1, 2, 16, 17, 18]
+    buffer.store(_tags([19]))  # the ring goes on at slot 2
+    assert _held(buffer) == [1, 2, 19, 17, 18]
+
+
+def test_a_checkpoint_restores_the_ring_where_it_stood() -> None:
+    buffer = _buffer(capacity=5)
+    buffer.store(_tags([1]), is_demo=True, permanent=True)
+    buffer.store(_tags([10, 11, 12, 13, 14]))  # wrapped once: next slot is 2
+    state = buffer.state_dict()
+    restored = _buffer(capacity=5)
+    restored.load_state_dict(state)
+    assert _held(restored) == _held(buffer) == [1, 14, 11, 12, 13]
+    assert restored.is_demo.tolist() == [True, False, False, False, False]
+    assert restored.episodes_stored == 6 and len(restored) == 5
+    for held in (buffer, restored):
+        held.store(_tags([20]))
+    assert _held(restored) == _held(buffer) == [1, 14, 20, 12, 13]
+    with pytest.raises(ValueError, match=r"^permanent episodes must be stored before"):
+        restored.store(_tags([2]), permanent=True)
+    exact = _buffer(capacity=4)
+    small = _buffer(capacity=4)
+    small.store(_tags([1, 2, 3, 4]))
+    exact.load_state_dict(small.state_dict())  # a full buffer fits one of its capacity
+    assert _held(exact) == [1, 2, 3, 4]
+    with pytest.raises(ValueError, match=r"^checkpointed replay holds 5 episodes; capacity "
+                                         r"is 4$"):
+        exact.load_state_dict(restored.state_dict())
+
+
+def test_sample_uses_the_buffers_relabel_probability_unless_told() -> None:
+    buffer = _buffer(relabel_probability=1.0)
+    buffer.store(_tags([1, 2]))
+    assert buffer.sample(50, np.random.default_rng(0)).relabelled.all()
+    assert not buffer.sample(50, np.random.default_rng(0), relabel_probability=0.0
+                             ).relabelled.any()
+    from benchmark.core.phases import timing_phases
+
+    with timing_phases() as totals:
+        buffer.sample(5, np.random.default_rng(0))
+    assert set(totals) == {"replay.sample"}
+
+
+def test_env_reward_function_is_float32_compute_reward(reach_reward) -> None:
+    achieved = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    reward = reach_reward(achieved, np.zeros((2, 3)))
+    assert reward.dtype == np.float32
+    np.testing.assert_array_equal(reward, [0.0, -1.0])
