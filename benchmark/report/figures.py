@@ -184,6 +184,124 @@ def learning_curves_figure(task: str, results: pd.DataFrame, cells: Mapping[Cell
     return paths
 
 
+# --- sample efficiency ------------------------------------------------------------------
+
+
+def sample_efficiency_figure(task: str, results: pd.DataFrame, cells: Mapping[CellKey, Cell],
+                             out_stem: Path, *, seed: int,
+                             reps: int = DEFAULT_PROFILE_REPS) -> list[Path]:
+    """rliable's sample-efficiency curve: IQM success over seeds against env steps with a
+    95% pointwise bootstrap band, a column per demo level at which a RAIL control or a
+    baseline ran, the RAIL family in the top row and the baselines (with rail for
+    reference) in the bottom one, all on rail's env-step axis (methods with a longer budget,
+    gail, are cut there: the comparison at equal env steps); bc (no env steps) is a dotted
+    line at its IQM."""
+    own = {key: cell for key, cell in cells.items() if key[0] == task}
+    rail_budget = max((c.budget_env_steps or 0 for k, c in own.items()
+                       if k[1] == RAIL_FAMILY_PREFIX), default=0)
+    if not rail_budget:
+        return []
+    compared = {k[2] for k in own if k[1] != RAIL_FAMILY_PREFIX and k[2] != NO_DEMOS}
+    levels = sorted(compared or {k[2] for k in own if k[1] == RAIL_FAMILY_PREFIX},
+                    key=level_sort_key)
+    family = [m for m in {k[1] for k in own} if m.startswith(RAIL_FAMILY_PREFIX)]
+    baselines = [RAIL_FAMILY_PREFIX] + [m for m in {k[1] for k in own} if m not in family]
+    rows = (("RAIL and its ablations", sorted(family, key=method_sort_key)),
+            ("rail and the baselines", sorted(set(baselines), key=method_sort_key)))
+    colors = method_colors([m for _, m, _ in own])
+    demo_of = {k[2]: c.demo_success for k, c in own.items() if c.demo_success is not None}
+    with _style() as plt:
+        figure, axes = plt.subplots(2, len(levels), squeeze=False,
+                                    figsize=(3.6 * len(levels), 5.8))
+        legend: dict[str, Any] = {}
+        for row, (label, methods) in enumerate(rows):
+            for column, level in enumerate(levels):
+                axis = axes[row][column]
+                for method in methods:
+                    key = (task, method, level) if (task, method, level) in own else (
+                        task, method, NO_DEMOS)
+                    cell = own.get(key)
+                    if cell is None:
+                        continue
+                    if not cell.budget_env_steps:
+                        line = axis.axhline(iqm([cell.finals]), color=colors[method],
+                                            linestyle=":", linewidth=1.5)
+                        legend.setdefault(f"{method} (no env steps)", line)
+                        continue
+                    curves = cell_curves(results, key)
+                    if curves is None:
+                        continue
+                    keep = curves.env_steps <= rail_budget
+                    band = curve_interval(curves.values[:, keep], "iqm", reps=reps,
+                                          rng=keyed_generator(seed, "efficiency", *key))
+                    steps = curves.env_steps[keep]
+                    line, = axis.plot(steps, band.point, color=colors[method], linewidth=1.2)
+                    axis.fill_between(steps, band.low, band.high, color=colors[method],
+                                      alpha=0.18, linewidth=0)
+                    suffix = " (no demos)" if key[2] == NO_DEMOS else ""
+                    legend.setdefault(f"{method}{suffix}", line)
+                demo = demo_of.get(level)
+                if demo is not None:
+                    line = axis.axhline(demo, color="0.4", linestyle="--", linewidth=0.9)
+                    legend.setdefault("demonstrations' own success", line)
+                axis.set_ylim(-0.03, 1.03)
+                axis.set_xlim(0, rail_budget)
+                _format_axis(axis)
+                axis.set_title(f"{task}, {level} demos: {label}")
+                axis.set_xlabel("env steps")
+                axis.set_ylabel("success, IQM over seeds (95% CI)")
+        figure.legend(list(legend.values()), list(legend), loc="lower center",
+                      ncol=min(len(legend), 5), frameon=False)
+        rows_of_legend = -(-len(legend) // 5)
+        figure.tight_layout(rect=(0, min(0.3, 0.03 * rows_of_legend + 0.01), 1, 1))
+        paths = save_figure(figure, out_stem)
+        plt.close(figure)
+    return paths
+
+
+def metric_intervals_figure(task: str, cells: Mapping[CellKey, Cell],
+                            summaries_by_metric: Mapping[str, Mapping[CellKey, CellSummary]],
+                            out_stem: Path) -> list[Path]:
+    """rliable's interval estimates: per metric (a column), each method x level cell's IQM
+    with its 95% bootstrap interval as a horizontal bar; a steps-to-threshold column shows
+    the cells on rail's env-step budget only (none for bc, which takes no env steps, nor
+    for a longer-budget method such as gail, whose steps are in the tables)."""
+    from benchmark.report.metrics import get_metric
+
+    keys = sorted((k for k in cells if k[0] == task),
+                  key=lambda k: (method_sort_key(k[1]), level_sort_key(k[2])))
+    colors = method_colors([k[1] for k in keys])
+    with _style() as plt:
+        figure, axes = plt.subplots(1, len(summaries_by_metric), squeeze=False,
+                                    figsize=(3.2 * len(summaries_by_metric),
+                                             0.9 + 0.17 * len(keys)))
+        for column, (name, summary) in enumerate(summaries_by_metric.items()):
+            axis = axes[0][column]
+            metric = get_metric(name)
+            rail_budget = max((c.budget_env_steps or 0 for k, c in cells.items()
+                               if k[0] == task and k[1] == RAIL_FAMILY_PREFIX), default=0)
+            for row, key in enumerate(keys):
+                s = summary.get(key)
+                budget = s.cell.budget_env_steps if s is not None else None
+                if s is None or (metric.censored and (not budget or budget > rail_budget)):
+                    continue  # env steps on rail's axis only (bc has none, gail more)
+                axis.errorbar([s.iqm.point], [row], xerr=[[s.iqm.point - s.iqm.low],
+                                                          [s.iqm.high - s.iqm.point]],
+                              color=colors[key[1]], marker="o", markersize=3, capsize=2,
+                              linewidth=1.2)
+            axis.set_yticks(range(len(keys)), labels=[f"{m} / {lv}" for _, m, lv in keys]
+                            if column == 0 else [""] * len(keys))
+            axis.invert_yaxis()
+            if metric.censored:
+                _format_axis(axis)
+            axis.set_title(f"{task}: {name} ({metric.sign_note})")
+            axis.set_xlabel("IQM over seeds, 95% CI")
+        figure.tight_layout()
+        paths = save_figure(figure, out_stem)
+        plt.close(figure)
+    return paths
+
+
 # --- robustness -----------------------------------------------------------------------------
 
 

@@ -163,6 +163,12 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
                                                     seed=seed, reps=curve_reps)
             written += plots.robustness_figure(task, summary,
                                                figures_dir / f"robustness_{task}")
+            written += plots.sample_efficiency_figure(task, inputs.results, inputs.cells,
+                                                      figures_dir / f"efficiency_{task}",
+                                                      seed=seed, reps=curve_reps)
+            written += plots.metric_intervals_figure(task, inputs.cells,
+                                                     {"final_success": summary, **speed},
+                                                     figures_dir / f"intervals_{task}")
             written += plots.diagnostics_figure(task, inputs.results, inputs.cells,
                                                 figures_dir / f"diagnostics_{task}") or []
     return written
