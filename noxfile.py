@@ -135,6 +135,7 @@ def paper(session: nox.Session) -> None:
     install_project(session, "dev")
     env = {"MUJOCO_GL": "disable", "MPLBACKEND": "Agg"}
     session.run("railbench", "paper", "--out", "paper", "--readme", "README.md",
+                "--readme", "paper/README.md",
                 *session.posargs, env=env)
     session.run("railbench", "leaderboard", "--out", "results/leaderboard.md",
                 *session.posargs, env=env)

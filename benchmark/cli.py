@@ -12,6 +12,8 @@ Handler = Callable[[argparse.Namespace], int]
 
 DELEGATED: dict[tuple[str, ...], tuple[str, str]] = {
     ("tune",): ("benchmark.tune", "Optuna tuning of one method"),
+    ("verify",): ("benchmark.verify", "replay committed runs' first env steps at their commit "
+                                      "and compare exactly (the quick reproduction check)"),
     ("report", "parity"): ("benchmark.measure.parity",
                            "compare the tasks with Gymnasium-Robotics Fetch (results/parity/)"),
     ("report", "env-bench"): ("benchmark.measure.env_bench_report",
@@ -32,6 +34,24 @@ def delegated_parser(words: tuple[str, ...]) -> argparse.ArgumentParser:
 
 COMMITTED_RECORD = Path("results")
 """The committed run records (relative to the working directory, the checkout's root)."""
+RECORD_DIRS = (COMMITTED_RECORD, Path("paper"))
+"""The tracked outputs: no command writes into them unless its ``--out`` says so."""
+SCRATCH = Path("runs")
+"""Where every command's default output goes (not tracked by git)."""
+
+
+def outside_record(path: Path | str) -> Path:
+    """``path``, or where a default output that would land in the committed record
+    (:data:`RECORD_DIRS`, relative to the working directory) goes instead: the same path
+    under ``runs/`` (``results/runs/summary.md`` -> ``runs/results/runs/summary.md``).
+    Maintainers rewrite the record by passing ``--out`` explicitly."""
+    path = Path(path)
+    absolute = path.resolve()
+    for record in RECORD_DIRS:
+        root = record.resolve()
+        if absolute == root or root in absolute.parents:
+            return SCRATCH / absolute.relative_to(Path.cwd().resolve())
+    return path
 
 
 def _demo_play(args: argparse.Namespace) -> int:
@@ -74,7 +94,7 @@ def _demos_report(args: argparse.Namespace) -> int:
 
     command = "railbench " + " ".join(args.argv)
     files = demo_report.write_quality_report(args.tasks, episodes=args.episodes, seed=args.seed,
-                                             out_dir=args.out_dir, levels_path=args.levels,
+                                             out_dir=args.out, levels_path=args.levels,
                                              progress=not args.quiet, command=command)
     for row in files.rows:
         low, high = row.quality["success_ci95"]
@@ -94,7 +114,7 @@ def _add_demos(commands: argparse._SubParsersAction) -> argparse._SubParsersActi
 
     generate = actions.add_parser(
         "generate", help="generate a dataset of degraded scripted demonstrations")
-    generate.add_argument("--task", required=True, choices=demo_report.REPORT_TASKS,
+    generate.add_argument("--task", required=True, choices=demo_report.demonstrated_tasks(),
                           help="the task demonstrated")
     generate.add_argument("--level", required=True, choices=quality.LEVELS,
                           help="the quality level (ablations/demo_levels.toml)")
@@ -115,17 +135,58 @@ def _add_demos(commands: argparse._SubParsersAction) -> argparse._SubParsersActi
 
     report = actions.add_parser(
         "report", help="write the quality report (quality.md, .png, .json) of the ladder")
-    report.add_argument("--tasks", nargs="+", default=list(demo_report.REPORT_TASKS),
-                        choices=demo_report.REPORT_TASKS, help="tasks reported (default: all)")
+    report.add_argument("--tasks", nargs="+", default=list(demo_report.report_tasks()),
+                        choices=demo_report.demonstrated_tasks(),
+                        help=f"tasks reported (default: {' '.join(demo_report.report_tasks())})")
     report.add_argument("--episodes", type=int, default=500, help="episodes per level")
     report.add_argument("--seed", type=int, default=0, help="root seed of every dataset")
-    report.add_argument("--out-dir", type=Path, default=demo_report.DEFAULT_OUT_DIR,
-                        help=f"where the report goes (default: {demo_report.DEFAULT_OUT_DIR})")
+    report.add_argument("--out", type=Path, default=SCRATCH / "demos",
+                        help="where the report goes (default: runs/demos; the committed "
+                             f"report is {demo_report.DEFAULT_OUT_DIR})")
+    report.add_argument("--out-dir", dest="out", type=Path, help=argparse.SUPPRESS)  # old name
     report.add_argument("--levels", type=Path, default=None,
                         help="levels file (default: ablations/demo_levels.toml)")
     report.add_argument("--quiet", action="store_true", help="no progress bars")
     report.set_defaults(handler=_demos_report)
+
+    export = actions.add_parser(
+        "export", help="write the datasets in another format (minari: one Minari dataset per "
+                       "task and level)")
+    export.add_argument("--format", required=True, choices=("minari",),
+                        help="the format written (minari: needs the minari extra)")
+    export.add_argument("--tasks", nargs="+", default=list(demo_report.report_tasks()),
+                        choices=demo_report.demonstrated_tasks(),
+                        help=f"tasks exported (default: {' '.join(demo_report.report_tasks())})")
+    export.add_argument("--demo-levels", nargs="+", default=list(quality.LEVELS),
+                        choices=quality.LEVELS, metavar="LEVEL",
+                        help="quality levels exported (default: all)")
+    export.add_argument("--episodes", type=int, default=100,
+                        help="episodes per dataset (default: 100, what the studies train on)")
+    export.add_argument("--seed", type=int, default=0, help="root seed of every dataset")
+    export.add_argument("--out", type=Path, default=SCRATCH / "minari",
+                        help="the Minari datasets folder written (its MINARI_DATASETS_PATH; "
+                             "default: %(default)s)")
+    export.add_argument("--quiet", action="store_true", help="no progress bars")
+    export.set_defaults(handler=_demos_export)
     return actions
+
+
+def _demos_export(args: argparse.Namespace) -> int:
+    from benchmark.demos import minari_export
+
+    try:
+        minari_export.require_minari()
+    except minari_export.MissingExtraError as missing:
+        print(f"railbench {missing}", file=sys.stderr)
+        return 2
+    for exported in minari_export.export_datasets(args.tasks, args.demo_levels, args.out,
+                                                  episodes=args.episodes, seed=args.seed,
+                                                  progress=not args.quiet):
+        print(f"{exported.dataset_id}: {exported.episodes} episodes, success "
+              f"{exported.success_rate:.3f} -> {exported.path}")
+    print(f"load with: MINARI_DATASETS_PATH={args.out} python -c \"import minari; "
+          f"minari.load_dataset('{minari_export.NAMESPACE}/Push/poor-v0')\"")
+    return 0
 
 
 def _methods(args: argparse.Namespace) -> int:
@@ -152,8 +213,10 @@ def _parse_overrides(pairs: Sequence[str]) -> dict[str, object]:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from benchmark.common.extras import require_task_extra
     from benchmark.runs import RunSpec, default_run_directory, train_run
 
+    require_task_extra(args.task)  # before a run directory is made
     spec = RunSpec(method=args.method, task=args.task, seed=args.seed,
                    budget_env_steps=args.steps, demo_level=args.demos,
                    demo_episodes=args.demo_episodes, demo_seed=args.demo_seed,
@@ -180,7 +243,8 @@ def _train(args: argparse.Namespace) -> int:
 def _runs_summary(args: argparse.Namespace) -> int:
     from benchmark.report.curves import write_summary
 
-    for path in write_summary(args.root):
+    out = args.out or outside_record(args.root)
+    for path in write_summary(args.root, out):
         print(path)
     return 0
 
@@ -201,20 +265,61 @@ def _study_run(args: argparse.Namespace) -> int:
     from benchmark.study.spec import load_study_spec, resolve_spec_path
 
     name = load_study_spec(resolve_spec_path(args.spec)).name
-    out = args.out or Path("runs") / "studies" / name
-    reuse = args.reuse if args.reuse is not None else [Path("results") / "studies" / name]
-    if args.out is None:
-        print(f"study directory: {out} (the committed record is reused, not written: "
-              f"{', '.join(map(str, reuse))})")
+    record = COMMITTED_RECORD / "studies" / name
+    if args.no_reuse and args.reuse is not None:
+        raise ValueError("--no-reuse trains every run; it takes no --reuse")
+    out = args.out or SCRATCH / "studies" / (f"{name}-retrain" if args.no_reuse else name)
+    reuse = [] if args.no_reuse else (args.reuse if args.reuse is not None else [record])
+    if args.no_reuse:
+        from benchmark.study.runner import copied_runs
+
+        copies = copied_runs(out, [record])
+        if copies:
+            raise ValueError(f"{out} holds {len(copies)} finished runs copied from another "
+                             "study (e.g. the committed record), which --no-reuse would not "
+                             f"train again; give another --out (default: "
+                             f"{SCRATCH / 'studies' / (name + '-retrain')})")
+    print(f"study directory: {out}; " + (
+        f"reusing the finished runs of {', '.join(map(str, reuse))} (copied, not written)"
+        if reuse else "training every run from scratch (--no-reuse)"))
     report = run_study(args.spec, out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
                        command=sys.argv, methods=args.methods,
-                       demo_levels=args.demo_levels, tasks=args.tasks, reuse=reuse)
+                       demo_levels=args.demo_levels, tasks=args.tasks, seeds=args.seeds,
+                       reuse=reuse)
+    if args.build_results:
+        from benchmark.results import build_results_table
+
+        print(f"wrote {build_results_table(report.out_dir, report.out_dir / 'results.parquet')}")
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")
+    for line in reuse_lines(args.spec, name, report, reuse, record):
+        print(line)
     return 1 if report.status.counts["failed"] else 0
+
+
+def reuse_lines(spec: str, name: str, report, reuse: Sequence[Path],
+                record: Path) -> list[str]:
+    """The last lines of ``study run``: how many of the grid's finished runs are copies of
+    the record and how many were trained (this time, and in all), and the way to train
+    the copied ones instead, or, for a study with runs of its own, to compare them with
+    the record."""
+    lines = [f"reused {report.reused} finished runs copied from "
+             f"{', '.join(map(str, reuse)) or 'nowhere (--no-reuse)'} "
+             f"({report.reused_now} this time); trained {report.trained} here "
+             f"({report.trained_now} this time)"]
+    if report.reused:
+        lines.append(f"  the reused runs are the record's numbers, not trained on this "
+                     f"machine; to train the grid (or a subset) yourself: railbench study run "
+                     f"{spec} --no-reuse [--tasks T --methods M --demo-levels L --seeds S] "
+                     f"(into {SCRATCH / 'studies' / (name + '-retrain')}; `nox -s ablation -- "
+                     f"--no-reuse` with nox)")
+    if report.trained and record.exists() and report.out_dir.resolve() != record.resolve():
+        lines.append(f"  compare them with the record: railbench compare {report.out_dir} "
+                     f"{record}")
+    return lines
 
 
 def _print_status(out_dir: Path, status) -> None:
@@ -265,30 +370,37 @@ def _study_status(args: argparse.Namespace) -> int:
 def _results_build(args: argparse.Namespace) -> int:
     from benchmark.results import build_results_table, read_results_table
 
-    path = build_results_table(args.root, args.out, study=args.study)
+    out = args.out or outside_record(Path(args.root) / "results.parquet")
+    path = build_results_table(args.root, out, study=args.study)
     table = read_results_table(path)
     print(f"wrote {path}: {len(table)} rows from {table['run_id'].nunique()} runs")
     return 0
 
 
+DEFAULT_PAPER_OUT = SCRATCH / "paper"
+"""``railbench paper``'s default output (``nox -s paper`` passes ``--out paper``)."""
+DEFAULT_LEADERBOARD_OUT = SCRATCH / "leaderboard.md"
+"""``railbench leaderboard``'s default output (``nox -s paper`` passes the committed one)."""
+
+
 def _paper(args: argparse.Namespace) -> int:
-    from benchmark.report.paper import DEFAULT_OUT, read_inputs, write_paper
+    from benchmark.report.paper import read_inputs, write_paper
     from benchmark.report.stats import DEFAULT_REPS
 
     inputs = read_inputs(args.results, spec=args.spec, study=args.study)
-    out = args.out or DEFAULT_OUT
+    out = args.out or DEFAULT_PAPER_OUT
     for path in write_paper(inputs, out, seed=args.seed, reps=args.reps or DEFAULT_REPS):
         print(path)
-    if args.readme is not None:
-        from benchmark.report.paper import splice_readme
+    from benchmark.report.paper import splice_readme
 
-        print(splice_readme(args.readme, Path(out) / "tables"))
+    for readme in args.readme or ():
+        print(splice_readme(readme, Path(out) / "tables"))
     return 0
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
     from benchmark import leaderboard
-    from benchmark.report.paper import DEFAULT_LEADERBOARD, read_inputs, write_leaderboard
+    from benchmark.report.paper import read_inputs, write_leaderboard
     from benchmark.report.stats import DEFAULT_REPS
 
     if args.method is not None:
@@ -304,7 +416,7 @@ def _leaderboard(args: argparse.Namespace) -> int:
             [base, *leaderboard.entry_tables(args.entries)], study=args.study, spec=args.spec)
     else:
         inputs = read_inputs(args.results, spec=args.spec, study=args.study)
-    print(write_leaderboard(inputs, args.out or DEFAULT_LEADERBOARD, seed=args.seed,
+    print(write_leaderboard(inputs, args.out or DEFAULT_LEADERBOARD_OUT, seed=args.seed,
                             reps=args.reps or DEFAULT_REPS))
     return 0
 
@@ -313,9 +425,11 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
     # Defaults live in benchmark.report.paper (imported only when the command runs).
     paper = commands.add_parser("paper", help="the paper's tables (OUT/tables/*.md, .tex) and "
                                               "figures (OUT/figures/*.png, .pdf)")
-    leaderboard = commands.add_parser("leaderboard", help="rebuild the leaderboard "
-                                                          "(results/leaderboard.md)")
-    for parser, out in ((paper, "paper"), (leaderboard, "results/leaderboard.md")):
+    leaderboard = commands.add_parser("leaderboard", help="rank methods (default "
+                                                          "runs/leaderboard.md)")
+    for parser, out in ((paper, f"{DEFAULT_PAPER_OUT} (the committed outputs: --out paper)"),
+                        (leaderboard, f"{DEFAULT_LEADERBOARD_OUT} (the committed one: --out "
+                                      "results/leaderboard.md)")):
         parser.add_argument("--results", type=Path, default=None,
                             help="results table from `railbench results build` (default: "
                                  "results/studies/reduced/results.parquet)")
@@ -329,9 +443,10 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
         parser.add_argument("--seed", type=int, default=0, help="root seed of the bootstrap")
         parser.add_argument("--reps", type=int, default=None,
                             help="bootstrap resamples per interval (default: 50000)")
-    paper.add_argument("--readme", type=Path, default=None,
-                       help="also fill this README's generated blocks (claims, final "
-                            "success per task) from the new tables")
+    paper.add_argument("--readme", type=Path, action="append", default=None,
+                       help="also fill this Markdown file's generated blocks (claims, "
+                            "final success, ablation summary, leaderboard) from the new "
+                            "tables; repeat for several files")
     leaderboard.add_argument("--method", default=None,
                              help="first run this registered method under the protocol "
                                   "(resumable) into ENTRIES/<method>/, then rank it")
@@ -340,8 +455,9 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
                                   "entry points of group railbench.methods need none)")
     leaderboard.add_argument("--profile", default="reduced",
                              help="the study profile whose protocol entries run under")
-    leaderboard.add_argument("--entries", type=Path, default=Path("results/studies/leaderboard"),
-                             help="where entries' studies live (default: %(default)s)")
+    leaderboard.add_argument("--entries", type=Path, default=SCRATCH / "leaderboard",
+                             help="where entries' studies live (default: %(default)s; the "
+                                  "committed ones: results/studies/leaderboard)")
     leaderboard.add_argument("--workers", type=int, default=None,
                              help="runs at once (default: the usable CPUs)")
     leaderboard.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -349,14 +465,69 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
     leaderboard.set_defaults(handler=_leaderboard)
 
 
-def _study_adopt(args: argparse.Namespace) -> int:
-    from benchmark.study import adopt_runs
+def _compare(args: argparse.Namespace) -> int:
+    from benchmark.report import rerun
+    from benchmark.report.stats import DEFAULT_REPS
 
-    adopted = adopt_runs(args.spec, args.out, args.source)
-    for directory in adopted:
-        print(f"adopted {directory}")
-    print(f"{len(adopted)} finished runs of {args.source} joined {args.out}")
+    record = args.record
+    if record is None:
+        import json
+
+        index = Path(args.rerun) / "study.json"
+        if not index.exists():
+            raise FileNotFoundError(f"{index}: not a study directory; name the record to "
+                                    "compare with (RECORD)")
+        record = COMMITTED_RECORD / "studies" / str(json.loads(index.read_text())["name"])
+    out = args.out or SCRATCH / "compare" / f"{Path(args.rerun).name}.md"
+    path, comparisons = rerun.write_comparison(args.rerun, record, out, args.metrics,
+                                               seed=args.seed, reps=args.reps or DEFAULT_REPS,
+                                               command=sys.argv)
+    for line in rerun.summary_lines(comparisons, args.metrics):
+        print(line)
+    differing = sum(any(m.verdict == "differs" for m in c.metrics) for c in comparisons)
+    print(f"wrote {path}: {len(comparisons)} cells of {args.rerun} beside {record}; "
+          f"{differing} differ (an interval of the difference excludes 0)")
     return 0
+
+
+def _study_adopt(args: argparse.Namespace) -> int:
+    from benchmark.study.runner import adopt_from
+
+    adoption = adopt_from(args.spec, args.out, args.source)
+    for directory in adoption.adopted:
+        print(f"adopted {directory}")
+    skipped = adoption.explain()
+    print(f"{len(adoption.adopted)} finished runs of {args.source} joined {args.out}"
+          + (f"; left out: {skipped}" if skipped else ""))
+    if not adoption.adopted and adoption.skipped.get("other"):
+        print("  a run joins only if its spec, resolved config and evaluation protocol equal "
+              "a grid run's: train it with the spec's settings (`railbench study run` does, "
+              "or `railbench train` with the same --steps, --eval-every, --eval-episodes, "
+              "--final-eval-episodes, --demo-episodes and --set overrides)")
+    return 0
+
+
+def _add_compare(commands: argparse._SubParsersAction) -> None:
+    from benchmark.report.rerun import DEFAULT_METRICS
+
+    compare = commands.add_parser(
+        "compare", help="a retrained study beside the committed record: per cell, each "
+                        "metric with its 95%% interval on both sides and of the difference")
+    compare.add_argument("rerun", type=Path,
+                         help="the study directory trained again (`railbench study run SPEC "
+                              "--no-reuse`); runs it copied from another study are left out")
+    compare.add_argument("record", type=Path, nargs="?", default=None,
+                         help="the study directory to compare with (default: the committed "
+                              "record of the same study, results/studies/<name>)")
+    compare.add_argument("--out", type=Path, default=None,
+                         help="Markdown written (default: runs/compare/<RERUN's name>.md)")
+    compare.add_argument("--metrics", nargs="+", default=list(DEFAULT_METRICS),
+                         metavar="METRIC", help="metrics compared (benchmark.report.metrics; "
+                                                "default: %(default)s)")
+    compare.add_argument("--seed", type=int, default=0, help="root seed of the bootstrap")
+    compare.add_argument("--reps", type=int, default=None,
+                         help="bootstrap resamples per interval (default: 50000)")
+    compare.set_defaults(handler=_compare)
 
 
 def _add_study(commands: argparse._SubParsersAction) -> None:
@@ -368,11 +539,15 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     run.add_argument("spec", help="a spec file, or a profile name: smoke, reduced, paper")
     run.add_argument("--out", type=Path, default=None,
                      help="study directory (default: runs/studies/<study name>, outside the "
-                          "committed record; give results/studies/<name> to add to it)")
+                          "committed record; give results/studies/<name> to add to it; every "
+                          "worker, on a cluster too, must see it: a shared file system)")
     run.add_argument("--reuse", type=Path, action="append", default=None,
                      help="a study directory whose finished runs of this grid are copied in "
                           "rather than trained again (repeatable; default: "
                           "results/studies/<study name>, the committed record)")
+    run.add_argument("--no-reuse", action="store_true",
+                     help="copy nothing: train every run (of the subset the filters select) "
+                          "from scratch, into runs/studies/<study name>-retrain unless --out")
     run.add_argument("--executor", choices=("local", "ray"), default="local",
                      help="local: worker processes on this machine (default); ray: a Ray "
                           "cluster (--address)")
@@ -394,6 +569,10 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
                           "those of methods without demonstrations)")
     run.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                      help="run only the runs on these tasks this time")
+    run.add_argument("--seeds", nargs="+", type=int, default=None, metavar="SEED",
+                     help="run only the runs of these seeds this time")
+    run.add_argument("--build-results", action="store_true",
+                     help="then write OUT/results.parquet (as `railbench results build OUT`)")
     run.add_argument("--quiet", action="store_true", help="no progress bars")
     run.set_defaults(handler=_study_run)
     status = actions.add_parser("status", help="runs done, running, interrupted, failed, "
@@ -423,6 +602,9 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     # Commands with their own module's parser, dispatched by main() (their imports are
     # heavy, so they are not built for every command); listed here for --help.
     commands.add_parser("tune", help="Optuna tuning of one method (`railbench tune --help`)")
+    commands.add_parser("verify", help="the quick reproduction check: replay a few committed "
+                                       "runs' first env steps at their commits "
+                                       "(`railbench verify --help`)")
     report = commands.add_parser("report", help="measurement reports: parity with "
                                                 "Gymnasium-Robotics Fetch, throughput benchmarks")
     report_actions = report.add_subparsers(dest="report_command", required=True)
@@ -449,7 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     for play in (demo_actions.add_parser(
                      "play", help="run the scripted demonstrator and print its success rate"),
                  commands.add_parser("demo-play", help="the old name of `demos play`")):
-        play.add_argument("--task", required=True, choices=tasks.TASK_NAMES,
+        play.add_argument("--task", required=True, choices=tasks.task_names(),
                           help="the task to play")
         play.add_argument("--episodes", type=int, default=100, help="episodes to play")
         play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
@@ -461,7 +643,8 @@ def build_parser() -> argparse.ArgumentParser:
     train = commands.add_parser(
         "train", help="train one method into a run directory (rerun to resume)")
     train.add_argument("--method", required=True, help="a name from `railbench methods`")
-    train.add_argument("--task", required=True, choices=tasks.TASK_NAMES, help="the task")
+    train.add_argument("--task", required=True, choices=tasks.task_names(),
+                       help="the task (FetchPush-v4, FetchPickAndPlace-v4: the fetch extra)")
     train.add_argument("--demos", default=None, metavar="LEVEL",
                        help="demonstration quality level (expert, good, medium, poor)")
     train.add_argument("--demo-episodes", type=int, default=100,
@@ -491,22 +674,39 @@ def build_parser() -> argparse.ArgumentParser:
     runs_parser = commands.add_parser("runs", help="reports rebuilt from run directories")
     runs_actions = runs_parser.add_subparsers(dest="runs_command", required=True)
     summary = runs_actions.add_parser(
-        "summary", help="ROOT/summary.md (a row per run) and ROOT/curves.png")
+        "summary", help="OUT/summary.md (a row per run) and OUT/curves.png")
     summary.add_argument("root", type=Path, help="folder holding run directories")
+    summary.add_argument("--out", type=Path, default=None,
+                         help="folder written (default: ROOT, or runs/ROOT for a ROOT in the "
+                              "committed record, results/)")
     summary.set_defaults(handler=_runs_summary)
     _add_study(commands)
+    _add_compare(commands)
 
     results = commands.add_parser("results", help="the results table")
     results_actions = results.add_subparsers(dest="results_command", required=True)
     build = results_actions.add_parser(
         "build", help="ROOT/results.parquet: a row per evaluation of every run under ROOT")
     build.add_argument("root", type=Path, help="a study directory or any folder of runs")
-    build.add_argument("--out", type=Path, default=None, help="default: ROOT/results.parquet")
+    build.add_argument("--out", type=Path, default=None,
+                       help="default: ROOT/results.parquet, or runs/ROOT/results.parquet for a "
+                            "ROOT in the committed record (results/)")
     build.add_argument("--study", default=None,
                        help="study name of runs no study.json lists (default: ROOT's name)")
     build.set_defaults(handler=_results_build)
     _add_paper(commands)
     return parser
+
+
+def _missing_extra_exit(words: Sequence[str], error: BaseException) -> int:
+    """Print the one-line error of a missing optional extra; re-raise anything else."""
+    from benchmark.common.extras import missing_extra
+
+    missing = missing_extra(error)
+    if missing is None:
+        raise error
+    print(f"railbench {' '.join(words)}: error: {missing}", file=sys.stderr)
+    return 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -517,7 +717,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             import importlib
 
             module = importlib.import_module(module_name)
-            return module.main(argv[len(words):], prog="railbench " + " ".join(words))
+            try:
+                return module.main(argv[len(words):], prog="railbench " + " ".join(words))
+            except ModuleNotFoundError as error:  # an optional extra (tune: optuna, ...)
+                return _missing_extra_exit(words, error)
     args = build_parser().parse_args(argv)
     args.argv = argv
     handler: Handler = args.handler
@@ -540,6 +743,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = " ".join(str(error).split())  # one line, whatever the message holds
         print(f"railbench {command}: error: {message}", file=sys.stderr)
         return 2
+    except ModuleNotFoundError as error:  # an optional extra that is not installed
+        sub = (getattr(args, name, None) for name in ("demos_command", "study_command",
+                                                       "results_command"))
+        return _missing_extra_exit([args.command, *filter(None, sub)], error)
 
 
 if __name__ == "__main__":

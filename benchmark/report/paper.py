@@ -28,6 +28,7 @@ from benchmark.report.stats import DEFAULT_PROFILE_REPS, DEFAULT_REPS
 from benchmark.report.tables import (
     SPEED_METRICS,
     Table,
+    ablation_summary_table,
     ablation_table,
     diagnostics_table,
     final_success_tables,
@@ -144,6 +145,9 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
         written += write_tables(
             tables_dir / f"diagnostics_{task}", f"Convergence diagnostics on {task}", lines,
             [diagnostics_table(task, inputs.results, inputs.grid)])
+    written += write_tables(
+        tables_dir / "ablation_summary", "What each part of RAIL does", lines,
+        [ablation_summary_table(inputs.cells, task_names, seed=seed, reps=reps)])
     claims = evaluate_claims(inputs.results, inputs.cells, seed=seed, reps=reps)
     written += write_tables(tables_dir / "claims", "The paper's claims on our runs", lines,
                             [claims_table(claims)])
@@ -174,25 +178,14 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
     return written
 
 
-def _without_column(table: str, column: str) -> str:
-    """A Markdown table with one column dropped (the README leaves the rules to the file)."""
-    lines = table.strip().splitlines()
-    header = [name.strip() for name in lines[0].strip().strip("|").split(" | ")]
-    keep = [i for i, name in enumerate(header) if name != column]
-    out = []
-    for line in lines:
-        if set(line.strip()) <= set("|-: "):  # the separator row
-            out.append("|" + "---|" * len(keep))
-            continue
-        row = line.strip().strip("|").split(" | ")
-        out.append("| " + " | ".join(row[i].strip() for i in keep) + " |")
-    return "\n".join(out)
+def block_markers(name: str) -> tuple[str, str]:
+    """The begin and end markers of a generated block named ``name`` in a Markdown file."""
+    return (f"<!-- railbench paper: {name} (generated; do not edit) -->",
+            f"<!-- railbench paper: end of {name} -->")
 
 
-README_BEGIN = "<!-- railbench paper: claims (generated; do not edit) -->"
-README_END = "<!-- railbench paper: end of claims -->"
-README_FINALS_BEGIN = "<!-- railbench paper: final success (generated; do not edit) -->"
-README_FINALS_END = "<!-- railbench paper: end of final success -->"
+README_BEGIN, README_END = block_markers("claims")
+README_FINALS_BEGIN, README_FINALS_END = block_markers("final success")
 
 
 def _splice_block(text: str, where: Path, begin: str, end: str, body: str) -> str:
@@ -213,18 +206,11 @@ def _paragraph(path: Path, starting: str) -> str:
     return markdown[markdown.index(starting):].split("\n\n")[0]
 
 
-def splice_readme(readme: Path | str, tables_dir: Path | str) -> Path:
-    """Fill ``readme``'s two generated blocks from the tables ``write_paper`` wrote into
-    ``tables_dir``: the claims table (without its rules column) and, per task, the
-    method x demonstrations matrix of final success, so the README shows the generated
-    tables, not copies typed in."""
-    readme, tables_dir = Path(readme), Path(tables_dir)
-    text = readme.read_text()
-    command = f"`railbench paper --readme {readme.name}`"
-    claims_file = tables_dir / "claims.md"
-    claims = _without_column(_paragraph(claims_file, "| claim |"), "rule")
-    text = _splice_block(text, readme, README_BEGIN, README_END,
-                         f"_From `{claims_file.as_posix()}` ({command})._\n\n{claims}")
+def _table_block(path: Path, starting: str) -> str:
+    return f"_From [`{path.as_posix()}`]({path.as_posix()})._\n\n{_paragraph(path, starting)}"
+
+
+def _finals_block(tables_dir: Path) -> str:
     finals, legend = [], ""
     for path in sorted(tables_dir.glob("final_success_*.md"),
                        key=lambda p: task_sort_key(p.stem.removeprefix("final_success_"))):
@@ -235,9 +221,37 @@ def splice_readme(readme: Path | str, tables_dir: Path | str) -> Path:
     if not finals:
         raise FileNotFoundError(f"{tables_dir}: no final_success_<task>.md; run "
                                 "`railbench paper` first")
-    text = _splice_block(text, readme, README_FINALS_BEGIN, README_FINALS_END,
-                         f"_From `{tables_dir.as_posix()}/` ({command})._\n\n"
-                         + "\n\n".join([*finals, legend]))
+    return f"_From `{tables_dir.as_posix()}/`._\n\n" + "\n\n".join([*finals, legend])
+
+
+BLOCKS = {
+    "claims": lambda d: _table_block(d / "claims_summary.md", "| claim |"),
+    "final success": _finals_block,
+    "ablation summary": lambda d: _table_block(d / "ablation_summary.md", "| control |"),
+    "leaderboard": lambda d: _table_block(d / "leaderboard.md", "| rank |"),
+}
+"""The generated blocks a Markdown file may hold, each built from the tables directory:
+the claims' verdict matrix, the final-success matrices, the ablation summary, the
+leaderboard of methods."""
+
+
+def splice_readme(readme: Path | str, tables_dir: Path | str) -> Path:
+    """Fill every generated block (:data:`BLOCKS`) that ``readme`` holds from the tables
+    ``write_paper`` wrote into ``tables_dir``, so the file shows the generated tables, not
+    copies typed in. Raises ``ValueError`` when it holds none, or a begin marker without
+    its end; nothing is written on error."""
+    readme, tables_dir = Path(readme), Path(tables_dir)
+    text = readme.read_text()
+    found = 0
+    for name, build in BLOCKS.items():
+        begin, end = block_markers(name)
+        if begin not in text and end not in text:
+            continue
+        text = _splice_block(text, readme, begin, end, build(tables_dir))
+        found += 1
+    if not found:
+        raise ValueError(f"{readme}: no generated block to fill (markers like "
+                         f"{block_markers('claims')[0]!r}; blocks: {', '.join(BLOCKS)})")
     return atomic_write_text(readme, text)
 
 

@@ -504,3 +504,31 @@ def diagnostics_table(task: str, results: pd.DataFrame, grid: Sequence[CellKey])
                      "against one.")
     return Table(f"{task}: convergence diagnostics of the RAIL family at the end of training",
                  header, tuple(rows), tuple(notes))
+
+
+# --- ablation summary ----------------------------------------------------------------------
+
+
+def ablation_summary_table(cells: Mapping[CellKey, Cell], tasks: Sequence[str], *, seed: int,
+                           reps: int, method: str = "rail",
+                           metrics: Sequence[str] = TABLE_METRICS) -> Table:
+    """Per control and task, over the levels both ran: the IQM difference in ``method``'s
+    favour on each metric (the `all levels` rows of :func:`ablation_table`, same draws)."""
+    header = ("control", "removes", *(f"{task}: {metric}" for task in tasks
+                                      for metric in metrics))
+    rows = []
+    for control, removes in ABLATION_CONTROLS.items():
+        row = [control, removes]
+        for task in tasks:
+            for metric in metrics:
+                comparison = compare(cells, method, control, seed=seed, reps=reps, task=task,
+                                     metric=metric)
+                row.append(NO_RUNS if comparison.iqm_difference is None else
+                           metric_interval(metric, comparison.iqm_difference, signed=True))
+        rows.append(tuple(row))
+    notes = (f"IQM difference in {method}'s favour [95% CI] over the demo levels both ran "
+             f"(the `all levels` rows of `paper/tables/ablation_<task>.md`, which also give "
+             f"each level, the seeds and P({method} better)). Positive favours {method}; for "
+             "`steps_to_0.8` it is the env steps it saves.", METRIC_NOTE)
+    return Table(f"What each part of {method} does: {method} against each control",
+                 header, tuple(rows), notes)

@@ -392,9 +392,9 @@ def test_the_readme_blocks_are_filled_from_the_tables(tmp_path) -> None:
 
     tables = tmp_path / "tables"
     tables.mkdir()
-    (tables / "claims.md").write_text(
-        "# Claims\n\n> provenance\n\n| claim | rule | verdict |\n|---|---|---|\n"
-        "| a | r | ok |\n\nrules below\n")
+    (tables / "claims_summary.md").write_text(
+        "# Claims\n\n> provenance\n\n### verdicts\n\n| claim | metric | Push |\n|---|---|---|\n"
+        "| a | auc | ok |\n\nrules below\n")
     for task, cell in (("PickAndPlace", "0.50"), ("Push", "0.90")):
         (tables / f"final_success_{task}.md").write_text(
             f"# Final success on {task}\n\n> provenance\n\n### {task}: final success\n\n"
@@ -407,7 +407,7 @@ def test_the_readme_blocks_are_filled_from_the_tables(tmp_path) -> None:
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith(f"{README_FINALS_END}\nrest\n")
     claims_block = text[text.index(README_BEGIN):text.index(README_END)]
-    assert "| claim | verdict |\n|---|---|\n| a | ok |" in claims_block  # rules dropped
+    assert "| claim | metric | Push |\n|---|---|---|\n| a | auc | ok |" in claims_block
     assert "provenance" not in text and "rules below" not in text
     finals = text[text.index(README_FINALS_BEGIN):text.index(README_FINALS_END)]
     assert "old" not in text and "stale" not in text and "| seeds |" not in finals
@@ -417,8 +417,11 @@ def test_the_readme_blocks_are_filled_from_the_tables(tmp_path) -> None:
     assert finals.count("`-`: not planned.") == 1
     splice_readme(readme, tables)
     assert readme.read_text() == text  # idempotent
-    readme.write_text(f"{README_BEGIN}\n{README_END}\n")
-    with pytest.raises(ValueError, match="final success"):
+    readme.write_text("no blocks\n")
+    with pytest.raises(ValueError, match="no generated block"):
+        splice_readme(readme, tables)
+    readme.write_text(f"{README_BEGIN}\nonly the start\n")
+    with pytest.raises(ValueError, match="no block"):
         splice_readme(readme, tables)
     (tables / "final_success_Push.md").write_text("# Final success on Push\n\nnothing\n")
     readme.write_text(text)
