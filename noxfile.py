@@ -1,5 +1,5 @@
-"""nox sessions: tests, lint, ablation (the study), paper, leaderboard, tune, parity, bench,
-mutation.
+"""nox sessions: tests, lint, ablation (the study), verify, paper, leaderboard, tune, parity,
+bench, mutation.
 
 Every session installs the project with the exact pins of constraints.txt.
 """
@@ -26,8 +26,8 @@ def install_project(session: nox.Session, *extras: str) -> None:
 @nox.session(python=PYTHON)
 def tests(session: nox.Session) -> None:
     """The pytest suite (what CI runs); with Gymnasium-Robotics, so the tests that compare
-    with FetchPush-v4 and train on it run too."""
-    install_project(session, "dev", "fetch", "ray", "tune")
+    with FetchPush-v4 and train on it run too, and Minari, so the export's round trip runs."""
+    install_project(session, "dev", "fetch", "ray", "tune", "minari")
     session.run("pytest", *session.posargs, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
 
 
@@ -40,12 +40,16 @@ def lint(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def ablation(session: nox.Session) -> None:
-    """The study: ``railbench study run`` of a profile of ablations/ into runs/studies/<profile>
-    (untracked; the committed runs of results/studies/<profile> are reused, not trained
-    again), then its results table (results.parquet). Default profile ``reduced`` (one
-    2-core machine, days of core time; rerun to resume); ``-- --profile smoke`` (minutes)
-    or ``-- --profile paper`` (a cluster: add ``--executor ray --address ...``). Other
-    arguments go to ``railbench study run`` (``--workers``, ``--max-hours``, ``--out``)."""
+    """The study: ``railbench study run <profile> --build-results`` of a profile of ablations/
+    into runs/studies/<profile> (untracked; the committed runs of results/studies/<profile>
+    are copied in, not trained again), then its results table (OUT/results.parquet); its
+    last lines say how many runs were reused and how many trained. Default profile
+    ``reduced`` (one 2-core machine, days of core time; rerun to resume); ``-- --profile
+    smoke`` (minutes) or ``-- --profile paper`` (a cluster: add ``--executor ray --address
+    ...``). ``-- --no-reuse`` trains every run (or the subset ``--tasks``, ``--methods``,
+    ``--demo-levels``, ``--seeds`` select) from scratch into runs/studies/<profile>-retrain.
+    Other arguments go to ``railbench study run`` (``--workers``, ``--max-hours``,
+    ``--out``)."""
     args = list(session.posargs)
     profile = "reduced"
     if "--profile" in args:
@@ -55,31 +59,42 @@ def ablation(session: nox.Session) -> None:
     # Outside the committed record by default (runs/ is not tracked); the committed runs of
     # results/studies/<profile> are reused read-only. `-- --out results/studies/<profile>`
     # adds to the record itself (what the maintainers commit).
-    out = f"runs/studies/{profile}"
-    if "--out" in args:
-        out = args[args.index("--out") + 1]
-    else:
-        args += ["--out", out]
+    if "--out" not in args:
+        retrain = "--no-reuse" in args
+        args += ["--out", f"runs/studies/{profile}{'-retrain' if retrain else ''}"]
     install_project(session, *(("ray",) if "ray" in args else ()))
-    env = {"MUJOCO_GL": "disable"}
-    session.run("railbench", "study", "run", profile, *args, env=env)
-    session.run("railbench", "results", "build", out, env=env)
+    session.run("railbench", "study", "run", profile, "--build-results", *args,
+                env={"MUJOCO_GL": "disable"})
+
+
+@nox.session(python=PYTHON)
+def verify(session: nox.Session) -> None:
+    """The quick reproduction check (``railbench verify``, minutes on one core): replay the
+    first 5000 env steps of one committed run of the reduced study per CPU model its runs
+    were recorded on, with the code of the commit each records, and compare every record
+    exactly; it names the CPU model each run needs for bit-identity and this machine's, and
+    fails only where a run recorded on this machine's model differs. Writes
+    runs/verify/reproduction.md; arguments after ``--`` go to ``railbench verify``."""
+    install_project(session)
+    session.run("railbench", "verify", *session.posargs, env={"MUJOCO_GL": "disable"})
 
 
 @nox.session(python=PYTHON)
 def leaderboard(session: nox.Session) -> None:
     """Rank a method on the leaderboard: ``nox -s leaderboard -- --method NAME [--plugin
     MODULE]`` trains it under the reduced profile's protocol (resumable, into
-    results/studies/leaderboard/NAME/) and rebuilds results/leaderboard.md with the reduced
+    runs/leaderboard/NAME/) and writes runs/leaderboard.md, ranking it with the reduced
     study's methods; with no ``--method`` it only rebuilds the table. Install a method from
-    another package into this session with ``-- --install PATH``."""
+    another package into this session with ``-- --install PATH``. Maintainers add an entry
+    to the committed leaderboard with ``-- --entries results/studies/leaderboard --out
+    results/leaderboard.md``."""
     args = list(session.posargs)
     install_project(session, "dev")
     if "--install" in args:
         at = args.index("--install")
         session.install(*CONSTRAINTS, args[at + 1])
         del args[at:at + 2]
-    session.run("railbench", "leaderboard", "--out", "results/leaderboard.md", *args,
+    session.run("railbench", "leaderboard", *args,
                 env={"MUJOCO_GL": "disable", "MPLBACKEND": "Agg"})
 
 
@@ -127,9 +142,12 @@ def tune(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def paper(session: nox.Session) -> None:
-    """The paper's tables and figures (``railbench paper``: paper/tables/*.md and .tex,
-    paper/figures/*.png and .pdf) and the leaderboard (``railbench leaderboard``:
-    results/leaderboard.md), from the reduced study's results table; a minute on one core.
+    """The maintainers' regeneration of the committed outputs: the paper's tables and figures
+    (``railbench paper --out paper``: paper/tables/*.md and .tex, paper/figures/*.png and
+    .pdf, and the READMEs' generated blocks) and the leaderboard (``railbench leaderboard
+    --out results/leaderboard.md``, with the committed entries of
+    results/studies/leaderboard), from the reduced study's results table; a minute on one
+    core. It writes tracked files on purpose; ``railbench paper`` alone writes runs/paper.
     Arguments after ``--`` go to both commands (``--results PATH``, ``--spec``, ``--study``,
     ``--seed``, ``--reps``)."""
     install_project(session, "dev")
@@ -138,7 +156,7 @@ def paper(session: nox.Session) -> None:
                 "--readme", "paper/README.md",
                 *session.posargs, env=env)
     session.run("railbench", "leaderboard", "--out", "results/leaderboard.md",
-                *session.posargs, env=env)
+                "--entries", "results/studies/leaderboard", *session.posargs, env=env)
 
 
 @nox.session(python=PYTHON)

@@ -21,6 +21,13 @@ beside the CPU each run was trained on: floating-point kernels differ between CP
 so two runs of one seed repeat each other only on the same model.
 
 ``python -m benchmark.verify --earlier-in results/studies/reduced --out results/audit/reruns.md``
+
+With no run directories, ``railbench verify`` (``nox -s verify``) is the quick check a
+newcomer runs in minutes: it replays the first :data:`QUICK_STEPS` env steps of one
+committed ``rail`` run of the reduced study per CPU model its runs were recorded on
+(:func:`quick_check_runs`), says which CPU model each needs for bit-identity and which this
+machine has, and fails (exit 1) only where a run recorded on this machine's CPU model does
+not reproduce.
 """
 
 from __future__ import annotations
@@ -268,21 +275,70 @@ def render(results: Sequence[Verification], steps: int,
     return "\n".join(lines) + "\n"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m benchmark.verify RUN_DIR... --steps N --out FILE``."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("runs", nargs="*", type=Path, help="run directories to replay")
+QUICK_STUDY = Path("results/studies/reduced")
+"""The committed study the quick check replays runs of."""
+QUICK_STEPS = 5_000
+"""Env steps the quick check replays: up to the runs' first evaluation after the start
+(about a minute or two of training per run on one core)."""
+DEFAULT_STEPS = 10_000
+DEFAULT_OUT = Path("runs/verify/reproduction.md")
+
+
+def quick_check_runs(study: Path | str = QUICK_STUDY) -> list[Path]:
+    """One finished ``rail`` run on Push of the study's grid per CPU model its runs were
+    recorded on (the first by directory name; a run trained in one segment, from a clean
+    commit), so that a machine of either model has a run it must repeat bit for bit."""
+    from benchmark.report.curves import indexed_directories
+    from benchmark.runs import read_status, uncommitted_segments
+
+    study = Path(study)
+    listed = indexed_directories(study)
+    if listed is None:
+        raise FileNotFoundError(f"{study / 'study.json'}: not a study directory (no study.json)")
+    chosen: dict[str, Path] = {}
+    for directory in find_run_directories(study):
+        if directory.resolve() not in listed or read_status(directory)["state"] != "done":
+            continue
+        run = read_run_record(directory)
+        cpus = segment_cpus(run)
+        if (run["spec"]["method"], run["spec"]["task"]) != ("rail", "Push") or len(cpus) != 1 \
+                or uncommitted_segments(run) or cpus[0] == "unknown":
+            continue
+        chosen.setdefault(cpus[0], directory)
+    if not chosen:
+        raise ValueError(f"{study}: no finished single-segment rail run on Push to replay")
+    return [chosen[cpu] for cpu in sorted(chosen)]
+
+
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
+    """The command's parser (``python -m benchmark.verify`` or ``railbench verify``)."""
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
+    parser.add_argument("runs", nargs="*", type=Path,
+                        help="run directories to replay (default: the quick check, one "
+                             f"committed rail run of {QUICK_STUDY} per CPU model, "
+                             f"{QUICK_STEPS} env steps)")
     parser.add_argument("--earlier-in", type=Path, default=None, metavar="STUDY_DIR",
                         help="instead: compare a study's earlier runs with its grid's reruns "
                              "(no training)")
-    parser.add_argument("--steps", type=int, default=10_000, help="env steps to replay")
+    parser.add_argument("--steps", type=int, default=None,
+                        help=f"env steps to replay (default: {DEFAULT_STEPS}; the quick check "
+                             f"{QUICK_STEPS})")
     parser.add_argument("--steps-for", action="append", default=[], metavar="METHOD=N",
                         help="another number of env steps for one method's runs (e.g. an "
                              "on-policy method that evaluates less often)")
-    parser.add_argument("--out", type=Path, required=True, help="Markdown audit to write")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                        help="Markdown audit to write (default: %(default)s; the committed "
+                             "audits: results/audit/)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
+    """``python -m benchmark.verify [RUN_DIR...] [--steps N] [--out FILE]``; exit 1 when a
+    run recorded on this machine's CPU model does not reproduce."""
+    parser = build_parser(prog)
     args = parser.parse_args(argv)
-    if (args.earlier_in is None) == (not args.runs):
-        parser.error("give run directories to replay, or --earlier-in STUDY_DIR")
+    if args.earlier_in is not None and args.runs:
+        parser.error("give run directories to replay, or --earlier-in STUDY_DIR, not both")
     if args.earlier_in is not None:
         agreements = [compare_runs(a, b) for a, b in earlier_runs(args.earlier_in)]
         for a in agreements:
@@ -290,15 +346,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         atomic_write_text(args.out, render_agreements(agreements, args.earlier_in, sys.argv))
         return 0
     steps_for = {method: int(n) for method, n in (item.split("=", 1) for item in args.steps_for)}
+    quick = not args.runs
+    runs = quick_check_runs() if quick else args.runs
+    steps = args.steps or (QUICK_STEPS if quick else DEFAULT_STEPS)
+    here = provenance.cpu_model()
+    print(f"replaying the first {steps} env steps of {len(runs)} recorded run(s) with the code "
+          "of the commit each records; bit-identity is expected on the CPU model a run was "
+          f"recorded on only (this machine: {here}):", flush=True)
+    for directory in runs:
+        print(f"  {directory}: expects {segment_cpus(read_run_record(directory))[0]}",
+              flush=True)
     results = []
-    for directory in args.runs:
+    for directory in runs:
         method = read_run_record(directory)["spec"]["method"]
-        result = verify_run(directory, steps_for.get(method, args.steps))
+        result = verify_run(directory, steps_for.get(method, steps))
         print(f"{directory}: {'reproduced' if result.reproduced else 'NOT reproduced'} "
               f"({result.detail})", flush=True)
         results.append(result)
-    atomic_write_text(args.out, render(results, args.steps, sys.argv))
-    return 0
+    atomic_write_text(args.out, render(results, steps, sys.argv))
+    same_cpu = [r for r in results if r.cpus[0] == r.cpus[1]]
+    failed = [r for r in same_cpu if not r.reproduced]
+    print(f"wrote {args.out}")
+    print(f"{sum(r.reproduced for r in results)} of {len(results)} reproduced exactly; "
+          + (f"{len(same_cpu) - len(failed)} of the {len(same_cpu)} recorded on this CPU model "
+             f"({here}) did" if same_cpu else
+             f"none was recorded on this CPU model ({here}), so a difference says nothing "
+             "about the code"))
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -193,14 +193,20 @@ def plot_curves(runs: list[RunRecord], path: Path) -> Path:
     return path
 
 
-def write_summary(root: Path | str) -> tuple[Path, Path]:
-    """``ROOT/summary.md`` and ``ROOT/curves.png`` from the run directories under ``root``."""
+def write_summary(root: Path | str, out: Path | str | None = None) -> tuple[Path, Path]:
+    """``OUT/summary.md`` and ``OUT/curves.png`` (``out`` defaults to ``root``) from the run
+    directories under ``root``."""
     root = Path(root)
+    out = root if out is None else Path(out)
     runs = load_runs(root)
     if not runs:
         raise ValueError(f"{root}: no run directories with evaluation records")
+    command = f"railbench runs summary {root.as_posix()}" + (
+        f" --out {out.as_posix()}" if out != root else "")
     text = ("# Training runs\n\nRebuilt from the run directories below by "
-            f"`railbench runs summary {root}`; each directory's run.json holds the spec, "
+            f"`{command}`"
+            + (f" (directories relative to `{root.as_posix()}`)" if out != root else "")
+            + "; each directory's run.json holds the spec, "
             "the method config, the demonstrations' measured quality and the provenance "
             "(command, commit, versions, host)."
             + (" `grid`: whether the study's grid (`study.json`) holds the run; a run marked "
@@ -211,6 +217,6 @@ def write_summary(root: Path | str) -> tuple[Path, Path]:
             + "\n\n## By method (finished runs)\n\n"
             + aggregate_markdown(runs) + "\n## Every run\n\n" + summary_markdown(runs, root)
             + "\n![curves](curves.png)\n")
-    summary = root / "summary.md"
+    summary = out / "summary.md"
     atomic_write_bytes(summary, text.encode())
-    return summary, plot_curves(runs, root / "curves.png")
+    return summary, plot_curves(runs, out / "curves.png")

@@ -339,13 +339,40 @@ def equivalence_key(spec: dict[str, Any], method_config: dict[str, Any]) -> str:
                       sort_keys=True)
 
 
-def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -> list[Path]:
+COPIED_FROM = "copied_from"
+"""The run.json field naming the run directory a copied (adopted) run came from: a copy is
+the record's run, not one trained here (:func:`copied_runs`, ``railbench compare``)."""
+
+ADOPT_SKIP_REASONS = {
+    "other": "not runs of this grid (another spec, config or evaluation protocol)",
+    "unfinished": "unfinished",
+    "uncommitted": "trained from code no commit holds",
+    "present": "already in the study",
+}
+"""Why :func:`adopt_from` leaves a run directory where it is, by key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Adoption:
+    """What :func:`adopt_from` did: the run directories it wrote and, by reason
+    (:data:`ADOPT_SKIP_REASONS`), how many it left."""
+
+    adopted: list[Path]
+    skipped: dict[str, int]
+
+    def explain(self) -> str:
+        """The skipped runs in words, e.g. '3 not runs of this grid (...), 1 unfinished'."""
+        return ", ".join(f"{count} {ADOPT_SKIP_REASONS[reason]}"
+                         for reason, count in self.skipped.items() if count)
+
+
+def adopt_from(spec_file: Path | str, out_dir: Path | str, source: Path | str) -> Adoption:
     """Copy the finished run directories under ``source`` that are runs of the study (the
     same spec and resolved config, so the same numbers: :func:`equivalence_key`) into the
     study directory, where it has none yet; the run's own files and provenance are kept,
-    its checkpoint is not. A run whose overrides were written differently gets the planned
-    spec and keeps the one it was trained with under ``adopted_from``. Returns the new run
-    directories."""
+    its checkpoint is not, and its run.json names the copy's source (:data:`COPIED_FROM`).
+    A run whose overrides were written differently gets the planned spec and keeps the one
+    it was trained with under ``adopted_from``. Every run left out is counted by reason."""
     import shutil
     import tempfile
 
@@ -358,21 +385,30 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
     out_dir.mkdir(parents=True, exist_ok=True)
     write_index(out_dir, spec, spec_path, plan)
     adopted = []
+    skipped: collections.Counter[str] = collections.Counter()
     for directory in find_run_directories(source):
         record = read_run_record(directory)
         planned = by_key.get(equivalence_key(record["spec"], record["method_config"]))
-        if (planned is None or read_status(directory)["state"] != "done"
-                or uncommitted_segments(record)):
-            continue  # not this grid's, unfinished, or its code is in no commit
+        if planned is None:
+            skipped["other"] += 1
+            continue
+        if read_status(directory)["state"] != "done":
+            skipped["unfinished"] += 1
+            continue
+        if uncommitted_segments(record):
+            skipped["uncommitted"] += 1
+            continue
         target = run_directory(out_dir, planned)
         if target.exists() and read_status(target)["state"] != "pending":
+            skipped["present"] += 1
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=".adopt-", dir=target.parent))
         for name in ("curve.jsonl", "status.json"):
             shutil.copy2(directory / name, staging / name)
         # The record as it was, with its identity under the current scheme.
-        adopted_record = {**record, "run_id": planned.run_id}
+        adopted_record = {**record, "run_id": planned.run_id,
+                          COPIED_FROM: Path(directory).as_posix()}
         if record["spec"] != planned.spec.to_dict():
             adopted_record["spec"] = planned.spec.to_dict()
             adopted_record["adopted_from"] = {"spec": record["spec"],
@@ -382,7 +418,42 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
             shutil.rmtree(target)
         staging.rename(target)
         adopted.append(target)
-    return adopted
+    return Adoption(adopted, {reason: skipped.get(reason, 0) for reason in ADOPT_SKIP_REASONS})
+
+
+def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -> list[Path]:
+    """:func:`adopt_from`'s new run directories."""
+    return adopt_from(spec_file, out_dir, source).adopted
+
+
+def is_copy(directory: Path, sources: Sequence[Path | str] = ()) -> bool:
+    """Whether a finished run directory is a copy of another's run rather than trained
+    here: its run.json names its source (:data:`COPIED_FROM`), or (copies made before that
+    field) its curve is byte-identical to that of the same-named run directory of one of
+    ``sources`` (a retrained run repeats no wall time, so its curve never is)."""
+    record = json.loads((directory / "run.json").read_text())
+    if record.get(COPIED_FROM):
+        return True
+    curve = directory / "curve.jsonl"
+    for source in sources:
+        twin = Path(source) / "runs" / directory.name / "curve.jsonl"
+        if twin.exists() and curve.exists() and twin.resolve() != curve.resolve() \
+                and twin.read_bytes() == curve.read_bytes():
+            return True
+    return False
+
+
+def copied_runs(out_dir: Path | str, sources: Sequence[Path | str] = ()) -> list[Path]:
+    """The study's finished grid runs that are copies (:func:`is_copy`), in index order."""
+    out_dir = Path(out_dir)
+    if not (out_dir / "study.json").exists():
+        return []
+    copies = []
+    for run in read_index(out_dir)["runs"]:
+        directory = out_dir / run["directory"]
+        if read_status(directory)["state"] == "done" and is_copy(directory, sources):
+            copies.append(directory)
+    return copies
 
 
 # ----- the runner ---------------------------------------------------------------------------
@@ -395,6 +466,21 @@ class StudyReport:
     """One per run attempted in this invocation (skipped done runs are not attempted)."""
     status: StudyStatus
     stopped_by_time: bool
+    reused: int = 0
+    """The grid's finished runs that are copies of other studies' runs (the committed
+    record's, by default), whenever they were copied (:func:`copied_runs`)."""
+    reused_now: int = 0
+    """Of those, the ones copied in by this invocation."""
+
+    @property
+    def trained_now(self) -> int:
+        """Runs this invocation trained to the end."""
+        return sum(1 for outcome in self.outcomes if outcome.state == "done")
+
+    @property
+    def trained(self) -> int:
+        """The grid's finished runs trained in this study directory (this time or before)."""
+        return self.status.counts["done"] - self.reused
 
 
 class _RunBars:
@@ -453,7 +539,9 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
               methods: Sequence[str] | None = None,
               demo_levels: Sequence[str] | None = None,
               tasks: Sequence[str] | None = None,
-              reuse: Sequence[Path | str] = ()) -> StudyReport:
+              seeds: Sequence[int] | None = None,
+              reuse: Sequence[Path | str] = (),
+              label: str | None = None) -> StudyReport:
     """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
 
     ``executor``: "local" (a process pool of ``workers`` processes, default: the usable
@@ -462,9 +550,10 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     checkpoint is kept: rerunning continues them). ``methods``: run only the runs of these
     methods this time, in the order given (the index and status cover the whole grid);
     ``demo_levels``: likewise, only the runs at these levels (and those without
-    demonstrations); ``tasks``: only the runs on these tasks. ``reuse``: study
-    directories (e.g. the committed record) whose finished runs of this grid are copied in
-    (:func:`adopt_runs`) instead of trained again; they are only read."""
+    demonstrations); ``tasks``: only the runs on these tasks; ``seeds``: only the runs of
+    these seeds. ``reuse``: study directories (e.g. the committed record) whose finished
+    runs of this grid are copied in (:func:`adopt_from`) instead of trained again; they are
+    only read. ``label``: the grid progress bar's label (default ``study <name>``)."""
     from benchmark.study.executors import make_executor
 
     spec_path = resolve_spec_path(spec_file)
@@ -474,9 +563,10 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     planned = expand_runs(spec)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_index(out_dir, spec, spec_path, planned)
+    reused_now = 0
     for source in reuse:
         if Path(source).resolve() != out_dir.resolve() and Path(source).exists():
-            adopt_runs(spec_path, out_dir, source)
+            reused_now += len(adopt_from(spec_path, out_dir, source).adopted)
     if methods is not None:
         unknown = sorted(set(methods) - set(spec.methods))
         if unknown:
@@ -500,6 +590,12 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
             raise ValueError(f"--tasks {unknown}: not tasks of study {spec.name!r} "
                              f"({sorted(spec.tasks)})")
         planned = [p for p in planned if p.spec.task in tasks]
+    if seeds is not None:
+        unknown = sorted(set(seeds) - set(spec.seeds))
+        if unknown:
+            raise ValueError(f"--seeds {unknown}: not seeds of study {spec.name!r} "
+                             f"({sorted(spec.seeds)})")
+        planned = [p for p in planned if p.spec.seed in seeds]
     prepare_demos(planned, progress)
     deadline = time.time() + max_hours * 3600.0 if max_hours is not None else None
     command = tuple(sys.argv if command is None else command)
@@ -510,7 +606,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
         if read_status(run_directory(out_dir, p))["state"] != "done")
     outcomes: list[RunOutcome] = []
     grid = tqdm(total=len(planned), initial=len(planned) - len(jobs), unit="run",
-                desc=f"study {spec.name}", disable=not progress, position=0)
+                desc=label or f"study {spec.name}", disable=not progress, position=0)
     pool = make_executor(executor, workers=workers, address=address)
     bars = _RunBars(pool.workers, progress)
     waiting: list[tuple[float, RunJob]] = []  # claimed elsewhere: look again later
@@ -550,18 +646,22 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
         bars.close()
         grid.close()
         pool.close()
-    return StudyReport(out_dir, outcomes, study_status(out_dir), stopped_by_time)
+    return StudyReport(out_dir, outcomes, study_status(out_dir), stopped_by_time,
+                       reused=len(copied_runs(out_dir, reuse)), reused_now=reused_now)
 
 
 __all__ = [
+    "Adoption",
     "MeasuredSpeeds",
     "RemainingEstimate",
     "RunJob",
     "RunOutcome",
     "StudyReport",
     "StudyStatus",
+    "adopt_from",
     "adopt_runs",
     "claim_run",
+    "copied_runs",
     "estimate_remaining",
     "execute_run",
     "is_claimed",
