@@ -54,7 +54,8 @@ def run_entry(method: str, plugins: Sequence[str] = (), *, profile: str | Path =
               root: Path | str = DEFAULT_ROOT, workers: int | None = None,
               progress: bool = True, max_hours: float | None = None) -> Path:
     """Train (or resume) the method's leaderboard study and build its results table; the
-    table's path."""
+    table's path. Runs of the protocol that the committed record of the profile
+    (``results/studies/<profile>``) already holds are reused, so only missing cells train."""
     from benchmark.common.fileio import atomic_write_text
     from benchmark.results import build_results_table
     from benchmark.study import run_study
@@ -64,7 +65,12 @@ def run_entry(method: str, plugins: Sequence[str] = (), *, profile: str | Path =
     spec_file = atomic_write_text(out / "spec.toml", study_spec_toml(
         spec, f"Written by `railbench leaderboard --method {method}`: the {spec.name} "
               "profile's protocol with this method only."))
-    report = run_study(spec_file, out, workers=workers, progress=progress, max_hours=max_hours)
+    # The protocol's cells already in the committed record (same run ids) are copied, not
+    # trained again: only the method's missing protocol cells train.
+    record = Path("results/studies") / spec.name
+    report = run_study(spec_file, out, workers=workers, progress=progress, max_hours=max_hours,
+                       reuse=[record] if record.exists() else [],
+                       label=f"leaderboard entry {method}")
     failed = report.status.counts.get("failed", 0)
     if failed:
         raise RuntimeError(f"{failed} run(s) of {method} failed; see "
