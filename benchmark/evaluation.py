@@ -162,6 +162,15 @@ class MeanAccumulator:
         self._counts.clear()
         return means
 
+    def state_dict(self) -> dict[str, dict]:
+        """Sums and counts so far (a checkpoint between evaluations keeps them)."""
+        return {"sums": dict(self._sums), "counts": dict(self._counts)}
+
+    def load_state_dict(self, state: Mapping[str, Mapping]) -> None:
+        """Restore :meth:`state_dict` output."""
+        self._sums = {str(name): float(value) for name, value in state["sums"].items()}
+        self._counts = {str(name): int(value) for name, value in state["counts"].items()}
+
 
 class Evaluator:
     """Runs the protocol for one training run and keeps its records."""

@@ -4,7 +4,8 @@ Layout (every file written atomically: temp file in the same folder, then rename
 
     DIR/run.json         spec, resolved method config, provenance (schema_version 2)
     DIR/curve.jsonl      one evaluation record per line (rewritten at each evaluation)
-    DIR/checkpoint.pt    resumable state, replaced after each evaluation
+    DIR/checkpoint.pt    resumable state (data only, with the run's identity), replaced after
+                         each evaluation and every checkpoint_every_s of training between them
     DIR/status.json      {"state": running|done|failed, "env_steps", "wall_s", "reason"}
 
 Running the same spec into the same directory again continues from the last
@@ -13,20 +14,26 @@ checkpoint (or reports that the run is done); a different spec is refused.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import json
 import math
 import os
+import pickle
+import re
+import time
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 import tasks
-from benchmark.common.fileio import atomic_write_bytes
+from benchmark.common.fileio import atomic_output, atomic_write_bytes
 from benchmark.core.config import config_from_mapping, config_to_dict
 from benchmark.evaluation import (
     DEFAULT_EVAL_EPISODES,
@@ -157,28 +164,218 @@ def atomic_write_json(path: Path, data: Any) -> None:
     atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=True) + "\n").encode())
 
 
+CHECKPOINT_SCHEMA_VERSION = 2
+"""Version of the checkpoint file (``checkpoint.pt``). 2: data only, loaded with
+``torch.load(weights_only=True)``: the state's numpy arrays and scalars stored as tensors
+(tagged, restored to the same dtype and type), beside the run's identity (run id and config
+digest). 1 (before 2026-12): a full pickle, which is refused unread."""
+
+CHECKPOINT_FORMAT = "railbench-checkpoint"
+"""The ``format`` field of a checkpoint file."""
+
+DEFAULT_CHECKPOINT_EVERY_S = 120.0
+"""Wall seconds of training after which a run also checkpoints between evaluations (at the
+next clean point: the end of a cycle or rollout), so an interruption loses at most about
+that much training."""
+
+CHECKPOINT_EVERY_ENV = "RAILBENCH_CHECKPOINT_EVERY_S"
+"""Environment variable overriding :data:`DEFAULT_CHECKPOINT_EVERY_S` (0: checkpoint at
+evaluations only). Not part of any run's identity: it does not change a run's numbers."""
+
+_NUMPY_ARRAY = "__numpy_array__"
+_NUMPY_SCALAR = "__numpy_scalar__"
+_OLD_FORMAT_MODULES = ("numpy.",)
+"""Where the globals a schema-1 checkpoint's pickle names live (numpy arrays and scalars)."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is not loaded: unreadable, unsafe, of another run or version."""
+
+
+def resolve_checkpoint_every_s(value: float | None = None) -> float | None:
+    """The time between checkpoints: ``value``, else :data:`CHECKPOINT_EVERY_ENV`, else
+    :data:`DEFAULT_CHECKPOINT_EVERY_S`; None (evaluations only) for 0."""
+    if value is None:
+        text = os.environ.get(CHECKPOINT_EVERY_ENV, "").strip()
+        try:
+            value = float(text) if text else DEFAULT_CHECKPOINT_EVERY_S
+        except ValueError:
+            raise ValueError(f"{CHECKPOINT_EVERY_ENV}={text!r}: expected seconds (a number; "
+                             "0 checkpoints at evaluations only)") from None
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"checkpoint_every_s must be >= 0 seconds; got {value}")
+    return float(value) if value > 0 else None
+
+
+def config_digest(method_config: Mapping[str, Any]) -> str:
+    """Short hash of a resolved method config as a run's identity sees it
+    (:func:`identity_config`): what a checkpoint records beside its run id."""
+    canonical = json.dumps(identity_config(method_config), sort_keys=True,
+                           separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:12]
+
+
+def _same_mapping(original: Mapping[Any, Any], items: dict[Any, Any]) -> dict[Any, Any]:
+    """``items`` as ``original`` was: an OrderedDict (a module's state_dict) stays one, with
+    its ``_metadata`` (format versions ``load_state_dict`` reads); anything else is a dict."""
+    if not isinstance(original, collections.OrderedDict):
+        return items
+    ordered = collections.OrderedDict(items)
+    if hasattr(original, "_metadata"):
+        ordered._metadata = original._metadata  # type: ignore[attr-defined]
+    return ordered
+
+
+def to_plain(value: Any, where: str = "state") -> Any:
+    """``value`` with every numpy array and scalar replaced by a tagged tensor, so that
+    ``torch.load(weights_only=True)`` reads it (dicts, lists, tuples, str, int, float,
+    bool, None and tensors pass through). Anything else is a ``TypeError`` naming where."""
+    if isinstance(value, np.generic):  # before float: numpy's float64 is a Python float too
+        return {_NUMPY_SCALAR: to_plain(np.asarray(value), where)[_NUMPY_ARRAY]}
+    if isinstance(value, torch.Tensor) or value is None or isinstance(value, str | int | float):
+        return value
+    if isinstance(value, np.ndarray):
+        array = value if value.flags.c_contiguous and value.flags.writeable \
+            else np.array(value, order="C")
+        try:
+            return {_NUMPY_ARRAY: torch.from_numpy(array)}
+        except TypeError as error:
+            raise TypeError(f"{where}: a numpy array of dtype {value.dtype} cannot be "
+                            "checkpointed as a tensor") from error
+    if isinstance(value, Mapping):
+        return _same_mapping(value, {key: to_plain(item, f"{where}[{key!r}]")
+                                     for key, item in value.items()})
+    if isinstance(value, list | tuple):
+        return type(value)(to_plain(item, f"{where}[{i}]") for i, item in enumerate(value))
+    raise TypeError(f"{where}: a {type(value).__name__} cannot be checkpointed (data only: "
+                    "tensors, numpy arrays and scalars, dicts, lists, str, numbers, None)")
+
+
+def from_plain(value: Any) -> Any:
+    """Inverse of :func:`to_plain`: the numpy arrays and scalars back, dtype and type as
+    they were (so a resumed run computes exactly what the saved one would)."""
+    if isinstance(value, dict):
+        if len(value) == 1 and _NUMPY_ARRAY in value:
+            return value[_NUMPY_ARRAY].numpy()
+        if len(value) == 1 and _NUMPY_SCALAR in value:
+            return value[_NUMPY_SCALAR].numpy()[()]
+        return _same_mapping(value, {key: from_plain(item) for key, item in value.items()})
+    if isinstance(value, list | tuple):
+        return type(value)(from_plain(item) for item in value)
+    return value
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return text[0] if text else type(error).__name__
+
+
 class FileCheckpointer:
-    """Keeps a run's state in one file, replaced atomically (see ``OffPolicyRun``)."""
+    """Keeps a run's state in one file, replaced atomically (see ``OffPolicyRun``).
 
-    def __init__(self, path: Path) -> None:
+    The file is data only (:data:`CHECKPOINT_SCHEMA_VERSION`): loading it runs no code,
+    whoever wrote it. It records the run it belongs to (``run_id``, ``config_digest``) and
+    is refused for any other. ``every_s`` (None: never) makes :meth:`due` say when a run
+    should also checkpoint between evaluations, by ``clock`` (seconds, injectable)."""
+
+    def __init__(self, path: Path | str, run_id: str | None = None,
+                 config_digest: str | None = None, every_s: float | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.path = Path(path)
+        self.run_id = run_id
+        self.config_digest = config_digest
+        self.every_s = every_s
+        self.clock = clock
+        self._last_save = clock()
 
-    def load(self) -> dict[str, Any] | None:
+    def _restart_hint(self) -> str:
+        return (f"delete {self.path} and rerun the same command to restart this run from "
+                "env step 0")
+
+    def _refuse_unsafe(self, error: BaseException) -> CheckpointError:
+        """The error for a file the weights-only reader refused: a schema-1 checkpoint (its
+        pickle names numpy's globals only) or a pickle that names anything else."""
+        try:
+            names = sorted(torch.serialization.get_unsafe_globals_in_checkpoint(self.path))
+        except Exception:
+            names = []
+        if names and all(name.startswith(_OLD_FORMAT_MODULES) for name in names):
+            return CheckpointError(
+                f"{self.path}: a checkpoint of the format before schema "
+                f"{CHECKPOINT_SCHEMA_VERSION} (a full pickle), not loaded since loading it "
+                f"could run code; {self._restart_hint()}")
+        if names:
+            shown = "it names " + ", ".join(names[:4]) + (" ..." if len(names) > 4 else "")
+        else:
+            reasons = re.findall(r"WeightsUnpickler error:\s*(\S[^\n]*)", str(error))
+            shown = reasons[0] if reasons else _first_line(error)
+        return CheckpointError(
+            f"{self.path}: refused unread, not a data-only railbench checkpoint ({shown}; "
+            f"loading it could run code); {self._restart_hint()}")
+
+    def _read(self, mmap: bool) -> dict[str, Any] | None:
+        """The file's envelope, checked to be this run's; None if there is no file."""
         if not self.path.exists():
             return None
+        if not zipfile.is_zipfile(self.path):
+            raise CheckpointError(f"{self.path}: unreadable checkpoint (not a file torch.save "
+                                  f"wrote); {self._restart_hint()}")
         try:
-            # Our own file (numpy RNG states, arrays): not a weights-only payload.
-            return torch.load(self.path, weights_only=False)
+            envelope = torch.load(self.path, weights_only=True, mmap=mmap, map_location="cpu")
+        except pickle.UnpicklingError as error:
+            raise self._refuse_unsafe(error) from error
         except Exception as error:
-            raise ValueError(f"{self.path}: unreadable checkpoint ({error}); delete it to "
-                             "restart the run") from error
+            raise CheckpointError(f"{self.path}: unreadable checkpoint ({_first_line(error)}); "
+                                  f"{self._restart_hint()}") from error
+        if not isinstance(envelope, dict) or envelope.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{self.path}: unreadable checkpoint (not a railbench "
+                                  f"checkpoint file); {self._restart_hint()}")
+        if envelope.get("schema_version") != CHECKPOINT_SCHEMA_VERSION:
+            raise CheckpointError(
+                f"{self.path}: checkpoint schema_version {envelope.get('schema_version')!r}; "
+                f"this railbench reads {CHECKPOINT_SCHEMA_VERSION}; {self._restart_hint()}")
+        theirs = (envelope.get("run_id"), envelope.get("config_digest"))
+        if theirs != (self.run_id, self.config_digest):
+            raise CheckpointError(
+                f"{self.path}: checkpoint of run {theirs[0]} (config {theirs[1]}), not of this "
+                f"run {self.run_id} (config {self.config_digest}); {self._restart_hint()}")
+        return envelope
+
+    def check(self) -> bool:
+        """Whether there is a checkpoint, refusing (:class:`CheckpointError`) one that would
+        not load; cheap (the tensors are mapped, not read)."""
+        return self._read(mmap=True) is not None
+
+    def load(self) -> dict[str, Any] | None:
+        """The saved state, or None if there is none (:class:`CheckpointError` for a file
+        that is unreadable, unsafe, of another version or of another run)."""
+        envelope = self._read(mmap=False)
+        if envelope is None:
+            return None
+        self._last_save = self.clock()
+        return from_plain(envelope["state"])
 
     def save(self, state: dict[str, Any]) -> None:
-        import io
+        """Replace the saved state (atomically), with this run's identity."""
+        envelope = {"format": CHECKPOINT_FORMAT, "schema_version": CHECKPOINT_SCHEMA_VERSION,
+                    "run_id": self.run_id, "config_digest": self.config_digest,
+                    "state": to_plain(state)}
+        with atomic_output(self.path) as temp:
+            torch.save(envelope, temp)
+        self._last_save = self.clock()
 
-        buffer = io.BytesIO()
-        torch.save(state, buffer)
-        atomic_write_bytes(self.path, buffer.getvalue())
+    def due(self) -> bool:
+        """Whether ``every_s`` has passed since the last save or load (or since this
+        checkpointer was made): the run should checkpoint at its next clean point."""
+        return self.every_s is not None and self.clock() - self._last_save >= self.every_s
+
+    @classmethod
+    def of_run(cls, directory: Path | str, every_s: float | None = None,
+               clock: Callable[[], float] = time.monotonic) -> FileCheckpointer:
+        """The checkpointer of a run directory, with the identity its run.json records."""
+        record = read_run_record(directory)
+        return cls(Path(directory) / "checkpoint.pt", recorded_run_id(record),
+                   config_digest(record["method_config"]), every_s, clock)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,7 +385,8 @@ class RunResult:
     directory: Path
     records: list[EvaluationRecord]
     resumed_from_env_steps: int | None
-    """Env steps of the last evaluation before this invocation resumed (None: fresh)."""
+    """Env steps of the checkpoint this invocation resumed from, as the run said
+    (:func:`benchmark.core.training.announce_resume`; None: it started from env step 0)."""
     already_done: bool
     stopped_early: bool = False
     """True when ``on_record`` asked to stop before the budget was spent."""
@@ -332,30 +530,37 @@ def check_code_committed(allow_dirty: bool | None = None) -> None:
 
 
 def _segments(directory: Path, provenance_now: dict[str, Any],
-              records: Sequence[EvaluationRecord]) -> list[dict[str, Any]]:
+              records: Sequence[EvaluationRecord], checkpointed: bool) -> list[dict[str, Any]]:
     """The run's segments so far plus this one: each (re)start's provenance, the env step
-    and the run's wall time it started from (a resumed run keeps every segment's code)."""
+    and the run's wall time it started from (a resumed run keeps every segment's code).
+    This one's start is the last recorded evaluation until the run says where it resumed
+    (``resumed_from_env_steps``: None while it has not, i.e. a start from env step 0)."""
     previous: list[dict[str, Any]] = []
     run_file = directory / "run.json"
-    if records and run_file.exists():
+    if (records or checkpointed) and run_file.exists():
         recorded = json.loads(run_file.read_text())
         previous = recorded.get("segments") or [
             {"provenance": recorded["provenance"], "from_env_steps": 0, "from_wall_s": 0.0}]
     return [*previous, {"provenance": provenance_now,
                         "from_env_steps": records[-1].env_steps if records else 0,
-                        "from_wall_s": records[-1].wall_s if records else 0.0}]
+                        "from_wall_s": records[-1].wall_s if records else 0.0,
+                        "resumed_from_env_steps": None}]
 
 
 def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
               command: Sequence[str] | None = None,
               on_record: Callable[[EvaluationRecord], bool] | None = None,
-              allow_dirty: bool | None = None) -> RunResult:
+              allow_dirty: bool | None = None,
+              checkpoint_every_s: float | None = None) -> RunResult:
     """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one.
 
     ``on_record`` sees each evaluation record once it is written; returning True stops the
     training after that evaluation (its checkpoint is saved: rerunning continues). A run
     stopped that way keeps the state "running" (it is not done). Code that differs from
-    the commit is refused unless ``allow_dirty`` (:func:`check_code_committed`)."""
+    the commit is refused unless ``allow_dirty`` (:func:`check_code_committed`). The run
+    checkpoints after each evaluation and, between them, every ``checkpoint_every_s`` of
+    training (:func:`resolve_checkpoint_every_s`); a checkpoint that is not this run's, or not
+    data only, is refused (:class:`CheckpointError`) before anything is recorded."""
     from benchmark.common import provenance
 
     directory = Path(directory)
@@ -367,13 +572,21 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     check_code_committed(allow_dirty)
     method = get_method(spec.method)
     config = spec.method_config()
+    resumable = method.supports_checkpointing
+    checkpointer = FileCheckpointer(directory / "checkpoint.pt", spec.run_id,
+                                    config_digest(config_to_dict(config)),
+                                    resolve_checkpoint_every_s(checkpoint_every_s)) \
+        if resumable else None
+    checkpointed = checkpointer is not None and checkpointer.check()
     demos, demo_quality = load_demos(spec, progress=progress)
-    segments = _segments(directory, provenance.collect(command), read_curve(directory))
-    atomic_write_json(directory / "run.json", {
+    segments = _segments(directory, provenance.collect(command), read_curve(directory),
+                         checkpointed)
+    run_record = {
         "schema_version": RUN_SCHEMA_VERSION, "run_id": spec.run_id, "spec": spec.to_dict(),
         "method_config": config_to_dict(config), "demonstrations": demo_quality,
         "provenance": segments[0]["provenance"], "segments": segments,
-    })
+    }
+    atomic_write_json(directory / "run.json", run_record)
     evaluation = EvaluationConfig(every_env_steps=spec.eval_every_env_steps,
                                   episodes=spec.eval_episodes,
                                   final_episodes=spec.eval_final_episodes)
@@ -383,9 +596,11 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
                desc=f"{spec.method} {spec.task} {spec.demo_level or ''} s{spec.seed}".strip())
 
     stopped: list[bool] = []
+    resumed_at: list[int] = []
 
     class RunRecorder:
-        """Writes each evaluation record and the status; moves the bar between them."""
+        """Writes each evaluation record and the status; moves the bar between them;
+        records in run.json where the run says it resumed."""
 
         def __call__(self, evaluation_record: EvaluationRecord) -> bool:
             check_finite_losses(evaluation_record)
@@ -408,19 +623,23 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         def progress(self, env_steps: int) -> None:
             bar.update(min(env_steps, spec.budget_env_steps) - bar.n)  # tqdm throttles redraws
 
+        def resumed(self, env_steps: int, wall_s: float) -> None:
+            resumed_at.append(env_steps)
+            segments[-1].update(from_env_steps=env_steps, from_wall_s=wall_s,
+                                resumed_from_env_steps=env_steps)
+            atomic_write_json(directory / "run.json", run_record)
+            bar.n = min(env_steps, spec.budget_env_steps)
+            bar.refresh()
+
     record = RunRecorder()
 
     kwargs: dict[str, Any] = {"evaluation": evaluation, "recorder": record}
-    resumable = method.supports_checkpointing
-    if resumable:
-        kwargs["checkpointer"] = FileCheckpointer(directory / "checkpoint.pt")
-    resumed_from = status.get("env_steps") if resumable and status["state"] != "pending" \
-        and (directory / "checkpoint.pt").exists() else None
-    env_id = tasks.gym_id(spec.task)
+    if checkpointer is not None:
+        kwargs["checkpointer"] = checkpointer
     torch.set_num_threads(1)
-    try:
-        final = method.train(_EnvFactory(env_id), demos, spec.budget_env_steps, spec.seed,
-                             config, **kwargs)
+    try:  # the env of the task's registration (tasks.registry), picklable for worker pools
+        final = method.train(tasks.EnvFactory(spec.task), demos, spec.budget_env_steps,
+                             spec.seed, config, **kwargs)
     except Exception as error:
         atomic_write_json(directory / "status.json", {
             "state": "failed", "reason": f"{type(error).__name__}: {error}",
@@ -433,6 +652,7 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         raise
     finally:
         bar.close()
+    resumed_from = resumed_at[-1] if resumed_at else None
     if stopped and stopped[-1] and final and final[-1].env_steps < spec.budget_env_steps:
         # Stopped early on request: the run stays resumable, not done.
         return RunResult(directory, read_curve(directory), resumed_from, already_done=False,
@@ -442,18 +662,6 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         "wall_s": final[-1].wall_s if final else 0.0,
         "success_rate": final[-1].success_rate if final else None, "resumable": resumable})
     return RunResult(directory, read_curve(directory), resumed_from, already_done=False)
-
-
-class _EnvFactory:
-    """A picklable ``gymnasium.make`` of one id (for process-pool executors)."""
-
-    def __init__(self, env_id: str) -> None:
-        self.env_id = env_id
-
-    def __call__(self) -> Any:
-        import gymnasium as gym
-
-        return gym.make(self.env_id)
 
 
 def default_run_directory(spec: RunSpec, root: Path | str = "runs") -> Path:

@@ -11,7 +11,7 @@ evaluator; a method's ``train`` reads as the loop of baselines HER::
         for _ in range(config.updates_per_cycle):
             run.log(run.agent.train_step(run.sample_batch()))
         run.agent.update_targets()             # polyak, once per cycle
-        run.evaluate_if_due()                  # and checkpoint after each evaluation
+        run.evaluate_if_due()                  # checkpoint after it, or when time is due
     return run.finish()
 
 A method with state of its own (a discriminator, a schedule) registers it with
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -56,7 +56,10 @@ such an ``arrays`` mapping (``benchmark.demos.datasets.DemoDataset``); or per-ep
 
 
 class Checkpointer(Protocol):
-    """Where a run keeps its resumable state (e.g. ``benchmark.runs.FileCheckpointer``)."""
+    """Where a run keeps its resumable state (e.g. ``benchmark.runs.FileCheckpointer``).
+
+    A checkpointer may also have ``due() -> bool`` (:class:`TimedCheckpointer`): the run
+    then checkpoints between evaluations too, at its next clean point, when it says so."""
 
     def load(self) -> dict[str, Any] | None:
         """The last saved state, or None if there is none."""
@@ -65,6 +68,39 @@ class Checkpointer(Protocol):
     def save(self, state: dict[str, Any]) -> None:
         """Replace the saved state (atomically)."""
         ...
+
+
+@runtime_checkable
+class TimedCheckpointer(Checkpointer, Protocol):
+    """A :class:`Checkpointer` that says when a checkpoint between evaluations is due."""
+
+    def due(self) -> bool:
+        """Whether the run should checkpoint at its next clean point (by time)."""
+        ...
+
+
+def checkpoint_due(checkpointer: Checkpointer | None) -> bool:
+    """Whether ``checkpointer`` asks for a checkpoint now (only a :class:`TimedCheckpointer`
+    does). Asking draws no random number and changes nothing in the run."""
+    return isinstance(checkpointer, TimedCheckpointer) and checkpointer.due()
+
+
+@runtime_checkable
+class ResumeRecorder(Protocol):
+    """A :data:`Recorder` that hears where a run resumed (``benchmark.runs.train_run``'s
+    records it in the run's segments)."""
+
+    def __call__(self, record: EvaluationRecord) -> bool | None: ...
+
+    def resumed(self, env_steps: int, wall_s: float) -> None: ...
+
+
+def announce_resume(recorder: Recorder | None, env_steps: int, wall_s: float) -> None:
+    """Tell ``recorder`` (if it listens: :class:`ResumeRecorder`) that the run restored its
+    checkpoint and continues from ``env_steps`` (its wall time then ``wall_s``). Every
+    method that resumes calls this once its whole state is loaded."""
+    if isinstance(recorder, ResumeRecorder):
+        recorder.resumed(env_steps, wall_s)
 
 
 class Stateful(Protocol):
@@ -98,6 +134,11 @@ def configure_torch(config: DDPGConfig) -> None:
     default) and the float32 matmul precision; set at every run so none leaks into the next."""
     torch.set_num_threads(config.torch_threads)
     torch.backends.mkldnn.matmul.fp32_precision = config.matmul_precision
+
+
+STATE_SCHEMA_VERSION = 2
+"""Version of :meth:`OffPolicyRun.state_dict`. 2: the diagnostics accumulated since the last
+evaluation are saved too (a checkpoint may be taken between evaluations)."""
 
 
 class OffPolicyRun:
@@ -147,7 +188,7 @@ class OffPolicyRun:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue this run exactly where it is."""
         return {
-            "schema_version": 1,
+            "schema_version": STATE_SCHEMA_VERSION,
             "env_steps": self.env_steps, "episodes": self.episodes,
             "last_train_success_rate": self.last_train_success_rate,
             "agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(),
@@ -156,10 +197,15 @@ class OffPolicyRun:
                      for name in ("exploration_rng", "replay_rng", "method_rng")},
             "method_torch_generator": self.method_torch_generator.get_state(),
             "extra": {name: obj.state_dict() for name, obj in self._extra_state.items()},
+            "diagnostics": self.diagnostics.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` output (the same method, config and seed)."""
+        if state.get("schema_version") != STATE_SCHEMA_VERSION:
+            raise ValueError(f"checkpointed run state schema_version "
+                             f"{state.get('schema_version')!r}; this run reads "
+                             f"{STATE_SCHEMA_VERSION}")
         if set(state["extra"]) != set(self._extra_state):
             raise ValueError(f"checkpoint holds method state {sorted(state['extra'])}, "
                              f"this run registers {sorted(self._extra_state)}")
@@ -174,14 +220,18 @@ class OffPolicyRun:
         self.method_torch_generator.set_state(state["method_torch_generator"])
         for name, obj in self._extra_state.items():
             obj.load_state_dict(state["extra"][name])
+        self.diagnostics.load_state_dict(state["diagnostics"])
 
     def start(self) -> None:
-        """Resume from the checkpointer's state if it has one; then evaluate if due."""
+        """Resume from the checkpointer's state if it has one (and tell the recorder where:
+        :func:`announce_resume`); then evaluate if due."""
         if self.checkpointer is not None:
             state = self.checkpointer.load()
             if state is not None:
                 self.load_state_dict(state)
                 self.resumed_from_env_steps = self.env_steps
+                announce_resume(self.evaluator.recorder, self.env_steps,
+                                time.perf_counter() - self.evaluator.start_time)
         self.evaluate_if_due()
 
     def save_checkpoint(self) -> None:
@@ -267,12 +317,17 @@ class OffPolicyRun:
         return self.agent.act(obs["observation"][None], obs["desired_goal"][None])[0]
 
     def evaluate_if_due(self, extra: Mapping[str, float] | None = None) -> None:
-        """Run the protocol's evaluation when due, with the diagnostics since the last."""
+        """Run the protocol's evaluation when due, with the diagnostics since the last, and
+        checkpoint after it; else checkpoint if the checkpointer says time is due."""
         if self.evaluator.due(self.env_steps):
             with phase("evaluation"):
                 self._evaluate(extra)
             # At a cycle boundary, just after the diagnostics were emptied: the state
             # here is complete, so a resumed run continues exactly as this one would.
+            self.save_checkpoint()
+        elif not self.done and checkpoint_due(self.checkpointer):
+            # Also a cycle boundary (the methods call this after the target update); the
+            # diagnostics so far are saved with the rest, so nothing is lost or redrawn.
             self.save_checkpoint()
 
     def _evaluate(self, extra: Mapping[str, float] | None) -> EvaluationRecord:

@@ -27,10 +27,11 @@ config, networks, update, train loop, top to bottom.
   as goal-conditioned GAIL, Ding et al. 2019): a failed demo still shows how to
   reach *some* goal.
 - *Checkpoints.* With a ``checkpointer``, the whole state (networks, optimisers,
-  normaliser, discriminator, random generators, evaluator, counters) is saved
-  after each evaluation and loaded on start, so a resumed run's records equal an
-  uninterrupted run's. The envs need no saving: every episode is reset with its
-  own seed, and a reset restores the whole simulation.
+  normaliser, discriminator, random generators, evaluator, diagnostics so far,
+  counters) is saved after each evaluation, and between rollouts when the
+  checkpointer says time is due, and loaded on start, so a resumed run's records
+  equal an uninterrupted run's. The envs need no saving: every episode is reset
+  with its own seed, and a reset restores the whole simulation.
 """
 
 from __future__ import annotations
@@ -63,7 +64,9 @@ from benchmark.core.training import (
     Demos,
     EnvFactory,
     Stateful,
+    announce_resume,
     as_episode_arrays,
+    checkpoint_due,
     episode_horizon,
 )
 from benchmark.evaluation import (
@@ -361,7 +364,9 @@ def explained_variance(predicted: np.ndarray, target: np.ndarray) -> float:
 
 
 # ----- checkpoints ---------------------------------------------------------------------------
-CHECKPOINT_SCHEMA_VERSION = 1
+CHECKPOINT_SCHEMA_VERSION = 2
+"""2: the diagnostics since the last evaluation are saved (a checkpoint may be taken
+between evaluations)."""
 
 
 def gather_state(counters: Mapping[str, int], modules: Mapping[str, Stateful],
@@ -428,7 +433,8 @@ class GAIL:
               recorder: Recorder | None = None,
               checkpointer: Checkpointer | None = None) -> list[EvaluationRecord]:
         """Train for ``budget_env_steps`` env steps (rounded up to whole rollouts); resume
-        from ``checkpointer``'s state if it has one, and save there after each evaluation."""
+        from ``checkpointer``'s state if it has one, and save there after each evaluation
+        (and between rollouts when it says time is due)."""
         config = config or self.config_type()
         if demos is None:
             raise ValueError("GAIL needs demonstrations")
@@ -475,7 +481,8 @@ class GAIL:
         diagnostics = MeanAccumulator()
         env_steps = episodes = updates = 0
         modules = {"policy": policy, "value_function": value_function, "optimizer": optimizer,
-                   "normalizer": normalizer, "discriminator": trainer, "evaluator": evaluator}
+                   "normalizer": normalizer, "discriminator": trainer, "evaluator": evaluator,
+                   "diagnostics": diagnostics}
         torch_generators = {"exploration": sampling_generator, "network_init": init_generator,
                             "method": trainer.generator}
         numpy_generators = {"replay": replay_rng}
@@ -484,17 +491,21 @@ class GAIL:
             counters = restore_state(state, modules, torch_generators, numpy_generators)
             env_steps, episodes, updates = (counters["env_steps"], counters["episodes"],
                                             counters["updates"])
+            announce_resume(recorder, env_steps, time.perf_counter() - evaluator.start_time)
+
+        def save() -> None:
+            # Between rollouts: nothing else is in flight (the diagnostics so far are
+            # saved too), so a run resumed from here continues exactly as this one does.
+            if checkpointer is not None:
+                checkpointer.save(gather_state(
+                    {"env_steps": env_steps, "episodes": episodes, "updates": updates},
+                    modules, torch_generators, numpy_generators))
 
         def evaluate() -> None:
             means = diagnostics.pop_means()
             means.update({"updates": float(updates), "collected_episodes": float(episodes)})
             evaluator.evaluate(env_steps, test_policy, means)
-            # Between rollouts, with the diagnostics just emptied: nothing else is in flight,
-            # so a run resumed from here continues exactly as this one does.
-            if checkpointer is not None:
-                checkpointer.save(gather_state(
-                    {"env_steps": env_steps, "episodes": episodes, "updates": updates},
-                    modules, torch_generators, numpy_generators))
+            save()
 
         if evaluator.due(env_steps):
             evaluate()
@@ -556,6 +567,8 @@ class GAIL:
                               rollout.episodes.desired_goals)
             if evaluator.due(env_steps):
                 evaluate()
+            elif env_steps < budget_env_steps and checkpoint_due(checkpointer):
+                save()
         if not evaluator.records or evaluator.records[-1].env_steps != env_steps:
             evaluate()
         for env in [*envs, eval_env]:

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from benchmark.runs import RunSpec, read_status, train_run
+from benchmark.runs import RunSpec, read_status, resolve_checkpoint_every_s, train_run
 from benchmark.study.spec import import_plugins
 
 CLAIM_FILE = "claim.lock"
@@ -38,6 +38,12 @@ class RunJob:
     """Modules to import first (third-party methods)."""
     command: tuple[str, ...] = ()
     """The study command line (recorded in the run's provenance)."""
+    checkpoint_every_s: float | None = dataclasses.field(
+        default_factory=resolve_checkpoint_every_s)
+    """Seconds of training between checkpoints besides those at evaluations (None: at
+    evaluations only); resolved where the job is made (the runner, from
+    ``RAILBENCH_CHECKPOINT_EVERY_S`` or the default), so every worker of a cluster keeps
+    the runner's setting."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +115,8 @@ def execute_run(job: RunJob) -> RunOutcome:
 
         try:
             result = train_run(job.spec, directory, progress=False,
-                               command=list(job.command) or None, on_record=past_deadline)
+                               command=list(job.command) or None, on_record=past_deadline,
+                               checkpoint_every_s=job.checkpoint_every_s or 0.0)
         except Exception as error:  # recorded in status.json by train_run
             return RunOutcome(job.spec.run_id, "failed", f"{type(error).__name__}: {error}",
                               host, time.perf_counter() - start)

@@ -228,22 +228,56 @@ def test_recorder_can_stop_a_run() -> None:
 
 
 class MemoryCheckpointer:
-    """Keeps the state as ``torch.save`` bytes, as a file would (a copy, not live tensors)."""
+    """Keeps the state as ``torch.save`` bytes of the file format (data only, read back
+    with ``weights_only=True``): a copy, not live tensors. ``clock``/``every_s`` make it
+    ask for checkpoints by time, as ``runs.FileCheckpointer``."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock=None, every_s: float | None = None) -> None:
         self.saved: bytes | None = None
         self.saves = 0
+        self.saved_at: list[int] = []
+        self.clock, self.every_s = clock, every_s
+        self.last = clock() if clock is not None else 0.0
 
     def load(self) -> dict | None:
         if self.saved is None:
             return None
-        return torch.load(io.BytesIO(self.saved), weights_only=False)
+        return runs.from_plain(torch.load(io.BytesIO(self.saved), weights_only=True))
 
     def save(self, state: dict) -> None:
         buffer = io.BytesIO()
-        torch.save(state, buffer)
+        torch.save(runs.to_plain(state), buffer)
         self.saved = buffer.getvalue()
         self.saves += 1
+        self.saved_at.append(state["counters"]["env_steps"])
+        self.last = self.clock() if self.clock is not None else 0.0
+
+    def due(self) -> bool:
+        return self.every_s is not None and self.clock() - self.last >= self.every_s
+
+
+class Recorder:
+    """Hears the records, where the run resumed, and its progress (10 ms of a fake clock per
+    env step: checkpoints by time fall at env steps known in advance); stops at ``stop_at``."""
+
+    def __init__(self, stop_at: int | None = None) -> None:
+        self.stop_at = stop_at
+        self.seen: list[int] = []
+        self.resumed_at: list[int] = []
+        self.now = 0.0
+
+    def __call__(self, record) -> bool:
+        self.seen.append(record.env_steps)
+        return self.stop_at is not None and record.env_steps >= self.stop_at
+
+    def progress(self, env_steps: int) -> None:
+        self.now = env_steps * 0.01
+
+    def resumed(self, env_steps: int, wall_s: float) -> None:
+        self.resumed_at.append(env_steps)
+
+    def clock(self) -> float:
+        return self.now
 
 
 def _curve(records) -> list[dict]:
@@ -264,14 +298,55 @@ def test_resumed_run_equals_the_uninterrupted_run(name: str) -> None:
 
     reference = train(None)
     checkpointer = MemoryCheckpointer()
-    stopped = train(checkpointer, recorder=lambda record: record.env_steps >= 100)
+    stopped = train(checkpointer, recorder=Recorder(stop_at=100))
     assert [r.env_steps for r in stopped] == [0, 100]
     assert checkpointer.saves == 2 and checkpointer.load()["counters"]["env_steps"] == 100
     # A fresh process would build fresh envs and objects; so does this second call.
-    resumed = train(checkpointer)
+    recorder = Recorder()
+    resumed = train(checkpointer, recorder)
+    assert recorder.resumed_at == [100]
+    assert recorder.seen == [200, 300]  # only the records after the checkpoint
     assert [r.env_steps for r in resumed] == [0, 100, 200, 300]
     assert _curve(resumed) == _curve(reference)
     assert checkpointer.load()["counters"] == {"env_steps": 300, "episodes": 6, "updates": 12}
+
+
+class SimulatedKillError(Exception):
+    pass
+
+
+def test_a_checkpoint_by_time_between_evaluations_resumes_bit_identically() -> None:
+    """Rollouts of 100 env steps, evaluations every 300, a checkpoint by time every 100 env
+    steps of the fake clock: killed just after the one at 200, the rerun resumes there and
+    its curve (diagnostics averaged across the kill included) equals an unbroken run's."""
+    demos = _reach_demos(3)
+    evaluation = EvaluationConfig(every_env_steps=300, episodes=2)
+
+    def train(checkpointer, recorder=None) -> list:
+        return get_method("gail").train(lambda: tasks.make("Reach"), demos, 600, 5, TINY,
+                                        evaluation=evaluation, recorder=recorder,
+                                        checkpointer=checkpointer)
+
+    reference = train(None)
+
+    class KilledAfter200(MemoryCheckpointer):
+        def save(self, state: dict) -> None:
+            super().save(state)
+            if state["counters"]["env_steps"] == 200:
+                raise SimulatedKillError
+
+    first = Recorder()
+    killed = KilledAfter200(first.clock, every_s=1.0)
+    with pytest.raises(SimulatedKillError):
+        train(killed, first)
+    assert killed.saved_at == [0, 100, 200] and first.seen == [0]
+    again = Recorder()
+    resumed_checkpointer = MemoryCheckpointer(again.clock, every_s=1.0)
+    resumed_checkpointer.saved = killed.saved
+    resumed = train(resumed_checkpointer, again)
+    assert again.resumed_at == [200] and again.seen == [300, 600]
+    assert resumed_checkpointer.saved_at == [300, 400, 500, 600]
+    assert _curve(resumed) == _curve(reference)
 
 
 def test_train_run_checkpoints_a_gail_run(tmp_path: Path, monkeypatch) -> None:
@@ -290,7 +365,7 @@ def test_train_run_checkpoints_a_gail_run(tmp_path: Path, monkeypatch) -> None:
     assert [r.env_steps for r in result.records] == [0, 100]
     status = runs.read_status(run_dir)
     assert status["state"] == "done" and status["resumable"] is True
-    state = runs.FileCheckpointer(run_dir / "checkpoint.pt").load()
+    state = runs.FileCheckpointer.of_run(run_dir).load()
     assert state["counters"]["env_steps"] == 100
     assert [r["env_steps"] for r in state["modules"]["evaluator"]["records"]] == [0, 100]
     assert json.loads((run_dir / "run.json").read_text())["spec"]["method"] == "gail"

@@ -21,6 +21,54 @@ class SimulatedKillError(Exception):
     pass
 
 
+class StepClock:
+    """A fake clock for time-based checkpoints: 10 ms per env step, set by the recorder's
+    progress hook (which the run calls once per cycle, when it asks whether an evaluation
+    is due), so a run's checkpoints by time fall at env steps known in advance."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class Recorder:
+    """Hears the records a run hands it, where it resumed, and its progress (moving a
+    :class:`StepClock`)."""
+
+    def __init__(self, clock: StepClock | None = None) -> None:
+        self.clock = clock
+        self.seen: list[int] = []
+        self.resumed_at: list[int] = []
+
+    def __call__(self, record) -> None:
+        self.seen.append(record.env_steps)
+
+    def progress(self, env_steps: int) -> None:
+        if self.clock is not None:
+            self.clock.now = env_steps * 0.01
+
+    def resumed(self, env_steps: int, wall_s: float) -> None:
+        self.resumed_at.append(env_steps)
+
+
+class CountingCheckpointer(runs.FileCheckpointer):
+    """A file checkpointer that notes the env steps of each save and can die just after
+    one (as a process killed right after writing that checkpoint)."""
+
+    def __init__(self, *args, kill_after: int | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.kill_after = kill_after
+        self.saved: list[int] = []
+
+    def save(self, state: dict) -> None:
+        super().save(state)
+        self.saved.append(state["env_steps"])
+        if state["env_steps"] == self.kill_after:
+            raise SimulatedKillError
+
+
 def _curve(records) -> list[dict]:
     return [{k: v for k, v in r.to_dict().items() if k != "wall_s"} for r in records]
 
@@ -34,17 +82,26 @@ def _train(method: str, checkpointer, recorder=None):
 
 
 def test_resumed_run_equals_the_uninterrupted_run(tmp_path: Path) -> None:
-    reference = _train("ddpg-her", runs.FileCheckpointer(tmp_path / "a.pt"))
-
-    def stop_at_2000(record) -> None:
-        if record.env_steps == 2000:  # killed after the 1000-step checkpoint, before 2000's
-            raise SimulatedKillError
-
-    checkpointer = runs.FileCheckpointer(tmp_path / "b.pt")
+    """Killed just after a checkpoint by time, mid-way between two evaluations: the rerun
+    resumes there (its recorder hears only the later records), and its curve, diagnostics
+    averaged across the kill included, equals a run never checkpointed nor interrupted."""
+    reference = _train("ddpg-her", None)
+    clock = StepClock()
+    # Cycles of 100 env steps; every 4 clock seconds = 400 env steps since the last save.
+    killed = CountingCheckpointer(tmp_path / "b.pt", every_s=4.0, clock=clock,
+                                  kill_after=1400)
+    first = Recorder(clock)
     with pytest.raises(SimulatedKillError):
-        _train("ddpg-her", checkpointer, stop_at_2000)
-    assert checkpointer.load()["env_steps"] == 1000
-    resumed = _train("ddpg-her", checkpointer)
+        _train("ddpg-her", killed, first)
+    assert killed.saved == [0, 400, 800, 1000, 1400]  # evaluations at 0, 1000; time between
+    assert first.seen == [0, 1000]
+
+    resumed_checkpointer = CountingCheckpointer(tmp_path / "b.pt", every_s=4.0, clock=clock)
+    again = Recorder(clock)
+    resumed = _train("ddpg-her", resumed_checkpointer, again)
+    assert again.resumed_at == [1400]
+    assert again.seen == [2000, 3000]  # not 0 or 1000: those were before the checkpoint
+    assert resumed_checkpointer.saved == [1800, 2000, 2400, 2800, 3000]
     assert [r.env_steps for r in resumed] == [0, 1000, 2000, 3000]
     assert _curve(resumed) == _curve(reference)
 
@@ -168,12 +225,20 @@ def test_a_resumed_run_keeps_each_segments_provenance(tmp_path: Path, monkeypatc
         return facts
 
     monkeypatch.setattr(provenance, "collect", collect)
-    runs.train_run(spec, tmp_path, progress=False, on_record=lambda r: r.env_steps >= 500)
-    runs.train_run(spec, tmp_path, progress=False)
+    first = runs.train_run(spec, tmp_path, progress=False,
+                           on_record=lambda r: r.env_steps >= 500)
+    assert first.stopped_early and first.resumed_from_env_steps is None
+    seen: list[int] = []
+    second = runs.train_run(spec, tmp_path, progress=False,
+                            on_record=lambda r: seen.append(r.env_steps))
+    assert seen == [1000]  # the resumed run trained on from its checkpoint at 500
+    assert second.resumed_from_env_steps == 500
+    assert [r.env_steps for r in second.records] == [0, 500, 1000]
     recorded = json.loads((tmp_path / "run.json").read_text())
     segments = recorded["segments"]
     assert [s["provenance"]["git"]["commit"] for s in segments] == ["first", "second"]
     assert [s["from_env_steps"] for s in segments] == [0, 500]
+    assert [s["resumed_from_env_steps"] for s in segments] == [None, 500]
     assert segments[1]["from_wall_s"] > 0.0
     assert recorded["provenance"]["git"]["commit"] == "first"
     assert runs.read_status(tmp_path)["state"] == "done"

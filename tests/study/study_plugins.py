@@ -1,9 +1,9 @@
 """A test double for the study runner: ``fake-steps``, a method that trains nothing.
 
-It honours the method interface (records, recorder stop, checkpointer resume) without
-an env, so the runner's bookkeeping (claims, failures, NaN losses, time budget, dying
-workers) is tested in milliseconds. Studies load it through their ``plugins`` list, the
-way a third-party method joins a study.
+It honours the method interface (records, recorder stop, checkpointer resume, saying where
+it resumed) without an env, so the runner's bookkeeping (claims, failures, NaN losses, time
+budget, dying workers) is tested in milliseconds. Studies load it through their ``plugins``
+list, the way a third-party method joins a study.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.core.training import announce_resume
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord
 from benchmark.methods.registry import register_method
 
@@ -57,6 +58,7 @@ class FakeSteps:
             env_steps = state["env_steps"]
             records = [EvaluationRecord.from_dict(r) for r in state["records"]]
             rng.bit_generator.state = state["rng"]
+            announce_resume(recorder, env_steps, env_steps * 0.01)  # as every method does
         if config.log_file:
             with open(config.log_file, "a") as log:
                 log.write(f"{seed} {env_steps} {os.getpid()}\n")

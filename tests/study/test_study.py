@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from benchmark.results import build_results_table, collect_results, read_results_table
-from benchmark.runs import read_curve, read_status
+from benchmark.runs import FileCheckpointer, read_curve, read_run_record, read_status
 from benchmark.study import claim_run, is_claimed, read_index, run_study, study_status
 from benchmark.study.spec import (
     ABLATIONS_DIR,
@@ -286,10 +286,21 @@ def test_a_failing_run_is_marked_and_the_rest_go_on(tmp_path: Path) -> None:
     assert len(log.read_text().splitlines()) == 2
 
 
+def checkpoint_env_steps(run_dir: Path) -> int:
+    """Env steps of the run's checkpoint (read with the identity its run.json records)."""
+    return int(FileCheckpointer.of_run(run_dir).load()["env_steps"])
+
+
+def resumed_from(run_dir: Path) -> list[int | None]:
+    """Where each segment of the run said it resumed (None: it started from env step 0)."""
+    return [segment["resumed_from_env_steps"]
+            for segment in read_run_record(run_dir)["segments"]]
+
+
 def test_max_hours_stops_cleanly_and_the_rerun_completes(tmp_path: Path) -> None:
-    slow = fake_spec(tmp_path, name="slow", seeds=(0, 1), budget=400, sleep_per_cycle_s=0.25)
-    reference = fake_spec(tmp_path, name="slow", seeds=(0, 1), budget=400,
-                          sleep_per_cycle_s=0.25)
+    log = tmp_path / "trains.log"
+    slow = fake_spec(tmp_path, name="slow", seeds=(0, 1), budget=400, sleep_per_cycle_s=0.25,
+                     log_file=str(log))
     out = tmp_path / "study"
     report = run_study(slow, out, workers=1, max_hours=0.8 / 3600, progress=False)
     assert report.stopped_by_time
@@ -297,10 +308,18 @@ def test_max_hours_stops_cleanly_and_the_rerun_completes(tmp_path: Path) -> None
     assert status["done"] == 0 and status["interrupted"] == 1 and status["pending"] == 1
     stopped = [o for o in report.outcomes if o.state == "stopped"]
     assert len(stopped) == 1
+    (run_dir,) = [d for d in (out / "runs").iterdir() if read_status(d)["state"] == "running"]
+    at = checkpoint_env_steps(run_dir)  # 0 on a loaded machine: the worker started late
+    assert [r.env_steps for r in read_curve(run_dir)][-1] == at
     final = run_study(slow, out, workers=1, progress=False)
     assert final.status.counts["done"] == 2
+    # The stopped run went on from its checkpoint, it did not start again.
+    assert resumed_from(run_dir) == [None, at]
+    seed = read_run_record(run_dir)["spec"]["seed"]
+    assert [line.split()[1] for line in log.read_text().splitlines()
+            if line.split()[0] == str(seed)] == ["0", str(at)]
     ref_out = tmp_path / "reference"
-    run_study(reference, ref_out, workers=1, progress=False)
+    run_study(slow, ref_out, workers=1, progress=False)  # the same study, never stopped
     assert curves(out) == curves(ref_out)
 
 
@@ -364,8 +383,10 @@ def test_sigkill_mid_run_then_rerun_finishes_every_run_once(tmp_path: Path) -> N
     runner = subprocess.Popen(_study_command(spec, out, "--workers", "1"), cwd=REPO, env=_env())
     deadline = time.time() + 120
     while time.time() < deadline:
-        states = [read_status(d) for d in (out / "runs").glob("*")] if out.exists() else []
-        if any(s["state"] == "running" and s.get("env_steps", 0) >= 300 for s in states):
+        started = [d for d in (out / "runs").glob("*")
+                   if (d / "checkpoint.pt").exists() and read_status(d)["state"] == "running"
+                   ] if out.exists() else []
+        if started and checkpoint_env_steps(started[0]) >= 300:
             break
         time.sleep(0.05)
     else:
@@ -376,8 +397,12 @@ def test_sigkill_mid_run_then_rerun_finishes_every_run_once(tmp_path: Path) -> N
     time.sleep(0.5)  # the worker dies with its parent (PR_SET_PDEATHSIG)
     status = study_status(out)
     assert status.counts["done"] < 2 and status.counts["running"] == 0
+    killed_run = started[0]
+    at = checkpoint_env_steps(killed_run)  # it may have checkpointed again before the kill
+    assert at >= 300
     assert subprocess.run(_study_command(spec, out), cwd=REPO, env=_env(),
                           timeout=300).returncode == 0
+    assert resumed_from(killed_run) == [None, at]  # went on from there, not from env step 0
     index = read_index(out)
     assert len(index["runs"]) == len({run["run_id"] for run in index["runs"]}) == 2
     assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(
@@ -394,12 +419,18 @@ def test_sigkill_mid_run_then_rerun_finishes_every_run_once(tmp_path: Path) -> N
 
 def test_a_local_worker_that_dies_has_its_run_resubmitted(tmp_path: Path) -> None:
     marker = tmp_path / "crashed"
-    spec = fake_spec(tmp_path, seeds=(0,), crash_once_marker=str(marker))
+    log = tmp_path / "trains.log"
+    spec = fake_spec(tmp_path, seeds=(0,), crash_once_marker=str(marker), log_file=str(log))
     report = run_study(spec, tmp_path / "study", workers=1, progress=False)
-    assert marker.exists()  # the first attempt died
+    assert marker.exists()  # the first attempt died, just after its checkpoint at 50
     assert report.status.counts["done"] == 1
     records = next(iter(curves(tmp_path / "study").values()))
     assert [r["env_steps"] for r in records] == [0, 50, 100, 150, 200]
+    # The resubmitted run went on from that checkpoint, in another process.
+    (run_dir,) = (tmp_path / "study" / "runs").iterdir()
+    assert resumed_from(run_dir) == [None, 50]
+    attempts = [line.split() for line in log.read_text().splitlines()]
+    assert [a[1] for a in attempts] == ["0", "50"] and attempts[0][2] != attempts[1][2]
 
 
 def test_study_directory_refuses_another_study_and_grows_with_its_own(tmp_path: Path) -> None:
@@ -611,7 +642,10 @@ def test_ctrl_c_or_sigterm_stops_the_study_and_the_rerun_completes(
     run_dirs = list((out / "runs").glob("*"))
     assert [read_status(d)["state"] for d in run_dirs] == ["interrupted"] * 2
     assert not [p for d in run_dirs for p in d.glob(".*")]  # no temp file left behind
+    at = [checkpoint_env_steps(d) for d in run_dirs]
+    assert all(steps >= 50 for steps in at)
     assert subprocess.run(_study_command(spec, out), cwd=REPO, env=_env(),
                           timeout=120).returncode == 0
     for records in curves(out).values():
         assert [r["env_steps"] for r in records] == list(range(0, 5001, 50))
+    assert [resumed_from(d) for d in run_dirs] == [[None, steps] for steps in at]
