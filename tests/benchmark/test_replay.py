@@ -333,3 +333,62 @@ def test_env_reward_function_is_float32_compute_reward(reach_reward) -> None:
     reward = reach_reward(achieved, np.zeros((2, 3)))
     assert reward.dtype == np.float32
     np.testing.assert_array_equal(reward, [0.0, -1.0])
+
+
+def test_env_reward_function_passes_info_and_casts_to_float32() -> None:
+    # Gymnasium-Robotics' compute_reward takes info positionally (no default); ours must
+    # pass it and return float32 whatever the env returns.
+    seen = []
+
+    class Env:
+        @property
+        def unwrapped(self):
+            return self
+
+        def compute_reward(self, achieved, desired, info):
+            seen.append(info)
+            return -np.any(achieved != desired, axis=-1).astype(np.float64)
+
+    reward = env_reward_function(Env())(np.array([[0.0], [1.0]]), np.zeros((2, 1)))
+    assert reward.dtype == np.float32 and seen == [None]
+    np.testing.assert_array_equal(reward, [0.0, -1.0])
+
+
+def test_episode_arrays_refuse_mismatched_shapes_naming_the_array() -> None:
+    good = _tags([1, 2])
+    with pytest.raises(ValueError, match=r"^episode arrays: achieved_goals has leading shape "
+                                         r"\(2, 3\), expected \(2, 4\)$"):
+        EpisodeArrays(good.observations, good.achieved_goals[:, :3], good.desired_goals,
+                      good.actions)
+    with pytest.raises(ValueError, match=r"^episode arrays: random_actions has leading shape "
+                                         r"\(2, 2\), expected \(2, 3\)$"):
+        EpisodeArrays(good.observations, good.achieved_goals, good.desired_goals,
+                      good.actions, np.zeros((2, 2), bool))
+
+
+def test_stacking_casts_to_float32_and_needs_an_episode() -> None:
+    episode = {"observations": np.zeros((4, 6)), "achieved_goals": np.ones((4, 3)),
+               "desired_goals": np.full((4, 3), 2.0), "actions": np.full((3, 4), 3.0)}
+    one = EpisodeArrays.from_episodes([episode])  # a single episode is enough
+    stacked = EpisodeArrays.from_stacked({k: v[None] for k, v in episode.items()})
+    for arrays in (one, stacked):
+        assert arrays.n_episodes == 1 and arrays.horizon == 3
+        for name in ("observations", "achieved_goals", "desired_goals", "actions"):
+            assert getattr(arrays, name).dtype == np.float32, name
+        assert arrays.desired_goals.shape == (1, 3, 3)  # the T+1-th desired goal dropped
+        np.testing.assert_array_equal(arrays.achieved_goals, 1.0)
+    with pytest.raises(ValueError, match=r"^no episodes to stack$"):
+        EpisodeArrays.from_episodes([])
+
+
+def test_batch_rows_by_mask_and_by_index() -> None:
+    batch = sample_her_transitions(_tagged_episodes(3), 6, 0.5, _zero_reward,
+                                   np.random.default_rng(4))
+    mask = np.array([True, False, True, False, False, True])
+    picked = batch.rows(mask)
+    assert len(picked) == 3
+    np.testing.assert_array_equal(picked.obs, batch.obs[mask])
+    np.testing.assert_array_equal(picked.step, batch.step[mask])
+    reordered = batch.rows(np.array([5, 0]))
+    np.testing.assert_array_equal(reordered.goal, batch.goal[[5, 0]])
+    np.testing.assert_array_equal(reordered.relabelled, batch.relabelled[[5, 0]])
