@@ -152,7 +152,10 @@ def run_mutmut(target: Target, scratch: Path) -> float:
     """``mutmut run`` with one worker in ``scratch``; its output goes to ``mutmut.log``
     there. Returns the wall time in seconds."""
     globs = [f"{target.dotted}.{glob}__mutmut_*" for glob in target.functions]
-    env = {**os.environ, "MUJOCO_GL": "disable", "PYTHONDONTWRITEBYTECODE": "1"}
+    # One thread: torch's OpenMP pool, started in mutmut's parent by the stats run, hangs
+    # the forked mutant processes otherwise (a deadlock read as a timeout).
+    env = {**os.environ, "MUJOCO_GL": "disable", "PYTHONDONTWRITEBYTECODE": "1",
+           "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     start = time.perf_counter()
     with open(scratch / "mutmut.log", "w", encoding="utf-8") as log:
         completed = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children",
@@ -342,13 +345,14 @@ def run(names: Sequence[str], incremental: bool) -> None:
     for target in [by_name[n] for n in names] or list(TARGETS):
         scratch = WORK / target.slug
         print(f"mutmut: {target.path} against {', '.join(target.tests)}", flush=True)
+        reused = incremental and (scratch / "mutants").is_dir()
         prepare_scratch(target, scratch, incremental)
         seconds = run_mutmut(target, scratch)
         counts, survivors = read_results(target, scratch)
         results["modules"][target.path] = {
             "scope": target.scope, "tests": list(target.tests), "counts": counts,
             "survivors": survivors, "seconds": round(seconds, 1),
-            "run": "incremental" if incremental else "fresh",
+            "run": "incremental" if reused else "fresh",
             "date": time.strftime("%Y-%m-%d", time.gmtime())}
         atomic_write_text(RESULTS, json.dumps(results, indent=1, ensure_ascii=False) + "\n")
         write_report(results)

@@ -13,6 +13,7 @@ from benchmark.core.ddpg import (
     EnvDims,
     deterministic_policy_loss,
     exploration_actions,
+    exploration_actions_and_sources,
     td_target,
 )
 from benchmark.core.replay import TransitionBatch
@@ -178,7 +179,7 @@ def test_the_hooks_reward_is_the_td_target() -> None:
     expected = torch.autograd.grad(hand_loss, list(agent.critic.parameters()))
     diagnostics = agent.train_step(batch, reward_hook=lambda _: hooked.clone())
     assert diagnostics["target_mean"] == pytest.approx(float(hooked.mean()))
-    assert diagnostics["critic_loss"] == pytest.approx(float(hand_loss))
+    assert diagnostics["critic_loss"] == pytest.approx(float(hand_loss.detach()))
     for gradient, parameter in zip(expected, agent.critic.parameters(), strict=True):
         torch.testing.assert_close(parameter.grad, gradient)
 
@@ -195,4 +196,114 @@ def test_the_td_target_clips_the_hooks_reward() -> None:
     hand_loss = (agent.critic(t.obs_goal, t.action) - clipped).square().mean()
     diagnostics = agent.train_step(batch, reward_hook=lambda _: hooked.clone())
     assert diagnostics["target_mean"] == pytest.approx(float(clipped.mean()))
-    assert diagnostics["critic_loss"] == pytest.approx(float(hand_loss))
+    assert diagnostics["critic_loss"] == pytest.approx(float(hand_loss.detach()))
+
+
+def test_env_dims_from_a_goal_env() -> None:
+    import gymnasium as gym
+
+    class Env:
+        observation_space = gym.spaces.Dict({
+            "observation": gym.spaces.Box(-1, 1, (7,)),
+            "achieved_goal": gym.spaces.Box(-1, 1, (3,)),
+            "desired_goal": gym.spaces.Box(-1, 1, (2,))})
+        action_space = gym.spaces.Box(np.array([-2.0, -0.5], np.float32),
+                                     np.array([2.0, 0.5], np.float32))
+
+    assert EnvDims.from_env(Env()) == EnvDims(obs_size=7, goal_size=2, action_size=2,
+                                              max_action=2.0)
+    assert EnvDims(1, 1, 1).max_action == 1.0
+
+
+def test_inputs_are_clipped_then_normalised() -> None:
+    agent = _agent(obs_clip=3.0)
+    batch = _batch(np.random.default_rng(6), size=4)
+    batch.obs[0, 0], batch.goal[0, 0] = 100.0, -100.0  # clipped to +-3 before the statistics
+    agent.update_normalizers(batch)
+    obs = np.clip(batch.obs, -3, 3)
+    goal = np.clip(batch.goal, -3, 3)
+    np.testing.assert_allclose(agent.obs_normalizer.mean, obs.mean(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(agent.goal_normalizer.mean, goal.mean(axis=0), rtol=1e-6)
+    raw_obs, raw_goal = np.array([[50.0, 0, 0, 0, 0]]), np.array([[0.0, -50.0, 0]])
+    expected = np.concatenate([
+        np.clip((np.clip(raw_obs, -3, 3) - obs.mean(0)) / obs.std(0), -5, 5),
+        np.clip((np.clip(raw_goal, -3, 3) - goal.mean(0)) / goal.std(0), -5, 5)], axis=-1)
+    np.testing.assert_allclose(agent.normalized_inputs(raw_obs, raw_goal), expected, rtol=1e-5)
+    torch_inputs = agent.normalized_inputs_torch(torch.from_numpy(raw_obs).float(),
+                                                 torch.from_numpy(raw_goal).float())
+    np.testing.assert_allclose(torch_inputs.numpy(), expected, rtol=1e-5, atol=1e-6)
+    t = agent.to_torch(batch)
+    np.testing.assert_allclose(t.obs_goal.numpy(), agent.normalized_inputs(batch.obs, batch.goal),
+                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(t.next_obs_goal.numpy(),
+                               agent.normalized_inputs(batch.next_obs, batch.goal),
+                               rtol=1e-5, atol=1e-6)
+    assert t.relabelled.dtype == torch.bool and t.is_demo.dtype == torch.bool
+    assert t.source is batch
+
+
+def test_explore_with_a_generator_is_exploration_of_the_greedy_action() -> None:
+    agent = _agent(noise_std=0.1, random_action_probability=0.5)
+    obs, goal = np.ones((6, 5)), np.zeros((6, 3))
+    greedy = agent.act(obs, goal)
+    actions, random_rows = agent.explore(obs, goal, np.random.default_rng(8))
+    expected, expected_rows = exploration_actions_and_sources(
+        greedy, 0.1, 0.5, 1.0, np.random.default_rng(8))
+    np.testing.assert_array_equal(actions, expected)
+    np.testing.assert_array_equal(random_rows, expected_rows)
+    np.testing.assert_array_equal(agent.act(obs, goal, np.random.default_rng(8), explore=True),
+                                  expected)
+    assert agent.act(obs, goal).dtype == np.float32
+
+
+def test_exploration_scales_with_the_action_bound() -> None:
+    rng = np.random.default_rng(0)
+    actions, random_rows = exploration_actions_and_sources(np.zeros((4000, 2)), 0.2, 0.0, 2.0,
+                                                           rng)
+    assert not random_rows.any() and actions.dtype == np.float32
+    assert np.std(actions) == pytest.approx(0.4, abs=0.01)  # 0.2 * max_action
+    uniform, rows = exploration_actions_and_sources(np.zeros((4000, 2)), 0.0, 1.0, 2.0, rng)
+    assert rows.all() and uniform.min() < -1.9 and uniform.max() > 1.9
+    assert np.abs(uniform).max() <= 2.0
+
+
+def test_a_checkpoint_restores_the_whole_agent() -> None:
+    agent = _agent()
+    batch = _batch(np.random.default_rng(7))
+    agent.update_normalizers(batch)
+    agent.train_step(batch)
+    agent.update_targets()
+    state = agent.state_dict()
+    restored = DDPGAgent(EnvDims(5, 3, 2), DDPGConfig(hidden_sizes=(16, 16)),
+                         torch.Generator().manual_seed(1))
+    restored.load_state_dict(state)
+    assert restored.updates == agent.updates == 1
+    obs, goal = np.ones((3, 5)), np.zeros((3, 3))
+    np.testing.assert_array_equal(restored.act(obs, goal), agent.act(obs, goal))
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        for a, b in zip(getattr(agent, name).parameters(), getattr(restored, name).parameters(),
+                        strict=True):
+            torch.testing.assert_close(a, b)
+    # The same next update: optimiser moments and normaliser statistics came along.
+    after = agent.train_step(batch)
+    assert restored.train_step(batch) == after
+
+
+def test_diagnostics_of_a_step_by_hand() -> None:
+    agent = _agent()
+    _zero_target_critic(agent)
+    batch = _batch(np.random.default_rng(9), size=4)
+    agent.update_normalizers(batch)
+    t = agent.to_torch(batch)
+    q = agent.critic(t.obs_goal, t.action).detach()
+    pi = agent.actor(t.obs_goal).detach()
+    q_pi = agent.critic(t.obs_goal, pi).detach()
+    diagnostics = agent.train_step(batch)  # task reward -1, Q' = 0: y = -1
+    assert set(diagnostics) == {"critic_loss", "actor_loss", "q_mean", "target_mean",
+                                "reward_mean"}
+    assert diagnostics["q_mean"] == pytest.approx(float(q.mean()), rel=1e-5)
+    assert diagnostics["target_mean"] == pytest.approx(-1.0)
+    assert diagnostics["critic_loss"] == pytest.approx(float(((q + 1) ** 2).mean()), rel=1e-5)
+    assert diagnostics["actor_loss"] == pytest.approx(
+        float(-q_pi.mean() + (pi ** 2).mean()), rel=1e-5)
+    assert agent.updates == 1
