@@ -279,9 +279,13 @@ def _study_run(args: argparse.Namespace) -> int:
                              "study (e.g. the committed record), which --no-reuse would not "
                              f"train again; give another --out (default: "
                              f"{SCRATCH / 'studies' / (name + '-retrain')})")
+    args.resume_in = out  # for the message if interrupted
+    existing = [str(source) for source in reuse if Path(source).exists()]
     print(f"study directory: {out}; " + (
-        f"reusing the finished runs of {', '.join(map(str, reuse))} (copied, not written)"
-        if reuse else "training every run from scratch (--no-reuse)"))
+        f"reusing the finished runs of {', '.join(existing)} (copied, not written)" if existing
+        else "training every run from scratch" + (" (--no-reuse)" if not reuse else
+                                                  f" (no record at {reuse[0]} to reuse)")),
+          flush=True)
     report = run_study(args.spec, out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
@@ -306,10 +310,15 @@ def reuse_lines(spec: str, name: str, report, reuse: Sequence[Path],
     the record and how many were trained (this time, and in all), and the way to train
     the copied ones instead, or, for a study with runs of its own, to compare them with
     the record."""
-    lines = [f"reused {report.reused} finished runs copied from "
-             f"{', '.join(map(str, reuse)) or 'nowhere (--no-reuse)'} "
-             f"({report.reused_now} this time); trained {report.trained} here "
-             f"({report.trained_now} this time)"]
+    sources = [source for source in reuse if Path(source).exists()]
+    if sources or report.reused:
+        reused = (f"reused {report.reused} finished runs copied from "
+                  f"{', '.join(map(str, sources)) or 'other studies'} "
+                  f"({report.reused_now} this time)")
+    else:
+        reused = ("reused no runs (" + ("--no-reuse" if not reuse else
+                                         f"no record at {', '.join(map(str, reuse))}") + ")")
+    lines = [f"{reused}; trained {report.trained} here ({report.trained_now} this time)"]
     if report.reused:
         lines.append(f"  the reused runs are the record's numbers, not trained on this "
                      f"machine; to train the grid (or a subset) yourself: railbench study run "
@@ -733,8 +742,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except KeyboardInterrupt:
+        import shlex
+
+        where = getattr(args, "resume_in", None)
         print(f"railbench {args.command}: interrupted; rerun the same command to continue "
-              "(runs resume from their last checkpoint)", file=sys.stderr)
+              f"(`{shlex.join(['railbench', *argv])}`: runs resume from their last "
+              f"checkpoint{f' in {where}' if where else ''})", file=sys.stderr)
         return 130
     except (ValueError, FileNotFoundError) as error:
         sub = (getattr(args, name, None) for name in ("demos_command", "study_command",

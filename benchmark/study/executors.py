@@ -16,11 +16,14 @@ derive from it, one torch thread per worker), so both executors give the same re
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import ctypes
 import multiprocessing
 import os
 import signal
 import sys
+import threading
+from collections.abc import Iterator
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
@@ -57,21 +60,42 @@ def _ignore_signal(signum: int, frame: object) -> None:
     CPython raise ``OSError: Signal 15 ignored due to race condition`` in the clean-up."""
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+"""Ctrl-C (to the whole foreground process group, workers included) and the runner's stop."""
+
+_running = threading.Event()
+"""Set in a worker while it executes a run (a stop then has a run to record)."""
+
+
 def _stop_worker(signum: int, frame: object) -> None:
     """SIGTERM/SIGINT in a worker: stop like Ctrl-C (the run records 'interrupted' and its
-    atomic writes remove their temp files), and ignore the signals that follow, so the
-    clean-up itself is never cut short."""
-    signal.signal(signal.SIGTERM, _ignore_signal)
-    signal.signal(signal.SIGINT, _ignore_signal)
+    atomic writes remove their temp files), and let no signal that follows cut the clean-up
+    short: already delivered ones go to a no-op, later ones stay blocked (the worker exits
+    with them pending). An idle worker has nothing to record and exits at once, quietly
+    (raised there, KeyboardInterrupt would print a traceback from the pool's loop)."""
+    for stop in STOP_SIGNALS:
+        signal.signal(stop, _ignore_signal)
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    if not _running.is_set():
+        os._exit(130)
     raise KeyboardInterrupt
 
 
 def _init_local_worker() -> None:
     """One BLAS/torch thread per worker; stop cleanly on SIGTERM or SIGINT; die with the
-    runner (Linux)."""
+    runner (Linux). Progress bars' locks are thread locks here: tqdm's default is a
+    multiprocessing semaphore, which a worker that stops with ``os._exit`` never releases,
+    and the resource tracker then warns of 'leaked semaphore objects' when the study ends
+    (a worker draws no bar on the terminal anyway; the runner reads status files)."""
     os.environ["OMP_NUM_THREADS"] = "1"
-    signal.signal(signal.SIGTERM, _stop_worker)
-    signal.signal(signal.SIGINT, _stop_worker)
+    for stop in STOP_SIGNALS:
+        signal.signal(stop, _stop_worker)
+    # Spawned with the stop signals blocked (LocalExecutor.submit): one that came while the
+    # interpreter started and imported is delivered now, to _stop_worker.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
     if sys.platform.startswith("linux"):
         pr_set_pdeathsig = 1
         ctypes.CDLL(None).prctl(pr_set_pdeathsig, signal.SIGKILL)
@@ -83,14 +107,33 @@ def _init_local_worker() -> None:
 def _execute_in_worker(job: RunJob) -> RunOutcome:
     """``execute_run`` in a pool worker; a stopped worker exits once its run has recorded
     the interruption (the pool would otherwise keep it waiting for more work)."""
+    _running.set()
     try:
         return execute_run(job)
     except KeyboardInterrupt:
+        sys.stderr.flush()
         os._exit(130)
+    finally:
+        _running.clear()
 
 
 WORKER_STOP_TIMEOUT_S = 30.0
 """How long a stopped worker may take to record its run as interrupted."""
+
+
+@contextlib.contextmanager
+def _stop_signals_held() -> Iterator[None]:
+    """Ctrl-C and SIGTERM go to a no-op while the block runs (main thread only; elsewhere
+    Python cannot change handlers), then their handlers are restored."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {stop: signal.signal(stop, _ignore_signal) for stop in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for stop, handler in previous.items():
+            signal.signal(stop, handler)
 
 
 class LocalExecutor:
@@ -113,7 +156,15 @@ class LocalExecutor:
 
     def submit(self, job: RunJob) -> None:
         self._attempts[job.spec.run_id] = self._attempts.get(job.spec.run_id, 0) + 1
-        self._futures[self._pool.submit(_execute_in_worker, job)] = job
+        # Submitting may spawn a worker: it inherits this thread's signal mask, so with the
+        # stop signals blocked here a Ctrl-C during its start-up (seconds of imports, where
+        # Python's default handler would print a KeyboardInterrupt traceback) waits for
+        # _init_local_worker's handler. Here they stay pending for the moment only.
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            self._futures[self._pool.submit(_execute_in_worker, job)] = job
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
     def wait(self, timeout_s: float) -> list[RunOutcome]:
         if not self._futures:
@@ -149,13 +200,17 @@ class LocalExecutor:
     def close(self) -> None:
         if self._futures:
             # Runs still going (the runner was interrupted): stop their workers now; each
-            # run keeps its last checkpoint and resumes on the next invocation.
-            processes = list(getattr(self._pool, "_processes", {}).values())
-            for process in processes:
-                process.terminate()
-            for process in processes:  # let each record 'interrupted' and clean up
-                process.join(timeout=WORKER_STOP_TIMEOUT_S)
-            self._futures.clear()
+            # run keeps its last checkpoint and resumes on the next invocation. A second
+            # Ctrl-C meanwhile must not cut this short (a traceback, runs not recorded).
+            with _stop_signals_held():
+                processes = list(getattr(self._pool, "_processes", {}).values())
+                for process in processes:
+                    process.terminate()
+                for process in processes:  # let each record 'interrupted' and clean up
+                    process.join(timeout=WORKER_STOP_TIMEOUT_S)
+                self._futures.clear()
+                self._pool.shutdown(wait=True, cancel_futures=True)
+            return
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 

@@ -429,16 +429,20 @@ def adopt_runs(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
 def is_copy(directory: Path, sources: Sequence[Path | str] = ()) -> bool:
     """Whether a finished run directory is a copy of another's run rather than trained
     here: its run.json names its source (:data:`COPIED_FROM`), or (copies made before that
-    field) its curve is byte-identical to that of the same-named run directory of one of
-    ``sources`` (a retrained run repeats no wall time, so its curve never is)."""
+    field) the same-named run directory of one of ``sources`` has the same provenance (its
+    start's date, command and host) and a byte-identical curve."""
     record = json.loads((directory / "run.json").read_text())
     if record.get(COPIED_FROM):
         return True
     curve = directory / "curve.jsonl"
     for source in sources:
-        twin = Path(source) / "runs" / directory.name / "curve.jsonl"
-        if twin.exists() and curve.exists() and twin.resolve() != curve.resolve() \
-                and twin.read_bytes() == curve.read_bytes():
+        twin = Path(source) / "runs" / directory.name
+        if twin.resolve() == directory.resolve() or not (twin / "run.json").exists():
+            continue
+        original = json.loads((twin / "run.json").read_text())
+        if (original.get("provenance") == record.get("provenance") and curve.exists()
+                and (twin / "curve.jsonl").exists()
+                and (twin / "curve.jsonl").read_bytes() == curve.read_bytes()):
             return True
     return False
 
