@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from tasks import spec as task_spec
+from tasks import registry as task_registry
 
 Observation = dict[str, np.ndarray]
 Policy = Callable[[Observation], np.ndarray]
@@ -146,18 +146,13 @@ def push_action(obs: Observation, params: ScriptParams = DEFAULT_PARAMS) -> np.n
     return action
 
 
-SCRIPTS: dict[str, Callable[[Observation, ScriptParams], np.ndarray]] = {
-    "Push": push_action,
-    "PickAndPlace": pick_and_place_action,
-    "Reach": reach_action,
-}
-
-
 def expert_policy(task: str, params: ScriptParams = DEFAULT_PARAMS) -> Policy:
-    """The scripted expert of a task as a policy ``obs -> action`` (float32)."""
-    task_spec.get_spec(task)
-    script = SCRIPTS[task]
-    return lambda obs: script(obs, params).astype(np.float32)
+    """The scripted expert of a registered task (its registration's ``script``) as a policy
+    ``obs -> action`` (float32)."""
+    script = task_registry.get_registration(task).script
+    if script is None:
+        raise ValueError(f"task {task!r} has no scripted demonstrator")
+    return lambda obs: np.asarray(script(obs, params)).astype(np.float32)
 
 
 def run_episode(env, policy: Policy, seed: int | None = None) -> dict[str, np.ndarray]:

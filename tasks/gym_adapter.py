@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from dm_control import composer
 
-from tasks import spec as task_spec
+from tasks import registry as task_registry
 from tasks.task import FetchLikeTask, sparse_reward, validate_action
 
 RENDER_SIZE = (480, 480)
@@ -48,7 +48,7 @@ class GoalEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                  camera: str = "overview") -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array'; got {render_mode!r}")
-        self.spec_facts = task_spec.get_spec(task)
+        self.spec_facts = task_registry.get_spec(task)
         self.task = FetchLikeTask(self.spec_facts)
         # Compile once; composer's Environment would also recompile on every
         # reset unless told not to.

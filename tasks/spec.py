@@ -92,11 +92,13 @@ REACH = TaskSpec(
 )
 
 SPECS: dict[str, TaskSpec] = {spec.name: spec for spec in (PUSH, PICK_AND_PLACE, REACH)}
-"""All tasks by name."""
+"""Our built-in tasks by name. Every task the benchmark runs, these, the Fetch envs and any
+variant, is registered in ``tasks.registry`` (whose ``get_spec`` finds them all)."""
 
 
 def get_spec(name: str) -> TaskSpec:
-    """The spec of a task by name; an unknown name lists the known ones."""
+    """The spec of one of our built-in tasks (:data:`SPECS`) by name; an unknown name lists
+    the known ones. ``tasks.get_spec`` looks up every registered task."""
     try:
         return SPECS[name]
     except KeyError:

@@ -46,7 +46,7 @@ from benchmark.common import provenance
 from benchmark.common.fileio import atomic_output
 from benchmark.common.seeding import DEMO_SEEDING, demo_episode_seeds
 from benchmark.demos import quality
-from tasks import spec as task_spec
+from tasks import registry as task_registry
 from tasks.demonstrator import run_episode
 
 FORMAT_NAME = "railbench-demos"
@@ -96,7 +96,7 @@ METADATA_FIELDS: dict[str, type | tuple[type, ...]] = {
 GENERATOR_SOURCES: tuple[str, ...] = (
     *(f"tasks/{name}" for name in (
         "__init__.py", "arena.py", "demonstrator.py", "gripper.py", "gym_adapter.py",
-        "initializers.py", "props.py", "rotations.py", "spec.py", "task.py")),
+        "initializers.py", "props.py", "registry.py", "rotations.py", "spec.py", "task.py")),
     "benchmark/common/seeding.py", "benchmark/demos/datasets.py", "benchmark/demos/quality.py",
 )
 """Source files (relative to the folder holding ``tasks/`` and ``benchmark/``) whose content
@@ -156,9 +156,11 @@ class DemoDataset:
 # Versions
 
 
-def package_versions() -> dict[str, str]:
-    """Versions of Python and of the packages that shape the data."""
-    found = provenance.package_versions(PACKAGES)
+def package_versions(task: str | None = None) -> dict[str, str]:
+    """Versions of Python and of the packages that shape the data (with the package a
+    ``task``'s env comes from, e.g. gymnasium_robotics for ``FetchPush-v4``)."""
+    requires = task_registry.get_registration(task).requires if task is not None else None
+    found = provenance.package_versions(PACKAGES + ((requires[0],) if requires else ()))
     return {"python": platform.python_version(),
             **{name: version or "not installed" for name, version in found.items()}}
 
@@ -185,7 +187,7 @@ def generate_dataset(task: str, level: str, episodes: int, seed: int,
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1; got {episodes!r}")
     quality_level = quality.get_level(task, level, levels_path)
-    spec = task_spec.get_spec(task)
+    spec = task_registry.get_spec(task)
     env = tasks.make(task)
     rollouts, flawed, env_seeds = [], [], []
     try:
@@ -218,7 +220,7 @@ def generate_dataset(task: str, level: str, episodes: int, seed: int,
         "seed": seed,
         "seeding": DEMO_SEEDING,
         "quality": measure(arrays).to_dict(),
-        "package_versions": package_versions(),
+        "package_versions": package_versions(task),
         "code_version": code_version(),
     }
     return DemoDataset(metadata, arrays, compute_checksum(arrays, metadata))
@@ -304,7 +306,7 @@ def load_dataset(path: str | Path, expected_task: str | None = None) -> DemoData
         raise FileNotFoundError(f"{path}: dataset file not found")
     entries = _read_entries(path)
     metadata = _parse_metadata(path, entries)
-    spec = task_spec.get_spec(metadata["task"])
+    spec = task_registry.get_spec(metadata["task"])
     n_episodes, steps = metadata["n_episodes"], metadata["episode_steps"]
     expected_entries = {f"{name}.npy" for name in ARRAYS} | {METADATA_ENTRY, CHECKSUM_ENTRY}
     unexpected = sorted(set(entries) - expected_entries)
@@ -371,15 +373,15 @@ def _parse_metadata(path: Path, entries: dict[str, bytes]) -> dict[str, Any]:
     if metadata["schema_version"] != SCHEMA_VERSION:
         raise DatasetError(path, f"schema_version {metadata['schema_version']} is not supported "
                                  f"(this code reads version {SCHEMA_VERSION})")
-    if metadata["task"] not in task_spec.SPECS:
+    if metadata["task"] not in task_registry.task_names():
         raise DatasetError(path, f"unknown task {metadata['task']!r}; known tasks: "
-                                 f"{', '.join(task_spec.SPECS)}")
+                                 f"{', '.join(task_registry.task_names())}")
     if metadata["level"] not in quality.LEVELS:
         raise DatasetError(path, f"unknown level {metadata['level']!r}; known levels: "
                                  f"{', '.join(quality.LEVELS)}")
     if metadata["n_episodes"] < 1:
         raise DatasetError(path, f"n_episodes must be >= 1; got {metadata['n_episodes']}")
-    steps = task_spec.get_spec(metadata["task"]).episode_steps
+    steps = task_registry.get_spec(metadata["task"]).episode_steps
     if metadata["episode_steps"] != steps:
         raise DatasetError(path, f"episode_steps is {metadata['episode_steps']}, the task has "
                                  f"{steps}")
@@ -463,7 +465,7 @@ def expected_identity(task: str, level: str, episodes: int, seed: int,
     return identity({
         "task": task, "level": level, "degradation": quality_level.degradation.to_dict(),
         "n_episodes": episodes, "seed": seed,
-        "episode_steps": task_spec.get_spec(task).episode_steps,
+        "episode_steps": task_registry.get_spec(task).episode_steps,
         "schema_version": SCHEMA_VERSION, "code_version": code_version(),
     })
 

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ablations import ABLATIONS_DIR
-from tasks import spec as task_spec
+from tasks import registry as task_registry
 from tasks.demonstrator import DEFAULT_PARAMS, Observation, Policy, ScriptParams, expert_policy
 from tasks.task import ACTION_SIZE
 
@@ -51,11 +51,15 @@ DEFAULT_LEVELS_PATH = ABLATIONS_DIR / "demo_levels.toml"
 LEVELS_SCHEMA_VERSION = 1
 """Version of the levels file layout that ``load_levels`` reads."""
 
-FLAW_FIELDS: dict[str, str] = {
-    "PickAndPlace": "grasp_height_m",
-    "Push": "push_lateral_offset_m",
-}
-"""The flaw-magnitude field of ``Degradation`` that applies to each task (Reach has none)."""
+FLAW_MAGNITUDE_FIELDS: tuple[str, ...] = ("grasp_height_m", "push_lateral_offset_m")
+"""The ``Degradation`` fields that set a flaw's magnitude, each the ``ScriptParams`` field of
+the same name; which one applies to a task is its registration's ``flaw_field``
+(``tasks.registry``)."""
+
+
+def flaw_field(task: str) -> str | None:
+    """The flaw-magnitude field that applies to a registered task (None: it has no flaw)."""
+    return task_registry.get_registration(task).flaw_field
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,9 +111,8 @@ class Degradation:
     def check_task(self, task: str) -> None:
         """Raise if a flaw field that does not apply to ``task`` is set, or if
         ``flaw_prob`` > 0 with no flaw magnitude for the task."""
-        task_spec.get_spec(task)
-        applicable = FLAW_FIELDS.get(task)
-        for name in FLAW_FIELDS.values():
+        applicable = flaw_field(task)
+        for name in FLAW_MAGNITUDE_FIELDS:
             if name != applicable and getattr(self, name) != 0:
                 raise ValueError(
                     f"{name} is a flaw of {_task_of_flaw(name)}, not of {task}; it must be 0"
@@ -141,7 +144,8 @@ class Degradation:
 
 
 def _task_of_flaw(name: str) -> str:
-    return next(task for task, field in FLAW_FIELDS.items() if field == name)
+    return next((task for task in task_registry.task_names() if flaw_field(task) == name),
+                "no registered task")
 
 
 # ---------------------------------------------------------------------------
@@ -196,7 +200,7 @@ class QualityLevel:
     """One rung of the ladder for one task."""
 
     task: str
-    """Task name."""
+    """Task name (the task asked for, which may read another task's ladder)."""
     name: str
     """Level name, one of ``LEVELS``."""
     target_success_rate: float
@@ -234,9 +238,9 @@ def load_levels(path: str | Path | None = None) -> dict[str, dict[str, QualityLe
         raise ValueError(f"{path}: defines no task")
     levels: dict[str, dict[str, QualityLevel]] = {}
     for task, table in data.items():
-        if task not in task_spec.SPECS:
+        if task not in task_registry.task_names():
             raise ValueError(f"{path}: unknown task [{task}]; known tasks: "
-                             f"{', '.join(task_spec.SPECS)}")
+                             f"{', '.join(task_registry.task_names())}")
         if not isinstance(table, dict):
             raise ValueError(f"{path}: [{task}] must be a table of levels")
         unknown = [name for name in table if name not in LEVELS]
@@ -272,16 +276,27 @@ def _parse_level(path: Path, task: str, name: str, table: object) -> QualityLeve
 
 
 def get_level(task: str, level: str, path: str | Path | None = None) -> QualityLevel:
-    """One level of one task from a levels file; unknown names list the known ones."""
+    """One level of one task from a levels file: the level of the ladder the task's
+    registration names (its own table, or e.g. Push's for ``FetchPush-v4``); unknown names
+    list the known ones."""
     if level not in LEVELS:
         raise ValueError(f"unknown level {level!r}; known levels: {', '.join(LEVELS)}")
-    task_spec.get_spec(task)
+    ladder = task_registry.get_registration(task).ladder_name
     levels = load_levels(path)
-    if task not in levels:
-        source = Path(path) if path is not None else DEFAULT_LEVELS_PATH
-        raise ValueError(f"{source}: no quality levels for task {task!r}; "
+    source = Path(path) if path is not None else DEFAULT_LEVELS_PATH
+    if ladder not in levels:
+        via = "" if ladder == task else f" (its ladder, {ladder!r})"
+        raise ValueError(f"{source}: no quality levels for task {task!r}{via}; "
                          f"tasks with levels: {', '.join(levels)}")
-    return levels[task][level]
+    found = levels[ladder][level]
+    if ladder == task:
+        return found
+    try:
+        found.degradation.check_task(task)
+    except ValueError as error:
+        raise ValueError(f"{source}: [{ladder}.{level}] does not apply to {task}: "
+                         f"{error}") from None
+    return dataclasses.replace(found, task=task)
 
 
 # ---------------------------------------------------------------------------

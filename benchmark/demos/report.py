@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import tasks
 from benchmark.common import provenance
 from benchmark.common.fileio import atomic_output, atomic_write_text
 from benchmark.common.seeding import DEMO_SEEDING
@@ -22,8 +23,19 @@ from benchmark.demos import datasets, quality
 
 DEFAULT_OUT_DIR = Path("results") / "demos"
 """Where ``write_quality_report`` writes by default (relative to the working directory)."""
-REPORT_TASKS: tuple[str, ...] = ("Push", "PickAndPlace")
-"""The tasks of the study."""
+
+
+def report_tasks() -> tuple[str, ...]:
+    """The tasks reported by default: those registered with ``report=True`` (``tasks.registry``;
+    Push and PickAndPlace)."""
+    return tuple(name for name in tasks.task_names() if tasks.get_registration(name).report)
+
+
+def demonstrated_tasks() -> tuple[str, ...]:
+    """Every registered task with a scripted demonstrator (what ``demos generate`` and
+    ``demos report --tasks`` accept)."""
+    return tuple(name for name in tasks.task_names()
+                 if tasks.get_registration(name).script is not None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +91,7 @@ def _degradation_text(row: LevelRow) -> str:
     values = row.degradation
     if not any(values.values()):
         return "none"
-    flaw_field = quality.FLAW_FIELDS[row.task]
+    flaw_field = quality.flaw_field(row.task)
     return (f"noise {values['action_noise_std']:g}, random {values['random_action_prob']:g}, "
             f"flaw {values['flaw_prob']:g} ({flaw_field} {values[flaw_field]:g})")
 
@@ -101,8 +113,14 @@ def render_markdown(rows: Sequence[LevelRow], facts: dict[str, Any], figure_name
         "",
     ]
     for task in dict.fromkeys(row.task for row in rows):
-        lines += [f"## {task}", "",
-                  "| level | target | success (95% CI) | successes | mean return | "
+        lines += [f"## {task}", ""]
+        registration = tasks.get_registration(task)
+        if registration.ladder_name != task:
+            lines += [f"{registration.description or task}: the levels of "
+                      f"{registration.ladder_name} (`[{registration.ladder_name}.<level>]` "
+                      "in the levels file), the same degradations of the same scripted "
+                      "demonstrator; the success they give here is measured here.", ""]
+        lines += ["| level | target | success (95% CI) | successes | mean return | "
                   "mean final distance (m) | steps to first success (n ever) | flawed | "
                   "degradation |",
                   "|---|---|---|---|---|---|---|---|---|"]
@@ -208,12 +226,14 @@ def report_provenance(command: str, episodes: int, seed: int, levels_path: Path,
     }
 
 
-def write_quality_report(task_names: Sequence[str] = REPORT_TASKS, episodes: int = 200,
+def write_quality_report(task_names: Sequence[str] | None = None, episodes: int = 200,
                          seed: int = 0, out_dir: str | Path = DEFAULT_OUT_DIR,
                          levels_path: str | Path | None = None, progress: bool = False,
                          command: str | None = None) -> ReportFiles:
     """Generate (or reuse) every dataset of the ladder and write ``quality.md``,
-    ``quality.png`` and ``quality.json`` into ``out_dir`` (each atomically)."""
+    ``quality.png`` and ``quality.json`` into ``out_dir`` (each atomically). ``task_names``
+    None: :func:`report_tasks`."""
+    task_names = report_tasks() if task_names is None else tuple(task_names)
     levels_file = Path(levels_path) if levels_path is not None else quality.DEFAULT_LEVELS_PATH
     quality.load_levels(levels_file)  # fail early, before any generation
     start = time.perf_counter()

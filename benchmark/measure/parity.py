@@ -31,6 +31,7 @@ import numpy as np
 
 import tasks
 from benchmark.common import provenance
+from benchmark.common.extras import require_extra
 from benchmark.common.fileio import atomic_write_text
 from benchmark.measure import env_throughput
 from tasks import spec as task_spec
@@ -129,15 +130,9 @@ QUICK = ParityConfig(demo_episodes=10, random_episodes=10, zero_episodes=5, rese
 
 # -- envs -------------------------------------------------------------------
 def register_fetch() -> None:
-    """Register the Gymnasium-Robotics envs; a clear error if the extra is missing."""
-    try:
-        import gymnasium_robotics
-    except ImportError as error:
-        raise RuntimeError(
-            "the parity check needs gymnasium-robotics (pip install -c constraints.txt "
-            "'.[fetch]')"
-        ) from error
-    gym.register_envs(gymnasium_robotics)
+    """Register the Gymnasium-Robotics envs; ``MissingExtraError`` (one line naming the
+    ``fetch`` extra) if it is not installed."""
+    gym.register_envs(require_extra("gymnasium_robotics", "fetch", "the parity check"))
 
 
 def make_env(task: str, kind: str) -> gym.Env:
@@ -1233,6 +1228,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the comparison of ``args`` (:func:`add_arguments`) and write the report;
     ``args.command_line`` is the command recorded in its provenance."""
+    register_fetch()  # before anything is measured
     base = QUICK if args.quick else ParityConfig()
     config = dataclasses.replace(base, seed=args.seed, pin_cpu=not args.no_pin)
     results = run_parity(config, tuple(args.task or FETCH_IDS), command=args.command_line)

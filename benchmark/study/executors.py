@@ -219,11 +219,9 @@ class RayExecutor:
 
     def __init__(self, workers: int | None = None, address: str | None = None,
                  max_retries: int = DEFAULT_MAX_ATTEMPTS - 1) -> None:
-        try:
-            import ray
-        except ImportError as error:
-            raise ValueError("the ray executor needs Ray: pip install -c constraints.txt "
-                             "-e '.[ray]'") from error
+        from benchmark.common.extras import require_extra
+
+        ray = require_extra("ray")
         self._ray = ray
         self._started_here = not ray.is_initialized()
         if self._started_here:

@@ -9,7 +9,8 @@ env-step budget and the evaluation protocol, and per method its config overrides
     tasks = ["Push"]
     demo_levels = ["expert", "poor"]
     seeds = [0]
-    budget_env_steps = 1000          # or a table per task: {Push = 200000}
+    budget_env_steps = 1000          # or a table per task: {Push = 200000}; a task left
+                                     # out gets its registered default (tasks.registry)
     [evaluation]
     every_env_steps = 500
     episodes = 5
@@ -40,6 +41,7 @@ from typing import Any
 
 import ablations
 import tasks
+from benchmark.common.extras import require_task_extra
 from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import config_from_mapping
 from benchmark.evaluation import DEFAULT_EVAL_EPISODES, DEFAULT_EVAL_EVERY_ENV_STEPS
@@ -99,13 +101,15 @@ class StudySpec:
     name: str
     """Study name (the ``study`` column of the results table)."""
     tasks: tuple[str, ...]
-    """Task names (Push, PickAndPlace, Reach)."""
+    """Registered task names (``tasks.task_names()``: Push, PickAndPlace, Reach,
+    FetchPush-v4, FetchPickAndPlace-v4, and any a plugin registers)."""
     methods: Mapping[str, MethodEntry]
     """Registered method names (``railbench methods``) and their settings."""
     seeds: tuple[int, ...]
     """Root seeds of the runs (each method, task and level is run once per seed)."""
     budget_env_steps: Mapping[str, int]
-    """Env-step budget per task."""
+    """Env-step budget per task (in the file: an integer for all, or a table; a task it
+    leaves out gets its registration's ``default_budget_env_steps``)."""
     demo_levels: tuple[str, ...] = ()
     """Demonstration quality levels (for methods that use demonstrations)."""
     demo_episodes: int = 100
@@ -158,7 +162,7 @@ def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySp
     if version != STUDY_SCHEMA_VERSION:
         raise _fail(source, "schema_version", f"expected {STUDY_SCHEMA_VERSION}; got {version!r}")
     known = {field.name for field in dataclasses.fields(StudySpec)}
-    for required in ("name", "tasks", "methods", "seeds", "budget_env_steps"):
+    for required in ("name", "tasks", "methods", "seeds"):
         if required not in data:
             unknown = sorted(set(data) - known)
             close = difflib.get_close_matches(required, unknown, n=1)
@@ -172,18 +176,29 @@ def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySp
     methods_table = data.pop("methods")
     if not isinstance(methods_table, Mapping) or not methods_table:
         raise _fail(source, "methods", "expected a non-empty table of method names")
-    budget = data.pop("budget_env_steps")
+    budget = data.pop("budget_env_steps", {})
     task_names = data.get("tasks")
+    known_tasks = list(tasks.task_names())
     if not isinstance(task_names, list) or not task_names:
-        raise _fail(source, "tasks", f"expected a non-empty list of {list(tasks.TASK_NAMES)}")
+        raise _fail(source, "tasks", f"expected a non-empty list of {known_tasks}")
     for task in task_names:
-        if task not in tasks.TASK_NAMES:
-            raise _fail(source, "tasks", f"unknown task {task!r}; known: {list(tasks.TASK_NAMES)}")
+        if task not in known_tasks:
+            raise _fail(source, "tasks", f"unknown task {task!r}; known: {known_tasks}")
+        require_task_extra(task)
     if isinstance(budget, int) and not isinstance(budget, bool):
         budget = {task: budget for task in task_names}
-    if not isinstance(budget, Mapping) or set(budget) != set(task_names):
+    if not isinstance(budget, Mapping) or not set(budget) <= set(task_names):
         raise _fail(source, "budget_env_steps",
-                    f"expected an integer or a table with one integer per task {task_names}")
+                    f"expected an integer or a table of integers for some of the tasks "
+                    f"{task_names}")
+    # A task the table leaves out runs at its registration's default budget.
+    budget = {task: budget[task] if task in budget
+              else tasks.get_registration(task).default_budget_env_steps
+              for task in task_names}
+    for task, steps in budget.items():
+        if steps is None:
+            raise _fail(source, f"budget_env_steps.{task}",
+                        f"missing, and task {task!r} has no default budget: give one")
     for task, steps in budget.items():
         if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
             raise _fail(source, f"budget_env_steps.{task}", f"expected an integer >= 0; "

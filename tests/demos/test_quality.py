@@ -211,7 +211,7 @@ def test_the_levels_file_defines_the_calibrated_ladder() -> None:
             values = [getattr(by_level[name].degradation, field) for name in quality.LEVELS]
             assert values == sorted(values), (task, field)  # degradation grows down the ladder
         for name in quality.LEVELS[1:]:
-            assert getattr(by_level[name].degradation, quality.FLAW_FIELDS[task]) > 0
+            assert getattr(by_level[name].degradation, quality.flaw_field(task)) > 0
 
 
 def _write_levels(tmp_path: Path, text: str) -> Path:
