@@ -517,7 +517,9 @@ def fail_dead_workers_trials(study: optuna.Study) -> list[int]:
                                                           states=(TrialState.FAIL,))} - before)
     host = platform.node()
     failed = []
-    retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         worker = trial.user_attrs.get("worker") or {}
         if worker.get("host") != host or _process_alive(int(worker.get("pid", -1))):
@@ -911,15 +913,17 @@ def load_tuned_params(task: str, method: str, demo_level: str | None = None,
     ``<method>.toml`` (tuned over several levels, for every level). A file may carry
     parameters tuned on another task: ``tuning.task`` is where they were tuned,
     ``tuning.applied_to_task`` the task the file is for (written by the tuning report)."""
-    path = tuned_params_path(task, method, demo_level, root)
-    level_file = demo_level is not None and path.exists()
-    if not level_file:
-        path = tuned_params_path(task, method, None, root)
+    tried = [tuned_params_path(task, method, demo_level, root)]
+    level_file = demo_level is not None and tried[0].exists()
+    if demo_level is not None and not level_file:
+        tried.append(tuned_params_path(task, method, None, root))
+    path = tried[-1]
     if not path.exists():
         demos = f" --demos {demo_level}" if demo_level else ""
-        raise FileNotFoundError(f"{path}: no tuned parameters for {method} on {task}; make "
-                                f"them with `nox -s tune -- --method {method} --task {task}"
-                                f"{demos}` (or the tuning protocol, ablations/tuning.toml)")
+        raise FileNotFoundError(f"{' nor '.join(map(str, tried))}: no tuned parameters for "
+                                f"{method} on {task}; make them with `nox -s tune -- --method "
+                                f"{method} --task {task}{demos}` (or the tuning protocol: "
+                                "`railbench tune report`, ablations/tuning.toml)")
     try:
         document = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as error:
@@ -999,10 +1003,13 @@ def _toml_table(table: Mapping[str, Any], path: tuple[str, ...]) -> list[str]:
     return lines
 
 
-def _toml_dumps(document: Mapping[str, Any]) -> str:
+def toml_dumps(document: Mapping[str, Any]) -> str:
     """TOML of nested tables of scalars and lists; None values are left out (TOML has no
     null)."""
     return "\n".join(_toml_table(document, ())).lstrip("\n") + "\n"
+
+
+_toml_dumps = toml_dumps
 
 
 # ----- command line --------------------------------------------------------------------------

@@ -336,8 +336,17 @@ def build_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
     actions = parser.add_subparsers(dest="action", required=True)
     work_parser = actions.add_parser("work", help="one worker of the protocol's studies")
     spaces = actions.add_parser("spaces", help="write the search-space table")
-    for sub in (work_parser, spaces):
+    report = actions.add_parser("report", help="tuned files, table and figures from the "
+                                               "studies' storage (benchmark.tune_report)")
+    for sub in (work_parser, spaces, report):
         sub.add_argument("--protocol", type=Path, default=DEFAULT_PROTOCOL)
+    report.add_argument("--storage", required=True, help="the workers' storage")
+    report.add_argument("--runs", type=Path, required=True,
+                        help="the workers' --out (trial run directories, for core-hours)")
+    report.add_argument("--out", type=Path, default=Path("results/tuning"),
+                        help="tuning.md, history.png, search-spaces.md (default results/tuning)")
+    report.add_argument("--tuned-dir", type=Path, default=Path("ablations/tuned"),
+                        help="where the tuned files go (default ablations/tuned)")
     work_parser.add_argument("--storage", required=True,
                              help="RDB URL (sqlite:////abs/path.db, postgresql://...) or "
                                   "journal file shared by the workers")
@@ -357,7 +366,8 @@ def build_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int:
-    args = build_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv))
+    argv_list = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(prog).parse_args(argv_list)
     try:
         protocol = load_protocol(args.protocol)
     except ProtocolError as error:
@@ -385,6 +395,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int
         else:
             atomic_write_text(args.out, table)
             print(f"wrote {args.out}")
+        return 0
+    if args.action == "report":
+        from benchmark.tune_report import report as write_report
+
+        for path in write_report(protocol, storage=args.storage, runs_dir=args.runs,
+                                 out_dir=args.out, tuned_root=args.tuned_dir,
+                                 command=[*prog.split(), *argv_list]):
+            print(f"wrote {path}")
         return 0
     raise AssertionError(args.action)
 

@@ -19,7 +19,7 @@ requires_optuna = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
                                      reason="needs the 'tune' extra (optuna)")
 
 # Tiny runs: 100-step cycles, evaluations at 0, 100 and 200 env steps on 2 test episodes.
-SMALL = {"hidden_sizes": [32, 32], "batch_size": 32, "updates_per_cycle": 5}
+SMALL = {"hidden_sizes": [32, 32], "updates_per_cycle": 5}
 TINY = {"method": "ddpg-her", "task": "Reach", "budget_env_steps": 200,
         "eval_every_env_steps": 100, "eval_episodes": 2, "seeds": (10_000,),
         "base_overrides": SMALL}
@@ -113,8 +113,7 @@ def test_ddpg_based_methods_search_the_core_alike_and_gail_keeps_its_discriminat
         for name in ("actor_lr", "critic_lr"):
             assert distributions(method)[name] == reference[name]
     # Overrides replace whole top-level fields: GAIL's D table keeps its own penalty (1, not 10).
-    trial = optuna.trial.FixedTrial({"learning_rate": 3e-4, "clip_coef": 0.2,
-                                     "entropy_coef": 0.0, "discriminator.lr": 5e-4})
+    trial = optuna.trial.FixedTrial({**tune.reference_params("gail"), "discriminator.lr": 5e-4})
     overrides = tune.search_space_for("gail")(trial)
     config = runs.RunSpec(method="gail", task="Push", seed=tune.TUNING_SEED_MIN,
                           budget_env_steps=0, demo_level="expert",
@@ -147,7 +146,7 @@ def test_tuning_seeds_must_lie_outside_the_evaluation_seeds(tmp_path: Path) -> N
     with pytest.raises(ValueError, match="needs demonstrations"):
         _config(tmp_path, method="rail")
     with pytest.raises(ValueError, match="no quality levels for task 'Reach'"):
-        _config(tmp_path, method="rail", demo_level="expert")
+        _config(tmp_path, method="rail", demo_levels=("expert",))
     with pytest.raises(ValueError, match="not_a_field"):
         _config(tmp_path, base_overrides={"not_a_field": 1})
     assert _config(tmp_path, seeds=[10_000, 12_345]).seeds == (10_000, 12_345)
@@ -266,7 +265,7 @@ def test_a_trial_whose_losses_diverge_scores_zero(tmp_path: Path, monkeypatch) -
     config = _config(tmp_path, trials=1)
     result = tune.tune(config, progress=False)
     (trial,) = _study(config).trials
-    assert trial.value == 0.0 and "seed 10000: non-finite" in trial.user_attrs["diverged"]
+    assert trial.value == 0.0 and "seed10000: non-finite" in trial.user_attrs["diverged"]
     assert (result.trials_complete, result.trials_diverged) == (1, 1)
     assert runs.read_status(config.trial_directory(0) / "seed10000")["state"] == "failed"
 
@@ -280,7 +279,8 @@ def test_the_command_line_runs_a_study(tmp_path: Path, capsys) -> None:
     output = capsys.readouterr().out
     assert "1 complete, 0 pruned" in output and "ddpg-her.toml" in output
     params = tune.load_tuned_params("Reach", "ddpg-her", root=tmp_path / "tuned")
-    assert set(params) == {"actor_lr", "critic_lr", "noise_std", "random_action_probability"}
+    assert set(params) == {"actor_lr", "critic_lr", "batch_size", "polyak", "noise_std",
+                           "random_action_probability"}
     assert tune.main([*argv[:4], "--seeds", "3"]) == 2
     assert "tuning seeds must be >= 10000" in capsys.readouterr().err
 
@@ -300,7 +300,7 @@ def test_tuned_files_round_trip_and_bad_ones_name_the_file_and_field(tmp_path: P
                                                    "gradient_penalty_coef": 10.0},
               "demo_batch_size": 64}
     document = {"schema_version": 1, "params": params, "tuning": {
-        "method": "rail", "task": "Push", "demo_level": "poor", "none_is_left_out": None,
+        "method": "rail", "task": "Push", "demo_levels": ["poor"], "none_is_left_out": None,
         "optuna_params": {"discriminator.lr": 3e-4}, "empty": {},
         "note": 'quotes " and \\ and ü', "best_value": math.inf}}
     text = tune._toml_dumps(document)
@@ -309,9 +309,10 @@ def test_tuned_files_round_trip_and_bad_ones_name_the_file_and_field(tmp_path: P
     assert tomllib.loads(text) == document
     assert tune.load_tuned_params("Push", "rail", "poor", root=tmp_path) == params
 
-    with pytest.raises(FileNotFoundError, match=r"rail-expert\.toml.*nox -s tune"):
+    with pytest.raises(FileNotFoundError,
+                       match=r"rail-expert\.toml nor .*/rail\.toml.*nox -s tune"):
         tune.load_tuned_params("Push", "rail", "expert", root=tmp_path)
-    with pytest.raises(ValueError, match=r"tuning\.demo_level.*'poor'"):
+    with pytest.raises(ValueError, match=r"tuning\.demo_levels.*'poor'"):
         _write(tmp_path, "rail-good.toml", text)
         tune.load_tuned_params("Push", "rail", "good", root=tmp_path)
     cases = {
@@ -327,3 +328,28 @@ def test_tuned_files_round_trip_and_bad_ones_name_the_file_and_field(tmp_path: P
         with pytest.raises(ValueError, match=message) as error:
             tune.load_tuned_params("Push", "rail", "poor", root=tmp_path)
         assert str(path) in str(error.value)
+
+
+def test_a_method_file_serves_every_level_and_a_transfer_file_another_task(
+        tmp_path: Path) -> None:
+    def document(tuning: dict) -> str:
+        return tune._toml_dumps({"schema_version": 1, "params": {"actor_lr": 2e-4},
+                                 "tuning": {"method": "rail", **tuning}})
+
+    _write(tmp_path, "rail.toml", document({"task": "Push", "demo_levels": ["expert", "poor"]}))
+    for level in ("expert", "good", "poor"):  # tuned over two levels: used at every level
+        assert tune.load_tuned_params("Push", "rail", level, root=tmp_path) == {"actor_lr": 2e-4}
+    # A level's own file wins over the method's.
+    _write(tmp_path, "rail-good.toml", document({"task": "Push", "demo_levels": ["good"]})
+           .replace("0.0002", "0.0005"))
+    assert tune.load_tuned_params("Push", "rail", "good", root=tmp_path) == {"actor_lr": 5e-4}
+    assert tune.load_tuned_params("Push", "rail", "poor", root=tmp_path) == {"actor_lr": 2e-4}
+    # Parameters tuned on Push, used on PickAndPlace: the file says both.
+    moved = tmp_path / "PickAndPlace" / "rail.toml"
+    moved.parent.mkdir()
+    moved.write_text(document({"task": "Push", "applied_to_task": "PickAndPlace"}))
+    assert tune.load_tuned_params("PickAndPlace", "rail", "poor", root=tmp_path) \
+        == {"actor_lr": 2e-4}
+    moved.write_text(document({"task": "Push"}))
+    with pytest.raises(ValueError, match=r"'tuning\.task'.*'Push', asked for 'PickAndPlace'"):
+        tune.load_tuned_params("PickAndPlace", "rail", "poor", root=tmp_path)

@@ -31,7 +31,7 @@ episodes = 2
 PROTOCOL = """schema_version = 1
 task = "Reach"
 demo_levels = []
-seeds = [10000, 10001]
+seeds = {seeds}
 trials = {trials}
 objective = "auc"
 budget_fraction = {fraction}
@@ -51,10 +51,11 @@ base_overrides = {{hidden_sizes = [32, 32], updates_per_cycle = 5}}
 """
 
 
-def _protocol(tmp_path: Path, trials: int, fraction: float = 1.0) -> Path:
+def _protocol(tmp_path: Path, trials: int, fraction: float = 1.0,
+              seeds: tuple[int, ...] = (10000, 10001)) -> Path:
     (tmp_path / "grid.toml").write_text(GRID)
     path = tmp_path / "tuning.toml"
-    path.write_text(PROTOCOL.format(trials=trials, fraction=fraction,
+    path.write_text(PROTOCOL.format(trials=trials, fraction=fraction, seeds=list(seeds),
                                     grid=tmp_path / "grid.toml"))
     return path
 
@@ -92,6 +93,7 @@ def test_the_protocol_derives_each_method_budget_from_its_grid(tmp_path: Path) -
     assert config.objective == "auc" and config.trials == 3
     bad = tmp_path / "tuning.toml"
     bad.write_text(bad.read_text().replace("seeds = [10000, 10001]", "seeds = [3]"))
+    assert "seeds = [3]" in bad.read_text()
     with pytest.raises(tune_protocol.ProtocolError, match=r"tuning\.toml\.seeds.*>= 10000"):
         tune_protocol.load_protocol(bad)
 
@@ -99,7 +101,7 @@ def test_the_protocol_derives_each_method_budget_from_its_grid(tmp_path: Path) -
 def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path) -> None:
     from optuna.trial import TrialState
 
-    protocol = _protocol(tmp_path, trials=4)
+    protocol = _protocol(tmp_path, trials=4, seeds=(10000,))
     storage = f"sqlite:///{tmp_path / 'tuning.db'}"
     out = tmp_path / "out"
     workers = [_worker(protocol, storage, out, index) for index in (0, 1)]
@@ -117,12 +119,11 @@ def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path) -> None
     directories = [t.user_attrs["directory"] for t in finished]
     assert len(set(directories)) == 4
     for trial in finished:
-        for seed in (10000, 10001):
-            curve = runs.read_curve(out / "ddpg-her-Reach" / trial.user_attrs["directory"]
-                                    / f"seed{seed}")
-            assert [r.env_steps for r in curve] == [0, 100, 200, 300]
-        by_run = trial.user_attrs["value_by_run"]
-        assert trial.value == pytest.approx((by_run["seed10000"] + by_run["seed10001"]) / 2)
+        curve = runs.read_curve(out / "ddpg-her-Reach" / trial.user_attrs["directory"]
+                                / "seed10000")
+        assert [r.env_steps for r in curve] == [0, 100, 200, 300]
+        assert trial.value == pytest.approx(tune.run_auc(
+            [r.env_steps for r in curve], [r.success_rate for r in curve], 300))
 
 
 def test_a_killed_worker_trial_is_failed_and_retried_and_nothing_finished_is_lost(
@@ -163,3 +164,57 @@ def test_a_killed_worker_trial_is_failed_and_retried_and_nothing_finished_is_los
         curve = runs.read_curve(out / "ddpg-her-Reach" / "trial-0001" / f"seed{seed}")
         assert sorted({r.env_steps for r in curve}) == [0, 100, 200, 300]
     assert "nothing left to run" in _log(out, 1)
+
+
+# ----- objective and report ------------------------------------------------------------------
+def test_run_auc_is_the_metric_and_grows_to_it_as_the_run_trains() -> None:
+    steps, success = [0, 100, 200, 300], [0.0, 0.5, 1.0, 1.0]
+    # Trapezoids over [0, 300] / 300: (25 + 75 + 100) / 300.
+    assert tune.run_auc(steps, success, 300) == pytest.approx(200 / 300)
+    # So far (through 100 env steps): only the first trapezoid, still over the budget.
+    assert tune.run_auc(steps[:2], success[:2], 300, upto=100) == pytest.approx(25 / 300)
+    assert tune.run_auc(steps[:1], success[:1], 300, upto=0) == 0.0
+    assert tune.run_auc([0], [0.42], 0) == 0.42  # offline: its one evaluation's success
+    assert tune.evaluations_per_run(300, 100) == 4 and tune.evaluations_per_run(250, 100) == 4
+    assert tune.evaluations_per_run(0, 5000) == 1
+
+
+def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
+        tmp_path: Path) -> None:
+    import tomllib
+
+    import optuna
+
+    from benchmark import tune_report
+
+    path = _protocol(tmp_path, trials=2, seeds=(10000,))
+    path.write_text(path.read_text() + 'transfer_to = ["Push"]\n')
+    protocol = tune_protocol.load_protocol(path)
+    storage = str(tmp_path / "journal.log")  # a journal file works as the RDB does
+    runs_dir = tmp_path / "runs"
+    tune_protocol.work(protocol, storage=storage, out_dir=runs_dir, log=lambda text: None)
+    written = tune_report.report(protocol, storage=storage, runs_dir=runs_dir,
+                                 out_dir=tmp_path / "out", tuned_root=tmp_path / "tuned",
+                                 command=["pytest"])
+    study = optuna.load_study(study_name="ddpg-her-Reach", storage=tune.open_storage(storage))
+    reference, other = study.trials
+    assert reference.params == tune.reference_params("ddpg-her")
+    document = tomllib.loads((tmp_path / "tuned" / "Reach" / "ddpg-her.toml").read_text())
+    assert document["tuning"]["protocol"]["sha256_12"] == protocol.digest
+    assert document["tuning"]["protocol"]["trials"] == 2
+    assert document["tuning"]["reference_value"] == reference.value
+    assert document["tuning"]["best_value"] == max(reference.value, other.value)
+    moved = tune.load_tuned_params("Push", "ddpg-her", root=tmp_path / "tuned")
+    assert moved == document["params"]
+    table = (tmp_path / "out" / "tuning.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| ddpg-her |"))
+    cells = [cell.strip() for cell in row.split("|")[1:-1]]
+    assert cells[1] == "300" and cells[2] == "2/0/0"
+    hours = sum(tune_report.run_core_hours(runs_dir / "ddpg-her-Reach" / f"trial-000{k}")
+                for k in (0, 1))
+    assert cells[3] == f"{hours:.2f}" and hours > 0
+    assert cells[4] == f"{reference.value:.3f}"
+    assert (tmp_path / "out" / "history.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| ddpg-her | `polyak` | [0.9, 0.99] | linear | 0.95 |" in \
+        (tmp_path / "out" / "search-spaces.md").read_text()
+    assert tmp_path / "tuned" / "Push" / "ddpg-her.toml" in written
