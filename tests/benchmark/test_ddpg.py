@@ -307,3 +307,111 @@ def test_diagnostics_of_a_step_by_hand() -> None:
     assert diagnostics["actor_loss"] == pytest.approx(
         float(-q_pi.mean() + (pi ** 2).mean()), rel=1e-5)
     assert agent.updates == 1
+
+
+def test_an_update_times_each_of_its_phases() -> None:
+    from benchmark.core.phases import timing_phases
+
+    agent = _agent()
+    with timing_phases() as totals:
+        agent.train_step(_batch(np.random.default_rng(10)))
+        agent.update_targets()
+    assert set(totals) == {"ddpg.inputs", "ddpg.reward", "ddpg.target", "ddpg.critic_forward",
+                           "ddpg.actor_forward", "ddpg.backward", "ddpg.optimizer",
+                           "ddpg.target_update"}
+
+
+def test_inputs_are_clipped_on_both_sides_and_keep_leading_dims() -> None:
+    agent = _agent(obs_clip=3.0, norm_clip=2.0)
+    assert agent.obs_normalizer.clip == agent.goal_normalizer.clip == 2.0
+    batch = _batch(np.random.default_rng(11), size=4)
+    batch.obs[1, 1], batch.goal[1, 2] = -100.0, 100.0
+    agent.update_normalizers(batch)
+    obs, goal = np.clip(batch.obs, -3, 3), np.clip(batch.goal, -3, 3)
+    np.testing.assert_allclose(agent.obs_normalizer.sum, obs.astype(np.float64).sum(0),
+                               rtol=1e-6)
+    np.testing.assert_allclose(agent.goal_normalizer.sum, goal.astype(np.float64).sum(0),
+                               rtol=1e-6)
+    raw_obs = np.full((2, 3, 5), -50.0)  # leading dims [2, 3]
+    raw_goal = np.full((2, 3, 3), 50.0)
+    expected = np.concatenate([
+        np.clip((-3.0 - obs.mean(0)) / obs.std(0), -2, 2) * np.ones((2, 3, 5)),
+        np.clip((3.0 - goal.mean(0)) / goal.std(0), -2, 2) * np.ones((2, 3, 3))], axis=-1)
+    np.testing.assert_allclose(agent.normalized_inputs(raw_obs, raw_goal), expected, rtol=1e-5)
+    torch_inputs = agent.normalized_inputs_torch(torch.full((2, 3, 5), -50.0),
+                                                 torch.full((2, 3, 3), 50.0))
+    np.testing.assert_allclose(torch_inputs.numpy(), expected, rtol=1e-5, atol=1e-6)
+    t = agent.to_torch(batch)
+    np.testing.assert_array_equal(t.obs.numpy(), batch.obs)  # raw values, unclipped
+    np.testing.assert_array_equal(t.next_obs.numpy(), batch.next_obs)
+    np.testing.assert_array_equal(t.goal.numpy(), batch.goal)
+    np.testing.assert_array_equal(t.action.numpy(), batch.action)
+
+
+def test_agent_construction_by_hand() -> None:
+    from benchmark.core.networks import Actor, Critic
+
+    config = DDPGConfig(hidden_sizes=(8,), actor_lr=1e-2, critic_lr=3e-2)
+    agent = DDPGAgent(EnvDims(5, 3, 2, max_action=2.0), config, torch.Generator().manual_seed(4))
+    # Actor then critic, both drawn from the run's generator; targets start as copies.
+    generator = torch.Generator().manual_seed(4)
+    actor = Actor(8, 2, (8,), 2.0, generator)
+    critic = Critic(8, 2, (8,), 2.0, generator)
+    for mine, theirs in ((agent.actor, actor), (agent.critic, critic),
+                         (agent.actor_target, actor), (agent.critic_target, critic)):
+        assert mine.max_action == 2.0
+        for a, b in zip(mine.parameters(), theirs.parameters(), strict=True):
+            torch.testing.assert_close(a, b)
+    assert not any(p.requires_grad for p in [*agent.actor_target.parameters(),
+                                              *agent.critic_target.parameters()])
+    before = [p.detach().clone() for p in [*agent.actor.parameters(),
+                                            *agent.critic.parameters()]]
+    agent.train_step(_batch(np.random.default_rng(12)))
+    moved = [(p.detach() - b).abs().max().item() for p, b in zip(
+        [*agent.actor.parameters(), *agent.critic.parameters()], before, strict=True)]
+    n_actor = len(list(agent.actor.parameters()))
+    assert max(moved[:n_actor]) == pytest.approx(1e-2, rel=0.05)  # Adam: about lr per weight
+    assert max(moved[n_actor:]) == pytest.approx(3e-2, rel=0.05)
+    agent.train_step(_batch(np.random.default_rng(13)))
+    assert agent.updates == 2
+    with pytest.raises(ValueError, match=r"^exploration needs an explicit numpy Generator$"):
+        agent.act(np.zeros((1, 5)), np.zeros((1, 3)), explore=True)
+
+
+def test_the_actor_loss_sees_the_batch_and_the_detached_q() -> None:
+    agent = _agent()
+    batch = _batch(np.random.default_rng(14), size=5)
+    seen = {}
+
+    def actor_loss(inputs):
+        seen["inputs"] = inputs
+        return deterministic_policy_loss(inputs.q_pi, inputs.pi, inputs.max_action,
+                                         inputs.action_l2), {"extra": inputs.q_data.mean()}
+
+    t = agent.to_torch(batch)
+    q = agent.critic(t.obs_goal, t.action).detach()
+    diagnostics = agent.train_step(batch, actor_loss=actor_loss)
+    inputs = seen["inputs"]
+    assert inputs.batch.source is batch
+    torch.testing.assert_close(inputs.q_data, q)
+    assert not inputs.q_data.requires_grad
+    assert diagnostics["extra"] == pytest.approx(float(q.mean()), rel=1e-5)
+
+
+def test_target_max_bounds_the_td_target() -> None:
+    agent = _agent(clip_positive_returns=False)
+    with torch.no_grad():
+        for parameter in agent.critic_target.parameters():
+            parameter.zero_()
+        agent.critic_target.body.layers[-1].bias.fill_(100.0)  # Q' = 100: y = -1 + 98
+    batch = _batch(np.random.default_rng(15), size=4)
+    assert agent.train_step(batch)["target_mean"] == pytest.approx(97.0)
+    assert agent.train_step(batch, target_max=10.0)["target_mean"] == pytest.approx(10.0)
+
+
+def test_exploration_noise_is_added_and_clipped_on_both_sides() -> None:
+    greedy = np.array([[0.5, -0.95], [-0.95, 0.0]] * 50, np.float32)
+    actions = exploration_actions(greedy, 0.3, 0.0, 1.0, np.random.default_rng(3))
+    noise = 0.3 * np.random.default_rng(3).standard_normal(greedy.shape)
+    np.testing.assert_allclose(actions, np.clip(greedy + noise, -1.0, 1.0), rtol=1e-6)
+    assert actions.min() == -1.0 and actions.max() == 1.0
