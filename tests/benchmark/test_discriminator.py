@@ -135,3 +135,71 @@ def test_gradient_penalty_refuses_bad_input() -> None:
         gradient_penalty(_Quadratic(1.0), torch.zeros(3, 2), torch.zeros(2, 2), "wgan-gp")
     with pytest.raises(ValueError, match="unknown gradient penalty 'l2'"):
         gradient_penalty(_Quadratic(1.0), torch.zeros(3, 2), torch.zeros(3, 2), "l2")
+
+
+def test_discriminator_inputs_scale_the_action() -> None:
+    obs_goal = torch.tensor([[1.0, 2.0]])
+    action = torch.tensor([[2.0, -1.0]])
+    torch.testing.assert_close(discriminator_inputs(obs_goal, action, max_action=2.0),
+                               torch.tensor([[1.0, 2.0, 1.0, -0.5]]))
+    torch.testing.assert_close(discriminator_inputs(obs_goal, action),
+                               torch.tensor([[1.0, 2.0, 2.0, -1.0]]))
+
+
+def test_probability_and_reward_of_a_linear_discriminator_carry_no_gradient() -> None:
+    discriminator = _linear([1.0, -1.0], bias=0.5)
+    inputs = torch.tensor([[1.0, 0.0], [0.0, 2.0]])  # logits 1.5, -1.5
+    probability = discriminator.probability(inputs)
+    reward = discriminator.reward(inputs)
+    torch.testing.assert_close(probability, torch.sigmoid(torch.tensor([1.5, -1.5])))
+    torch.testing.assert_close(reward, torch.nn.functional.softplus(torch.tensor([1.5, -1.5])))
+    assert not probability.requires_grad and not reward.requires_grad
+    assert discriminator(inputs).shape == (2,)
+
+
+def test_no_penalty_is_a_zero_scalar() -> None:
+    penalty = gradient_penalty(_linear([3.0, 4.0]), torch.ones(2, 2), torch.ones(2, 2), "none")
+    assert penalty.shape == () and float(penalty) == 0.0
+
+
+def test_loss_diagnostics_by_hand() -> None:
+    discriminator = _linear([1.0, 0.0])
+    expert, agent = torch.tensor([[2.0, 0.0]]), torch.tensor([[-1.0, 0.0]])
+    config = DiscriminatorConfig(hidden_sizes=(), gradient_penalty="wgan-gp",
+                                 gradient_penalty_coef=10.0)
+    loss, diagnostics = discriminator_loss(discriminator, expert, agent, config,
+                                           torch.Generator().manual_seed(0))
+    bce = math.log(1 + math.exp(-2.0)) + math.log(1 + math.exp(-1.0))
+    # A linear D of gradient norm 1: the WGAN-GP penalty (|grad| - 1)^2 is 0.
+    assert float(diagnostics["discriminator_bce"]) == pytest.approx(bce)
+    assert float(diagnostics["gradient_penalty"]) == pytest.approx(0.0)
+    assert float(diagnostics["discriminator_loss"]) == pytest.approx(bce)
+    assert loss.item() == pytest.approx(bce) and loss.requires_grad
+    assert set(diagnostics) == {"discriminator_loss", "discriminator_bce", "gradient_penalty",
+                                "d_expert", "d_agent"}
+
+
+def test_trainer_steps_are_reproducible_and_checkpointed() -> None:
+    config = DiscriminatorConfig(hidden_sizes=(8,), lr=1e-2)
+    expert = torch.randn(16, 3, generator=torch.Generator().manual_seed(1)) + 1.0
+    agent = torch.randn(16, 3, generator=torch.Generator().manual_seed(2)) - 1.0
+    first = DiscriminatorTrainer(3, config, torch.Generator().manual_seed(5))
+    second = DiscriminatorTrainer(3, config, torch.Generator().manual_seed(5))
+    a, b = first.train_step(expert, agent), second.train_step(expert, agent)
+    assert a == b and all(isinstance(v, float) for v in a.values())
+    # Adam's first step moves each weight by about lr.
+    fresh = DiscriminatorTrainer(3, config, torch.Generator().manual_seed(5))
+    moved = max((p - q).abs().max().item() for p, q in zip(
+        first.discriminator.parameters(), fresh.discriminator.parameters(), strict=True))
+    assert moved == pytest.approx(1e-2, rel=0.05)
+    restored = DiscriminatorTrainer(3, config, torch.Generator().manual_seed(9))
+    restored.load_state_dict(first.state_dict())
+    torch.testing.assert_close(restored.reward(expert), first.reward(expert))
+    restored.generator, first.generator = (torch.Generator().manual_seed(3),
+                                           torch.Generator().manual_seed(3))
+    assert restored.train_step(expert, agent) == first.train_step(expert, agent)
+    from benchmark.core.phases import timing_phases
+
+    with timing_phases() as totals:
+        first.train_step(expert, agent)
+    assert set(totals) == {"discriminator.step"}
