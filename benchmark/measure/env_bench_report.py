@@ -229,7 +229,7 @@ class ReportCommand:
         return 0
 
 
-DEFAULT_OUT = Path("results/bench/env_bench.md")
+DEFAULT_OUT = Path("runs/bench/env_bench.md")
 """Where the env throughput report goes."""
 
 COMMAND = ReportCommand("benchmark.measure.env_bench_report", __doc__.split("\n")[0],

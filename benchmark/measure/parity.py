@@ -1215,8 +1215,9 @@ def write_report(results: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of the parity run (``railbench report parity``, ``python -m``)."""
-    parser.add_argument("--out", type=Path, default=Path("results/parity"),
-                        help="folder of report.md and parity.json (default: results/parity)")
+    parser.add_argument("--out", type=Path, default=Path("runs/parity"),
+                        help="folder of report.md and parity.json (default: runs/parity; the "
+                             "committed report: results/parity, as `nox -s parity` writes)")
     parser.add_argument("--quick", action="store_true", help="a seconds-long smoke run")
     parser.add_argument("--task", action="append", choices=tuple(FETCH_IDS),
                         help="only this task (repeatable); default: all")

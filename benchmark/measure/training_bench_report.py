@@ -352,7 +352,7 @@ def render_levers(levers: dict[tuple[str, str], dict[str, Any]]) -> list[str]:
     return lines
 
 
-DEFAULT_OUT = Path("results/bench/training_bench.md")
+DEFAULT_OUT = Path("runs/bench/training_bench.md")
 """Where the training throughput report goes."""
 
 
