@@ -129,13 +129,15 @@ def bench(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def tune(session: nox.Session) -> None:
-    """Optuna hyper-parameter tuning of one method on one task (``railbench tune``),
-    e.g. ``nox -s tune -- --method rail --task Push --demos expert``. Writes the best
-    parameters to ablations/tuned/<task>/<method>[-<demos>].toml (which study specs read)
-    with an importance plot beside it; the study's journal and trial runs go to runs/tuning/,
-    and rerunning continues the study. Arguments after ``--`` go to ``railbench tune``
-    (``-- --help`` lists them: trials, env steps, seeds, --storage for an
-    RDB URL shared by several workers)."""
+    """Optuna tuning (``railbench tune``). The protocol of ablations/tuning.toml (every
+    compared method on equal terms): ``nox -s tune -- work --storage URL --out DIR --worker
+    K`` is one worker (scripts/tune_workers.sh starts two, detached), ``-- report --storage
+    URL --runs DIR`` writes ablations/tuned/Push/<method>.toml, results/tuning/tuning.md and
+    the figures, ``-- spaces`` the search-space table. One study of one method: ``nox -s tune
+    -- --method rail --task Push --demos expert poor`` (``-- --help`` lists the options:
+    trials, env steps, seeds, objective, --storage for an RDB URL shared by workers); it
+    writes ablations/tuned/<task>/<method>[-<demos>].toml, its journal and trial runs go to
+    runs/tuning/, and rerunning continues the study."""
     install_project(session, "tune")
     session.run("railbench", "tune", *session.posargs, env={"MUJOCO_GL": "disable"})
 
