@@ -131,9 +131,11 @@ def test_r1_is_taken_at_the_expert_inputs() -> None:
 
 
 def test_gradient_penalty_refuses_bad_input() -> None:
-    with pytest.raises(ValueError, match="equal expert and agent batch shapes"):
+    with pytest.raises(ValueError, match=r"^wgan-gp interpolates need equal expert and "
+                                         r"agent batch shapes$"):
         gradient_penalty(_Quadratic(1.0), torch.zeros(3, 2), torch.zeros(2, 2), "wgan-gp")
-    with pytest.raises(ValueError, match="unknown gradient penalty 'l2'"):
+    with pytest.raises(ValueError, match=r"^unknown gradient penalty 'l2'; expected "
+                                         r"'wgan-gp', 'r1' or 'none'$"):
         gradient_penalty(_Quadratic(1.0), torch.zeros(3, 2), torch.zeros(3, 2), "l2")
 
 
