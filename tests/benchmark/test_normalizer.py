@@ -68,3 +68,51 @@ def test_obs_goal_normalizer_concatenates_the_two_normalised_parts() -> None:
     restored.load_state_dict(normalizer.state_dict())
     np.testing.assert_allclose(restored(np.array([[3.0, 0.0]]), np.array([[0.0]])),
                                normalizer(np.array([[3.0, 0.0]]), np.array([[0.0]])))
+
+
+def test_defaults_are_baselines_norm_eps_and_clip() -> None:
+    normalizer = RunningNormalizer(1)
+    assert (normalizer.eps, normalizer.clip) == (1e-2, 5.0)
+    both = ObsGoalNormalizer(1, 1)
+    assert (both.obs.eps, both.obs.clip, both.goal.eps, both.goal.clip, both.obs_clip) == (
+        1e-2, 5.0, 1e-2, 5.0, 200.0)
+
+
+def test_before_any_update_inputs_pass_through_clipped() -> None:
+    normalizer = RunningNormalizer(2, clip=5.0)
+    x = np.array([[1.5, -7.0]])
+    np.testing.assert_array_equal(normalizer.normalize(x), [[1.5, -5.0]])
+    out = normalizer.normalize_torch(torch.tensor([[1.5, -7.0]]))
+    assert out.dtype == torch.float32
+    np.testing.assert_array_equal(out.numpy(), [[1.5, -5.0]])
+    assert normalizer.normalize(x).dtype == np.float32
+    restored = RunningNormalizer(2)
+    restored.load_state_dict(normalizer.state_dict())  # count 0: still the identity
+    np.testing.assert_array_equal(restored.mean, [0.0, 0.0])
+    np.testing.assert_array_equal(restored.std, [1.0, 1.0])
+
+
+def test_torch_view_follows_the_statistics_exactly() -> None:
+    normalizer = RunningNormalizer(2, eps=1e-2, clip=100.0)
+    normalizer.update(np.array([[1.0, -2.0], [3.0, 6.0]]))  # mean (2, 2), std (1, 4)
+    out = normalizer.normalize_torch(torch.tensor([[5.0, 2.0], [-1.0, -10.0]]))
+    np.testing.assert_allclose(out.numpy(), [[3.0, 0.0], [-3.0, -3.0]])
+    state = normalizer.state_dict()
+    assert state["count"] == 2
+    np.testing.assert_array_equal(state["sum"], [4.0, 4.0])
+    np.testing.assert_array_equal(state["sum_sq"], [10.0, 40.0])
+    restored = RunningNormalizer(2, eps=1e-2, clip=100.0)
+    restored.load_state_dict(state)
+    np.testing.assert_array_equal(restored.normalize_torch(torch.tensor([[5.0, 2.0]])).numpy(),
+                                  [[3.0, 0.0]])
+    restored.update(np.array([[2.0, 2.0]]))  # the sums go on from the checkpoint
+    assert restored.count == 3
+    np.testing.assert_allclose(restored.mean, [2.0, 2.0])
+
+
+def test_obs_goal_statistics_see_clipped_raw_values() -> None:
+    normalizer = ObsGoalNormalizer(1, 1, obs_clip=10.0)
+    normalizer.update(np.array([[-50.0], [50.0], [0.0]]), np.array([[-50.0], [0.0], [20.0]]))
+    np.testing.assert_allclose(normalizer.obs.sum, [0.0])  # -10 + 10 + 0
+    np.testing.assert_allclose(normalizer.goal.sum, [0.0])  # -10 + 0 + 10
+    np.testing.assert_allclose(normalizer.goal.sum_sq, [200.0])
