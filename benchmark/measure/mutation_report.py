@@ -60,6 +60,9 @@ class Target:
     functions: tuple[str, ...] = ()
     """Globs of mutmut's mangled function names to mutate (``x_gae*``, ``xǁClassǁ*``);
     empty: every function of the module."""
+    skip: tuple[str, ...] = ()
+    """Regular expressions of lines whose statements (a ``def`` line: the whole function)
+    are not mutated (mutmut's ``do_not_mutate_patterns``)."""
     scope: str = "the whole module"
     """What of the module is mutated, as the report says it."""
 
@@ -80,6 +83,9 @@ class Target:
 
 
 TESTS = "tests/benchmark/"
+SEARCH_SPACE = (r"^def search_space\(", r"^    def search_space\(self")
+"""A method's Optuna search space is tuning's, tested by tests/benchmark/test_tune.py."""
+NOT_TUNING = "all but search_space (tuning's: test_tune.py)"
 TARGETS: tuple[Target, ...] = (
     Target("core/replay", "benchmark/core/replay.py", (TESTS + "test_replay.py",)),
     Target("core/ddpg", "benchmark/core/ddpg.py", (TESTS + "test_ddpg.py",)),
@@ -87,10 +93,12 @@ TARGETS: tuple[Target, ...] = (
            (TESTS + "test_discriminator.py",)),
     Target("core/normalizer", "benchmark/core/normalizer.py", (TESTS + "test_normalizer.py",)),
     Target("report/stats", "benchmark/report/stats.py", (TESTS + "test_stats.py",)),
-    Target("methods/rail", "benchmark/methods/rail.py", (TESTS + "test_rail.py",)),
-    Target("methods/bc", "benchmark/methods/bc.py", (TESTS + "test_bc.py",)),
+    Target("methods/rail", "benchmark/methods/rail.py", (TESTS + "test_rail.py",),
+           skip=SEARCH_SPACE, scope=NOT_TUNING),
+    Target("methods/bc", "benchmark/methods/bc.py", (TESTS + "test_bc.py",),
+           skip=SEARCH_SPACE, scope=NOT_TUNING),
     Target("methods/ddpg_her_bc", "benchmark/methods/ddpg_her_bc.py",
-           (TESTS + "test_ddpg_her_bc.py",)),
+           (TESTS + "test_ddpg_her_bc.py",), skip=SEARCH_SPACE, scope=NOT_TUNING),
     Target("core/onpolicy", "benchmark/core/onpolicy.py", (TESTS + "test_gae.py",),
            scope="the whole module (GAIL's GAE and PPO losses)"),
     Target("methods/gail", "benchmark/methods/gail.py",
@@ -126,6 +134,7 @@ def mutmut_config(target: Target) -> str:
         f"only_mutate = {array([target.path])}",
         f"pytest_add_cli_args_test_selection = {array(target.tests)}",
         f"pytest_add_cli_args = {array(PYTEST_ARGS)}",
+        f"do_not_mutate_patterns = {array(target.skip)}",
         "",
     ])
 
