@@ -116,3 +116,34 @@ def test_obs_goal_statistics_see_clipped_raw_values() -> None:
     np.testing.assert_allclose(normalizer.obs.sum, [0.0])  # -10 + 10 + 0
     np.testing.assert_allclose(normalizer.goal.sum, [0.0])  # -10 + 0 + 10
     np.testing.assert_allclose(normalizer.goal.sum_sq, [200.0])
+
+
+def test_obs_goal_inputs_are_clipped_on_both_sides_with_leading_dims() -> None:
+    normalizer = ObsGoalNormalizer(1, 1, eps=1e-2, clip=2.0, obs_clip=1.0)
+    assert normalizer.obs.clip == normalizer.goal.clip == 2.0
+    # No statistics yet: raw values clipped to +-1, then the identity (within +-2).
+    obs = np.array([[[-5.0], [0.5]], [[5.0], [-0.5]]])  # leading dims [2, 2]
+    goal = np.array([[[5.0], [-5.0]], [[0.25], [-3.0]]])
+    out = normalizer(obs, goal)
+    assert out.shape == (2, 2, 2)
+    np.testing.assert_array_equal(out[..., 0], [[-1.0, 0.5], [1.0, -0.5]])
+    np.testing.assert_array_equal(out[..., 1], [[1.0, -1.0], [0.25, -1.0]])
+
+
+def test_statistics_stay_vectors_and_torch_stays_float32() -> None:
+    mean, std = running_mean_std(np.zeros(3), np.zeros(3), 0, 1e-2)
+    assert mean.shape == std.shape == (3,)
+    normalizer = RunningNormalizer(2)
+    normalizer.update(np.zeros((0, 2)))  # an empty batch: still no statistics
+    assert normalizer.mean.shape == (2,) and normalizer.count == 0
+    normalizer.update(np.array([[1.0, 2.0], [3.0, 4.0]]))
+    assert normalizer.normalize_torch(torch.ones(1, 2)).dtype == torch.float32
+
+
+def test_a_checkpoint_of_plain_numbers_restores_float64_sums() -> None:
+    restored = RunningNormalizer(2, clip=100.0)
+    restored.load_state_dict({"sum": [4, 4], "sum_sq": [10, 40], "count": 2})
+    assert restored.sum.dtype == restored.sum_sq.dtype == np.float64
+    np.testing.assert_allclose(restored.std, [1.0, 4.0])
+    restored.update(np.array([[2.5, 2.5]]))  # adding floats to what were integers
+    np.testing.assert_allclose(restored.sum, [6.5, 6.5])
