@@ -351,12 +351,18 @@ def run(names: Sequence[str], incremental: bool) -> None:
                          f"{', '.join(by_name)}")
     results = load_results()
     results["mutmut"] = _mutmut_version()
+    failed: list[str] = []
     for target in [by_name[n] for n in names] or list(TARGETS):
         scratch = WORK / target.slug
         print(f"mutmut: {target.path} against {', '.join(target.tests)}", flush=True)
         reused = incremental and (scratch / "mutants").is_dir()
         prepare_scratch(target, scratch, incremental)
-        seconds = run_mutmut(target, scratch)
+        try:
+            seconds = run_mutmut(target, scratch)
+        except RuntimeError as error:  # the others can still be tested
+            print(f"    {error}", flush=True)
+            failed.append(target.path)
+            continue
         counts, survivors = read_results(target, scratch)
         results["modules"][target.path] = {
             "scope": target.scope, "tests": list(target.tests), "counts": counts,
@@ -366,6 +372,9 @@ def run(names: Sequence[str], incremental: bool) -> None:
         atomic_write_text(RESULTS, json.dumps(results, indent=1, ensure_ascii=False) + "\n")
         write_report(results)
         print(f"    {counts} in {seconds / 60:.1f} min", flush=True)
+    if failed:
+        raise SystemExit(f"mutmut failed on {', '.join(failed)}; their stored results are "
+                         "unchanged")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
