@@ -1,0 +1,146 @@
+"""The cross-check table: do the reduced study's numbers transfer from our tasks to the
+Gymnasium-Robotics Fetch envs they reproduce (``ablations/fetch-crosscheck.toml``)?
+
+Per cell (a method at a demonstration level on a Fetch env, paired with the same method and
+level on our task, ``tasks.registry``'s ``counterpart``): ``final_success`` and ``auc``
+(:mod:`benchmark.report.metrics`) on each side, as the IQM over seeds with its 95%
+stratified-bootstrap interval, and the difference (ours - Fetch) with its own interval
+(:func:`benchmark.report.stats.difference_interval`). The verdict follows the rule fixed
+before the runs (:func:`verdict`): "transfers" if the difference's interval lies within
++-:data:`MARGIN` on both metrics, "differs" if it lies entirely outside on either, else
+"inconclusive". Every interval draws from its own generator, keyed by the cell, the metric
+and the side (:func:`benchmark.report.stats.keyed_generator`), so the table is the same
+whichever other cells it holds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+import tasks
+from benchmark.report.cells import check_columns, run_curve
+from benchmark.report.metrics import get_metric
+from benchmark.report.stats import (
+    Interval,
+    difference_interval,
+    interval_estimate,
+    keyed_generator,
+)
+from benchmark.report.tables import NO_RUNS, Table, cell_interval, with_interval
+
+CrossCell = tuple[str, str, str]
+"""(Fetch env, method, demonstration level)."""
+
+CELLS: tuple[CrossCell, ...] = (
+    ("FetchPush-v4", "rail", "expert"),
+    ("FetchPush-v4", "rail", "poor"),
+    ("FetchPush-v4", "rail-no-disc", "poor"),
+    ("FetchPush-v4", "ddpg-her-bc", "expert"),
+    ("FetchPickAndPlace-v4", "rail", "poor"),
+    ("FetchPickAndPlace-v4", "ddpg-her-bc", "expert"),
+)
+"""The pre-registered cells of ``ablations/fetch-crosscheck.toml`` (a test checks that the
+spec plans exactly these), in the table's order."""
+METRICS: tuple[str, ...] = ("final_success", "auc")
+"""The metrics compared; the verdict needs both."""
+MARGIN = 0.10
+"""Half width of the band a difference must lie in to count as transferring."""
+MIN_SEEDS = 2
+"""Fewer finished seeds on a side than this: no interval to judge, no verdict."""
+TRANSFERS, DIFFERS, INCONCLUSIVE = "transfers", "differs", "inconclusive"
+TOO_FEW_SEEDS = "too few seeds"
+RULE_NOTE = (f"Verdict (fixed before the runs, ablations/fetch-crosscheck.toml): "
+             f"\"{TRANSFERS}\" if the 95% interval of the difference (ours - Fetch) lies "
+             f"within +-{MARGIN:.2f} on both final_success and auc, \"{DIFFERS}\" if it lies "
+             f"entirely outside +-{MARGIN:.2f} on either, else \"{INCONCLUSIVE}\".")
+
+
+def verdict(differences: Sequence[Interval], margin: float = MARGIN) -> str:
+    """The pre-registered rule over the differences' intervals (one per metric)."""
+    if any(d.low > margin or d.high < -margin for d in differences):
+        return DIFFERS
+    if all(-margin <= d.low and d.high <= margin for d in differences):
+        return TRANSFERS
+    return INCONCLUSIVE
+
+
+def cell_scores(results: pd.DataFrame, task: str, method: str, level: str,
+                metric: str) -> np.ndarray:
+    """One value of ``metric`` per finished run of a cell (sorted by seed); empty when the
+    cell has no finished run."""
+    check_columns(results)
+    rows = results[(results["task"] == task) & (results["method"] == method)
+                   & (results["demo_level"].astype("string") == level)
+                   & (results["run_state"] == "done")]
+    keys = ["seed", "run_id"] if "run_id" in rows.columns else ["seed"]
+    function = get_metric(metric).function
+    return np.asarray([function(run_curve(run)) for _, run in
+                       rows.groupby(keys, sort=True)], dtype=float)
+
+
+def _side_text(scores: np.ndarray, interval: Interval | None) -> str:
+    if interval is None:
+        return NO_RUNS
+    return cell_interval(interval, scores.size) + (f" ({scores.size})" if scores.size > 1
+                                                    else "")
+
+
+def crosscheck_table(reduced: pd.DataFrame, fetch: pd.DataFrame, seed: int,
+                     reps: int) -> Table:
+    """The side-by-side table of the cross-check: ``reduced`` is the reduced study's results
+    table (our tasks), ``fetch`` the cross-check study's; ``seed`` and ``reps`` set the
+    bootstrap. A cell missing on either side prints "no runs"."""
+    header = ("cell (ours v Fetch)", "method", "demos",
+              *(f"{metric} {side}" for metric in METRICS
+                for side in ("ours", "Fetch", "ours - Fetch")), "verdict")
+    rows = []
+    for fetch_task, method, level in CELLS:
+        ours_task = tasks.get_registration(fetch_task).counterpart
+        if ours_task is None:
+            raise ValueError(f"{fetch_task}: its registration names no counterpart task")
+        texts: list[str] = []
+        differences: list[Interval] = []
+        enough = True
+        for metric in METRICS:
+            key = (fetch_task, method, level, metric)
+            sides = {}
+            for side, table, task in (("ours", reduced, ours_task), ("Fetch", fetch,
+                                                                     fetch_task)):
+                scores = cell_scores(table, task, method, level, metric)
+                interval = (interval_estimate([scores], "iqm",
+                                              rng=keyed_generator(seed, *key, side),
+                                              reps=reps) if scores.size else None)
+                sides[side] = scores
+                texts.append(_side_text(scores, interval))
+            if not (sides["ours"].size and sides["Fetch"].size):
+                texts.append(NO_RUNS)
+                enough = False
+                continue
+            difference = difference_interval([sides["ours"]], [sides["Fetch"]], "iqm",
+                                             rng=keyed_generator(seed, *key, "difference"),
+                                             reps=reps)
+            differences.append(difference)
+            texts.append(with_interval(difference, signed=True))
+            enough = enough and min(sides["ours"].size, sides["Fetch"].size) >= MIN_SEEDS
+        if len(differences) < len(METRICS):
+            judged = NO_RUNS
+        elif not enough:
+            judged = TOO_FEW_SEEDS
+        else:
+            judged = verdict(differences)
+        rows.append((f"{ours_task} v {fetch_task}", method, level, *texts, judged))
+    notes = (
+        "IQM over seeds [95% stratified-bootstrap interval] (seeds); the difference's "
+        "interval resamples both sides' seeds independently. Ours: the reduced study "
+        "(results/studies/reduced); Fetch: the cross-check study, the same protocol, "
+        "budgets, demonstrations' levels and method configs on Gymnasium-Robotics "
+        "FetchPush-v4 / FetchPickAndPlace-v4.",
+        RULE_NOTE,
+        f"A verdict needs at least {MIN_SEEDS} finished seeds on each side; bootstrap: "
+        f"{reps} resamples, root seed {seed}.",
+    )
+    return Table("Cross-check: our tasks v Gymnasium-Robotics Fetch", header, tuple(rows),
+                 notes)

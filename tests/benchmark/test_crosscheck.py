@@ -1,0 +1,111 @@
+"""The cross-check table (benchmark/report/crosscheck.py) on hand-made results tables."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from benchmark.report import crosscheck
+from benchmark.report.stats import Interval
+from benchmark.report.tables import to_markdown
+
+REPS = 2000
+BUDGET = 10
+
+
+def _runs(study: str, task: str, method: str, level: str,
+          curves: list[list[float]], state: str = "done") -> list[dict]:
+    """Rows of one run per curve (success at env steps 0, 5, 10; budget 10), seeds 0..."""
+    return [{"study": study, "task": task, "method": method, "demo_level": level,
+             "seed": seed, "env_steps": step, "success_rate": value, "run_state": state,
+             "budget_env_steps": BUDGET, "run_id": f"{task}-{method}-{level}-{seed}-{state}"}
+            for seed, curve in enumerate(curves) for step, value in zip((0, 5, 10), curve,
+                                                                        strict=True)]
+
+
+def _tables() -> tuple[pd.DataFrame, pd.DataFrame]:
+    solved = [[0.0, 1.0, 1.0]] * 3  # auc = (5 * 0.5 + 5 * 1) / 10 = 0.75, final 1
+    ours = [
+        *_runs("reduced", "Push", "rail", "expert", solved),
+        *_runs("reduced", "Push", "rail", "poor", solved),
+        # finals 0.2, 0.5, 0.8: the IQM of 3 is their mean, 0.5
+        *_runs("reduced", "Push", "rail-no-disc", "poor",
+               [[0.0, 0.2, 0.2], [0.0, 0.5, 0.5], [0.0, 0.8, 0.8]]),
+        *_runs("reduced", "Push", "ddpg-her-bc", "expert", solved),
+        # a Fetch-named cell in the reduced table is not ours: ignored
+        *_runs("reduced", "FetchPush-v4", "rail", "expert", [[0.0, 0.0, 0.0]] * 3),
+        *_runs("reduced", "PickAndPlace", "ddpg-her-bc", "expert", [[0.0, 1.0, 1.0]]),
+    ]
+    fetch = [
+        *_runs("fetch-crosscheck", "FetchPush-v4", "rail", "expert", solved),
+        # an unfinished run of the cell does not count
+        *_runs("fetch-crosscheck", "FetchPush-v4", "rail", "expert", [[0.0, 0.0, 0.0]],
+               state="running"),
+        # finals 0.5, auc (0 + 5 * 0.25) / 10 = 0.125: both differences 0.5 and 0.625
+        *_runs("fetch-crosscheck", "FetchPush-v4", "rail", "poor", [[0.0, 0.0, 0.5]] * 3),
+        *_runs("fetch-crosscheck", "FetchPush-v4", "rail-no-disc", "poor",
+               [[0.0, 0.4, 0.4], [0.0, 0.5, 0.5], [0.0, 0.6, 0.6]]),
+        # no FetchPush ddpg-her-bc runs; FetchPickAndPlace rail poor only here
+        *_runs("fetch-crosscheck", "FetchPickAndPlace-v4", "rail", "poor", solved),
+        *_runs("fetch-crosscheck", "FetchPickAndPlace-v4", "ddpg-her-bc", "expert",
+               [[0.0, 1.0, 1.0]]),
+    ]
+    return pd.DataFrame(ours), pd.DataFrame(fetch)
+
+
+def test_the_verdict_rule_on_hand_made_intervals() -> None:
+    within = Interval(0.0, -0.10, 0.10)
+    assert crosscheck.verdict([within, Interval(0.0, -0.05, 0.02)]) == "transfers"
+    assert crosscheck.verdict([within, Interval(0.1, 0.05, 0.11)]) == "inconclusive"
+    assert crosscheck.verdict([within, Interval(0.2, 0.11, 0.30)]) == "differs"
+    assert crosscheck.verdict([Interval(-0.2, -0.30, -0.11), within]) == "differs"
+    # outside on one metric, straddling on the other: differs on either is enough
+    assert crosscheck.verdict([Interval(0.0, -0.3, 0.3), Interval(0.2, 0.15, 0.25)]) == \
+        "differs"
+    assert crosscheck.verdict([Interval(0.0, -0.3, 0.3), within]) == "inconclusive"
+
+
+def test_the_table_pairs_each_cell_with_ours_and_judges_it() -> None:
+    ours, fetch = _tables()
+    table = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=REPS)
+    assert len(table.header) == 10 and len(table.rows) == len(crosscheck.CELLS)
+    rows = {(row[0], row[1], row[2]): row for row in table.rows}
+    same = rows[("Push v FetchPush-v4", "rail", "expert")]
+    assert same[3:] == ("1.00 [1.00, 1.00] (3)", "1.00 [1.00, 1.00] (3)",
+                        "+0.00 [+0.00, +0.00]", "0.75 [0.75, 0.75] (3)",
+                        "0.75 [0.75, 0.75] (3)", "+0.00 [+0.00, +0.00]", "transfers")
+    poor = rows[("Push v FetchPush-v4", "rail", "poor")]
+    assert poor[3:] == ("1.00 [1.00, 1.00] (3)", "0.50 [0.50, 0.50] (3)",
+                        "+0.50 [+0.50, +0.50]", "0.75 [0.75, 0.75] (3)",
+                        "0.12 [0.12, 0.12] (3)", "+0.62 [+0.62, +0.62]", "differs")
+    spread = rows[("Push v FetchPush-v4", "rail-no-disc", "poor")]
+    assert spread[3].startswith("0.50 [") and spread[4].startswith("0.50 [")
+    assert spread[5].startswith("+0.00 [") and spread[-1] == "inconclusive"
+    missing_fetch = rows[("Push v FetchPush-v4", "ddpg-her-bc", "expert")]
+    assert missing_fetch[4] == missing_fetch[5] == "no runs" and missing_fetch[-1] == "no runs"
+    assert missing_fetch[3] == "1.00 [1.00, 1.00] (3)"
+    missing_ours = rows[("PickAndPlace v FetchPickAndPlace-v4", "rail", "poor")]
+    assert missing_ours[3] == "no runs" and missing_ours[-1] == "no runs"
+    one_seed = rows[("PickAndPlace v FetchPickAndPlace-v4", "ddpg-her-bc", "expert")]
+    assert one_seed[3] == "1.00 (1 seed: no CI)" and one_seed[-1] == "too few seeds"
+    text = to_markdown(table)
+    assert "| Push v FetchPush-v4 | rail | poor |" in text and "+-0.10" in text
+
+
+def test_the_table_is_reproducible_and_each_cell_its_own_draw() -> None:
+    ours, fetch = _tables()
+    table = crosscheck.crosscheck_table(ours, fetch, seed=3, reps=REPS)
+    assert crosscheck.crosscheck_table(ours, fetch, seed=3, reps=REPS) == table
+    # Without the other cells' runs, the rail-no-disc cell draws the same intervals.
+    keep = ours["method"] == "rail-no-disc"
+    alone = crosscheck.crosscheck_table(ours[keep], fetch[fetch["method"] == "rail-no-disc"],
+                                        seed=3, reps=REPS)
+    row = next(r for r in table.rows if r[1] == "rail-no-disc")
+    assert next(r for r in alone.rows if r[1] == "rail-no-disc") == row
+    assert crosscheck.crosscheck_table(ours, fetch, seed=4, reps=REPS) != table
+
+
+def test_a_table_without_the_columns_is_refused() -> None:
+    ours, fetch = _tables()
+    with pytest.raises(ValueError, match="missing column"):
+        crosscheck.crosscheck_table(ours.drop(columns=["run_state"]), fetch, seed=0, reps=10)
