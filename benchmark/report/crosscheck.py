@@ -68,17 +68,17 @@ def verdict(differences: Sequence[Interval], margin: float = MARGIN) -> str:
 
 
 def cell_scores(results: pd.DataFrame, task: str, method: str, level: str,
-                metric: str) -> np.ndarray:
-    """One value of ``metric`` per finished run of a cell (sorted by seed); empty when the
-    cell has no finished run."""
+                metrics: Sequence[str] = METRICS) -> dict[str, np.ndarray]:
+    """Per metric, one value per finished run of a cell (sorted by seed), from the run's
+    curve (``benchmark.report.cells.run_curve``); empty arrays when the cell has none."""
     check_columns(results)
     rows = results[(results["task"] == task) & (results["method"] == method)
                    & (results["demo_level"].astype("string") == level)
                    & (results["run_state"] == "done")]
     keys = ["seed", "run_id"] if "run_id" in rows.columns else ["seed"]
-    function = get_metric(metric).function
-    return np.asarray([function(run_curve(run)) for _, run in
-                       rows.groupby(keys, sort=True)], dtype=float)
+    curves = [run_curve(run) for _, run in rows.groupby(keys, sort=True)]
+    return {metric: np.asarray([get_metric(metric).function(curve) for curve in curves],
+                               dtype=float) for metric in metrics}
 
 
 def _side_text(scores: np.ndarray, interval: Interval | None) -> str:
@@ -104,12 +104,13 @@ def crosscheck_table(reduced: pd.DataFrame, fetch: pd.DataFrame, seed: int,
         texts: list[str] = []
         differences: list[Interval] = []
         enough = True
+        scored = {"ours": cell_scores(reduced, ours_task, method, level),
+                  "Fetch": cell_scores(fetch, fetch_task, method, level)}
         for metric in METRICS:
             key = (fetch_task, method, level, metric)
             sides = {}
-            for side, table, task in (("ours", reduced, ours_task), ("Fetch", fetch,
-                                                                     fetch_task)):
-                scores = cell_scores(table, task, method, level, metric)
+            for side in ("ours", "Fetch"):
+                scores = scored[side][metric]
                 interval = (interval_estimate([scores], "iqm",
                                               rng=keyed_generator(seed, *key, side),
                                               reps=reps) if scores.size else None)

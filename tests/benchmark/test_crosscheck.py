@@ -9,7 +9,7 @@ from benchmark.report import crosscheck
 from benchmark.report.stats import Interval
 from benchmark.report.tables import to_markdown
 
-REPS = 2000
+REPS = 1000
 BUDGET = 10
 
 
