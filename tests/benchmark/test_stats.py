@@ -278,3 +278,71 @@ def test_difference_interval_equals_its_draws_reproduced_by_hand():
     assert diff.point == pytest.approx(x.mean() - y.mean(), abs=EXACT)
     assert (diff.low, diff.high) == pytest.approx((low, high), abs=EXACT)
     assert diff.low < diff.high
+
+
+# --- arguments reach the bootstrap (mutation testing) ----------------------------------------
+
+
+def test_every_interval_keeps_its_confidence_and_uses_its_quantiles():
+    x, y = np.array([[0.0], [0.5], [1.0], [0.2]]), np.array([[0.1], [0.9], [0.4]])
+    wide = stats.difference_interval(x, y, "mean", rng=3, reps=400, confidence=0.5)
+    rng = np.random.default_rng(3)
+    samples = (x[rng.integers(0, 4, (400, 4)), 0].mean(1)
+               - y[rng.integers(0, 3, (400, 3)), 0].mean(1))
+    assert (wide.low, wide.high) == pytest.approx(tuple(np.percentile(samples, [25, 75])))
+    assert wide.confidence == 0.5
+    assert stats.probability_of_improvement_interval(x, y, rng=0, reps=50,
+                                                     confidence=0.8).confidence == 0.8
+    assert stats.curve_interval(np.ones((2, 3)), rng=0, reps=10,
+                                confidence=0.7).confidence == 0.7
+    assert stats.performance_profile(np.ones((2, 2)), [0.5], rng=0, reps=10,
+                                     confidence=0.6).confidence == 0.6
+    both = stats.interval_estimates({"x": x}, "mean", seed=1, reps=300, confidence=0.5)
+    assert both["x"] == stats.interval_estimate(x, "mean", rng=stats.keyed_generator(1, "x"),
+                                                reps=300, confidence=0.5)
+
+
+def test_interval_estimates_and_curves_default_to_the_iqm():
+    scores = np.array([[0.0, 0.2], [0.9, 0.1], [0.3, 1.0], [0.4, 0.4], [0.5, 0.0]])
+    assert stats.interval_estimates({"m": scores}, seed=2, reps=200)["m"] == \
+        stats.interval_estimate(scores, "iqm", rng=stats.keyed_generator(2, "m"), reps=200)
+    default = stats.curve_interval(scores, rng=4, reps=200)
+    iqm = stats.curve_interval(scores, "iqm", rng=4, reps=200)
+    np.testing.assert_array_equal(default.point, iqm.point)
+    np.testing.assert_array_equal(default.low, iqm.low)
+
+
+def test_keyed_generator_derivation_is_pinned():
+    # The committed intervals depend on it: the seed, and per key the little-endian first
+    # 4 bytes of its SHA-256, as the SeedSequence's spawn key.
+    import hashlib
+
+    words = tuple(int.from_bytes(hashlib.sha256(k.encode()).digest()[:4], "little")
+                  for k in ("final", "Push"))
+    expected = np.random.default_rng(np.random.SeedSequence(7, spawn_key=words)).random(3)
+    np.testing.assert_array_equal(stats.keyed_generator(7, "final", "Push").random(3), expected)
+    assert stats.keyed_generator(7, "a").random() != stats.keyed_generator(7, "b").random()
+
+
+def test_curve_intervals_of_several_strata_and_their_refusals():
+    a = np.array([[0.0, 1.0], [1.0, 1.0]])
+    b = np.array([[0.5, 0.5]])  # a stratum of one run
+    band = stats.curve_interval([a.tolist(), b], "mean", rng=0, reps=200)
+    np.testing.assert_allclose(band.point, [(0.5 + 0.5) / 2, (1.0 + 0.5) / 2])
+    assert band.point.dtype == float
+    with pytest.raises(ValueError, match=r"^no strata of curves$"):
+        stats.curve_interval([], rng=0)
+    with pytest.raises(ValueError, match=r"^curves must be non-empty \[runs, points\] "):
+        stats.curve_interval([np.zeros((0, 2))], rng=0)
+    with pytest.raises(ValueError, match=r"^curves must be non-empty \[runs, points\] "):
+        stats.curve_interval([np.zeros(3)], rng=0)
+    with pytest.raises(ValueError, match=r"^curve stratum 1 holds a non-finite score$"):
+        stats.curve_interval([a, np.array([[0.0, np.inf]])], rng=0)
+
+
+def test_profile_grids_are_non_empty_and_one_dimensional():
+    one = stats.performance_profile(np.array([[0.2], [0.8]]), [0.5], rng=0, reps=50)
+    assert one.point.tolist() == [0.5]
+    for taus in ([], [[0.1, 0.2]]):
+        with pytest.raises(ValueError, match=r"^taus must be a non-empty 1-D grid; got shape "):
+            stats.performance_profile(np.ones((2, 2)), taus, rng=0)
