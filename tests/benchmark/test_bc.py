@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -153,3 +154,66 @@ def test_bc_evaluates_the_weights_of_its_best_validation_epoch(monkeypatch) -> N
                           for o, g in zip(obs, goal, strict=True)])
     loss = float(np.mean((predicted - action) ** 2))
     assert loss == pytest.approx(diagnostics["validation_loss"], rel=1e-5)
+
+
+@pytest.mark.parametrize(("field", "bad", "good", "message"), [
+    ("hidden_sizes", (), (1,), "need positive widths; got ()"),
+    ("hidden_sizes", (4, 0), (4, 1), "need positive widths; got (4, 0)"),
+    ("learning_rate", 0.0, 1e-9, "must be > 0; got 0.0"),
+    ("norm_clip", 0.0, 0.1, "must be > 0; got 0.0"),
+    ("norm_eps", 0.0, 1e-9, "must be > 0; got 0.0"),
+    ("obs_clip", 0.0, 0.5, "must be > 0; got 0.0"),
+    ("batch_size", 0, 1, "must be >= 1; got 0"),
+    ("max_epochs", 0, 1, "must be >= 1; got 0"),
+    ("patience", 0, 1, "must be >= 1; got 0"),
+    ("torch_threads", 0, 1, "must be >= 1; got 0"),
+    ("min_improvement", -0.1, 0.0, "must be >= 0; got -0.1"),
+    ("validation_fraction", 0.0, 0.01, "must be in (0, 1); got 0.0"),
+    ("validation_fraction", 1.0, 0.99, "must be in (0, 1); got 1.0"),
+    ("matmul_precision", "fp16", "bf16", "must be 'ieee' or 'bf16'; got 'fp16'"),
+])
+def test_config_bounds_and_messages(field, bad, good, message) -> None:
+    with pytest.raises(ValueError) as error:
+        bc.BCConfig(**{field: bad})
+    assert str(error.value) == f"config field {field!r}: {message}"
+    assert getattr(bc.BCConfig(**{field: good}), field) == good
+
+
+def test_config_defaults() -> None:
+    config = bc.BCConfig()
+    assert (config.hidden_sizes, config.learning_rate, config.batch_size, config.max_epochs,
+            config.patience, config.min_improvement, config.validation_fraction,
+            config.norm_clip, config.norm_eps, config.obs_clip, config.torch_threads,
+            config.matmul_precision) == ((256, 256, 256), 1e-3, 256, 500, 20, 0.0, 0.2, 5.0,
+                                         1e-2, 200.0, 1, "ieee")
+
+
+def test_early_stopping_starts_empty_and_counts_epochs() -> None:
+    stopping = bc.EarlyStopping(patience=1)
+    assert (stopping.best_loss, stopping.best_epoch, stopping.epochs,
+            stopping.epochs_without_improvement) == (math.inf, -1, 0, 0)
+    assert not stopping.should_stop
+    assert stopping.update(5.0) and stopping.best_epoch == 0
+    assert not stopping.update(6.0) and stopping.should_stop
+    assert stopping.epochs_without_improvement == 1 and stopping.epochs == 2
+    exactly = bc.EarlyStopping(patience=3, min_delta=0.5)
+    exactly.update(1.0)
+    assert not exactly.update(0.5)  # best - min_delta is not below best - min_delta
+    assert exactly.update(0.49)
+
+
+def test_split_sizes_by_hand() -> None:
+    # round(0.25 * 10) = 2 validation episodes (not 3); round(0.35 * 10) = 4; 0.99 of 5
+    # would leave no training episode: 4 validation, 1 training.
+    for n, fraction, n_validation in ((10, 0.25, 2), (10, 0.35, 4), (5, 0.99, 4), (3, 0.1, 1)):
+        train, validation = bc.split_episodes(n, fraction, np.random.default_rng(1))
+        assert (len(train), len(validation)) == (n - n_validation, n_validation)
+        assert list(train) == sorted(train) and list(validation) == sorted(validation)
+    # The validation episodes are the first of one permutation of the generator.
+    order = np.random.default_rng(2).permutation(6)
+    train, validation = bc.split_episodes(6, 0.5, np.random.default_rng(2))
+    np.testing.assert_array_equal(validation, np.sort(order[:3]))
+    np.testing.assert_array_equal(train, np.sort(order[3:]))
+    with pytest.raises(ValueError, match=r"^BC needs at least 2 demonstration episodes for a "
+                                         r"training/validation split; got 1$"):
+        bc.split_episodes(1, 0.5, np.random.default_rng(0))
