@@ -346,3 +346,43 @@ def test_profile_grids_are_non_empty_and_one_dimensional():
     for taus in ([], [[0.1, 0.2]]):
         with pytest.raises(ValueError, match=r"^taus must be a non-empty 1-D grid; got shape "):
             stats.performance_profile(np.ones((2, 2)), taus, rng=0)
+
+
+def test_refusals_name_what_was_given():
+    with pytest.raises(TypeError, match=r"^scores must be a 2-D array or a sequence of 1-D "
+                                        r"arrays; got str$"):
+        stats.mean("0.5")
+    with pytest.raises(ValueError, match=r"^no strata \(tasks\) in the scores$"):
+        stats.mean([])
+    with pytest.raises(ValueError, match=r"^stratum 0: expected a 1-D array of run scores; "
+                                         r"got shape \(1, 1\)$"):
+        stats.mean([[[1.0]]])
+    with pytest.raises(TypeError, match=r"^rng must be a numpy.random.Generator or an int seed; "
+                                        r"got str \(no global RNG is used\)$"):
+        stats.interval_estimate([[1.0]], rng="0")
+    with pytest.raises(TypeError, match="got bool"):
+        stats.interval_estimate([[1.0]], rng=True)
+    with pytest.raises(ValueError, match=r"^unknown statistic 'mode'; known: mean, median, iqm, "
+                                         r"optimality_gap$"):
+        stats.interval_estimate([[1.0]], "mode", rng=0)
+    with pytest.raises(ValueError, match=r"^X has 2 tasks \(strata\) and Y has 1: compare the "
+                                         r"same tasks$"):
+        stats.difference_interval([[1.0], [2.0]], [[1.0]], rng=0)
+    for reps in (0, 2.5):
+        with pytest.raises(ValueError, match=rf"^reps must be a positive integer; got {reps}$"):
+            stats.interval_estimate([[1.0]], rng=0, reps=reps)
+    for confidence in (0.0, 1.0):
+        with pytest.raises(ValueError, match=r"^confidence must lie in \(0, 1\)"):
+            stats.interval_estimate([[1.0]], rng=0, confidence=confidence)
+    assert stats.interval_estimate([[1.0, 2.0]], "mean", rng=0, reps=20,
+                                   confidence=0.999).confidence == 0.999
+
+
+def test_object_columns_are_read_as_floats():
+    # pandas hands object-dtype columns over as they are; the scores are floats all the same.
+    assert stats.mean([np.array([0.5, 1.0], dtype=object)]) == 0.75
+    assert stats.mean(np.array([[0.5, 0.0], [1.0, 1.0]], dtype=object)) == pytest.approx(0.625)
+    curves = np.array([[0.5, 1.0], [0.0, 1.0]], dtype=object)
+    for given in (curves, [curves]):
+        band = stats.curve_interval(given, "mean", rng=0, reps=20)
+        np.testing.assert_allclose(band.point, [0.25, 1.0])
