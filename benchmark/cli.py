@@ -11,7 +11,7 @@ from pathlib import Path
 Handler = Callable[[argparse.Namespace], int]
 
 DELEGATED: dict[tuple[str, ...], tuple[str, str]] = {
-    ("tune",): ("benchmark.tune", "Optuna tuning of one method"),
+    ("tune",): ("benchmark.tune_cli", "Optuna tuning: one study, or the tuning protocol"),
     ("verify",): ("benchmark.verify", "replay committed runs' first env steps at their commit "
                                       "and compare exactly (the quick reproduction check)"),
     ("report", "parity"): ("benchmark.measure.parity",

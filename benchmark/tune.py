@@ -645,12 +645,17 @@ def open_study(config: TuneConfig, pruner: optuna.pruners.BasePruner | None = No
     if pruner is None:
         pruner = optuna.pruners.MedianPruner(n_startup_trials=config.pruner_startup_trials,
                                              n_warmup_steps=config.pruner_warmup_evaluations)
-    study = optuna.create_study(
-        study_name=config.resolved_study_name,
-        storage=open_storage(config.resolved_storage, config.heartbeat_interval_s,
-                             config.heartbeat_grace_s),
-        sampler=_sampler(config, 0), pruner=pruner, direction="maximize",
-        load_if_exists=True)
+    storage = open_storage(config.resolved_storage, config.heartbeat_interval_s,
+                           config.heartbeat_grace_s)
+    try:
+        study = optuna.create_study(study_name=config.resolved_study_name, storage=storage,
+                                    sampler=_sampler(config, 0), pruner=pruner,
+                                    direction="maximize")
+        created = True
+    except optuna.exceptions.DuplicatedStudyError:
+        study = optuna.load_study(study_name=config.resolved_study_name, storage=storage,
+                                  sampler=_sampler(config, 0), pruner=pruner)
+        created = False
     protocol = config.protocol()
     recorded = study.user_attrs.get("protocol")
     if recorded is None:
@@ -662,14 +667,30 @@ def open_study(config: TuneConfig, pruner: optuna.pruners.BasePruner | None = No
         raise StudyMismatchError(
             f"study {config.resolved_study_name!r} in {describe_storage(config.resolved_storage)}"
             f" was run under another protocol ({stored}); use another study name or storage")
-    if config.enqueue_reference and not study.user_attrs.get("reference_enqueued"):
-        # skip_if_exists: a second worker opening the new study does not enqueue it again.
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            study.enqueue_trial(reference_params(config.method),
-                                user_attrs={"reference": True}, skip_if_exists=True)
-        study.set_user_attr("reference_enqueued", True)
+    if config.enqueue_reference:
+        _enqueue_reference(study, config, created)
     return study
+
+
+def _enqueue_reference(study: optuna.Study, config: TuneConfig, created: bool,
+                       wait_s: float = 120.0) -> None:
+    """The reference parameters as the study's first trial, enqueued once: by the worker
+    that created the study; another waits until it has (or, if the creator died before,
+    after ``wait_s`` enqueues them itself), so no worker samples trial 0."""
+    import optuna
+
+    if not created:
+        deadline = time.monotonic() + wait_s
+        while not study.user_attrs.get("reference_enqueued") and time.monotonic() < deadline:
+            time.sleep(0.5)
+        if study.user_attrs.get("reference_enqueued") or any(
+                t.user_attrs.get("reference") for t in study.get_trials(deepcopy=False)):
+            return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        study.enqueue_trial(reference_params(config.method), user_attrs={"reference": True},
+                            skip_if_exists=True)
+    study.set_user_attr("reference_enqueued", True)
 
 
 def tune(config: TuneConfig, progress: bool = True, *,
@@ -1085,10 +1106,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-PROTOCOL_ACTIONS = ("work", "spaces", "report")
-"""First words that run the tuning protocol's commands (``benchmark.tune_protocol``)
-instead of one study: ``railbench tune work|spaces|report --protocol ...``."""
-
 PROG = "python -m benchmark.tune"
 """The module's own command line (``railbench tune`` is the same parser)."""
 
@@ -1105,10 +1122,6 @@ def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
     """``python -m benchmark.tune --method M --task T [--demos L] ...`` (or ``railbench
     tune ...``: ``prog``, recorded as the command with ``argv``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in PROTOCOL_ACTIONS:
-        from benchmark import tune_protocol
-
-        return tune_protocol.main(argv, prog)
     args = build_parser(prog).parse_args(argv)
     args.command_line = [*prog.split(), *argv]
     return run(args)

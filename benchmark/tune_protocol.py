@@ -8,26 +8,24 @@ objective, and the trial budget as one fraction of each method's budget in a gri
 at. :func:`load_protocol` reads and validates it (errors name the file and the field);
 :func:`tune_configs` turns it into one :class:`benchmark.tune.TuneConfig` per method.
 
-``railbench tune work --protocol P --storage URL --out DIR --worker K`` is one worker: it
+``railbench tune work --protocol P --storage URL --out DIR --worker K`` (benchmark.tune_cli)
+is one worker: it
 works the methods in the order given, per method running trials until the study holds its
 trial count (finished or running, so workers sharing the storage stop exactly there), then
 moves on; after the last method it goes round once more, for trials that failed meanwhile
-(a dead worker's, retried). Rerunning it continues. ``railbench tune price`` prints the
-price line from measured speeds; ``railbench tune spaces`` the search-space table.
+(a dead worker's, retried). Rerunning it continues. :func:`price` computes the price line
+from measured speeds; ``railbench tune spaces`` writes the search-space table.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
-import sys
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from benchmark.common.fileio import atomic_write_text
 from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.tune import OBJECTIVES, TuneConfig, search_space_for
 
@@ -328,84 +326,3 @@ def search_space_table(protocol: TuningProtocol) -> str:
             lines.append(f"| {method} | `{name}` | {span} | {scale} | {shown} |")
         lines.append(f"| {method} | *{len(probe.distributions)} parameters* | | | |")
     return "\n".join(lines) + "\n"
-
-
-# ----- command line --------------------------------------------------------------------------
-def build_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=prog, description="The tuning protocol's commands.")
-    actions = parser.add_subparsers(dest="action", required=True)
-    work_parser = actions.add_parser("work", help="one worker of the protocol's studies")
-    spaces = actions.add_parser("spaces", help="write the search-space table")
-    report = actions.add_parser("report", help="tuned files, table and figures from the "
-                                               "studies' storage (benchmark.tune_report)")
-    for sub in (work_parser, spaces, report):
-        sub.add_argument("--protocol", type=Path, default=DEFAULT_PROTOCOL)
-    report.add_argument("--storage", required=True, help="the workers' storage")
-    report.add_argument("--runs", type=Path, required=True,
-                        help="the workers' --out (trial run directories, for core-hours)")
-    report.add_argument("--out", type=Path, default=Path("results/tuning"),
-                        help="tuning.md, history.png, search-spaces.md (default results/tuning)")
-    report.add_argument("--tuned-dir", type=Path, default=Path("ablations/tuned"),
-                        help="where the tuned files go (default ablations/tuned)")
-    work_parser.add_argument("--storage", required=True,
-                             help="RDB URL (sqlite:////abs/path.db, postgresql://...) or "
-                                  "journal file shared by the workers")
-    work_parser.add_argument("--out", type=Path, required=True,
-                             help="trial run directories (<out>/<study>/trial-<k>/...)")
-    work_parser.add_argument("--worker", type=int, default=0,
-                             help="worker index (offsets the sampler seed)")
-    work_parser.add_argument("--methods", nargs="+", default=None,
-                             help="the order to work the methods in (default: the file's)")
-    work_parser.add_argument("--heartbeat-interval", type=int, default=60, metavar="S",
-                             help="RDB storages: seconds between heartbeats (default 60)")
-    work_parser.add_argument("--heartbeat-grace", type=int, default=300, metavar="S",
-                             help="RDB storages: a running trial without a heartbeat for "
-                                  "this long is a dead worker's, failed and retried (300)")
-    spaces.add_argument("--out", type=Path, default=None, help="markdown file (default: print)")
-    return parser
-
-
-def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int:
-    argv_list = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser(prog).parse_args(argv_list)
-    try:
-        protocol = load_protocol(args.protocol)
-    except ProtocolError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    if args.action == "work":
-        import torch
-
-        torch.set_num_threads(1)  # one core per worker
-
-        def log(text: str) -> None:
-            import datetime
-
-            stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
-            print(f"{stamp} {text}", flush=True)
-
-        work(protocol, storage=args.storage, out_dir=args.out, worker=args.worker,
-             methods=args.methods, log=log, heartbeat_interval_s=args.heartbeat_interval,
-             heartbeat_grace_s=args.heartbeat_grace)
-        return 0
-    if args.action == "spaces":
-        table = search_space_table(protocol)
-        if args.out is None:
-            print(table, end="")
-        else:
-            atomic_write_text(args.out, table)
-            print(f"wrote {args.out}")
-        return 0
-    if args.action == "report":
-        from benchmark.tune_report import report as write_report
-
-        for path in write_report(protocol, storage=args.storage, runs_dir=args.runs,
-                                 out_dir=args.out, tuned_root=args.tuned_dir,
-                                 command=[*prog.split(), *argv_list]):
-            print(f"wrote {path}")
-        return 0
-    raise AssertionError(args.action)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

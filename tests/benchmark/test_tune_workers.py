@@ -65,7 +65,7 @@ def _worker(protocol: Path, storage: str, out: Path, index: int,
     env = {**os.environ, "MUJOCO_GL": "disable", "RAILBENCH_ALLOW_DIRTY": "1"}
     log = (out.parent / f"worker-{index}.log").open("w")
     return subprocess.Popen(
-        [sys.executable, "-m", "benchmark.tune", "work", "--protocol", str(protocol),
+        [sys.executable, "-m", "benchmark.tune_cli", "work", "--protocol", str(protocol),
          "--storage", storage, "--out", str(out), "--worker", str(index), *extra],
         stdout=log, stderr=subprocess.STDOUT, env=env)
 
@@ -116,6 +116,7 @@ def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path) -> None
     assert len(set(params)) == 4  # no configuration ran twice
     assert study.trials[0].user_attrs["reference"]  # trial 0: the reference parameters
     assert study.trials[0].params == tune.reference_params("ddpg-her")
+    assert sum(bool(t.user_attrs.get("reference")) for t in study.trials) == 1  # enqueued once
     directories = [t.user_attrs["directory"] for t in finished]
     assert len(set(directories)) == 4
     for trial in finished:
@@ -199,6 +200,14 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     study = optuna.load_study(study_name="ddpg-her-Reach", storage=tune.open_storage(storage))
     reference, other = study.trials
     assert reference.params == tune.reference_params("ddpg-her")
+    for trial in study.trials:  # the pruner saw the objective so far, ending at the value
+        curve = runs.read_curve(runs_dir / "ddpg-her-Reach" / trial.user_attrs["directory"]
+                                / "seed10000")
+        steps, success = [r.env_steps for r in curve], [r.success_rate for r in curve]
+        assert trial.intermediate_values == pytest.approx(
+            {k: tune.run_auc(steps[:k + 1], success[:k + 1], 300, upto=steps[k])
+             for k in range(4)})
+        assert trial.intermediate_values[3] == pytest.approx(trial.value)
     document = tomllib.loads((tmp_path / "tuned" / "Reach" / "ddpg-her.toml").read_text())
     assert document["tuning"]["protocol"]["sha256_12"] == protocol.digest
     assert document["tuning"]["protocol"]["trials"] == 2

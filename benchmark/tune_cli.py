@@ -1,0 +1,109 @@
+"""``railbench tune``: one Optuna study (benchmark.tune), or the tuning protocol's commands
+(benchmark.tune_protocol, benchmark.tune_report): ``work`` (one worker), ``spaces`` (the
+search-space table) and ``report`` (tuned files, table and figures from the storage)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from benchmark import tune, tune_protocol, tune_report
+from benchmark.common.fileio import atomic_write_text
+
+PROTOCOL_ACTIONS = ("work", "spaces", "report")
+"""First words that run the tuning protocol's commands instead of one study."""
+
+
+def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
+    """The parser of the protocol's commands (work, spaces, report)."""
+    parser = argparse.ArgumentParser(prog=prog, description="The tuning protocol's commands.")
+    actions = parser.add_subparsers(dest="action", required=True)
+    work_parser = actions.add_parser("work", help="one worker of the protocol's studies")
+    spaces = actions.add_parser("spaces", help="write the search-space table")
+    report = actions.add_parser("report", help="tuned files, table and figures from the "
+                                               "studies' storage (benchmark.tune_report)")
+    for sub in (work_parser, spaces, report):
+        sub.add_argument("--protocol", type=Path, default=tune_protocol.DEFAULT_PROTOCOL)
+    report.add_argument("--storage", required=True, help="the workers' storage")
+    report.add_argument("--runs", type=Path, required=True,
+                        help="the workers' --out (trial run directories, for core-hours)")
+    report.add_argument("--out", type=Path, default=Path("results/tuning"),
+                        help="tuning.md, history.png, search-spaces.md (default results/tuning)")
+    report.add_argument("--tuned-dir", type=Path, default=Path("ablations/tuned"),
+                        help="where the tuned files go (default ablations/tuned)")
+    work_parser.add_argument("--storage", required=True,
+                             help="RDB URL (sqlite:////abs/path.db, postgresql://...) or "
+                                  "journal file shared by the workers")
+    work_parser.add_argument("--out", type=Path, required=True,
+                             help="trial run directories (<out>/<study>/trial-<k>/...)")
+    work_parser.add_argument("--worker", type=int, default=0,
+                             help="worker index (offsets the sampler seed)")
+    work_parser.add_argument("--methods", nargs="+", default=None,
+                             help="the order to work the methods in (default: the file's)")
+    work_parser.add_argument("--heartbeat-interval", type=int, default=60, metavar="S",
+                             help="RDB storages: seconds between heartbeats (default 60)")
+    work_parser.add_argument("--heartbeat-grace", type=int, default=300, metavar="S",
+                             help="RDB storages: a running trial without a heartbeat for "
+                                  "this long is a dead worker's, failed and retried (300)")
+    spaces.add_argument("--out", type=Path, default=None, help="markdown file (default: print)")
+    return parser
+
+
+def build_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
+    """``railbench tune --help``: one study's options (the protocol's commands are
+    ``railbench tune work|spaces|report --help``)."""
+    parser = tune.build_parser(prog)
+    parser.description = (f"Tune a method's hyper-parameters with Optuna. The tuning "
+                          f"protocol's commands: `{prog} {{{','.join(PROTOCOL_ACTIONS)}}} "
+                          "--help`.")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int:
+    """``railbench tune work|spaces|report ...`` (the protocol), else one study
+    (``benchmark.tune.main``)."""
+    argv_list = list(sys.argv[1:] if argv is None else argv)
+    if not argv_list or argv_list[0] not in PROTOCOL_ACTIONS:
+        return tune.main(argv_list, prog)
+    args = build_protocol_parser(prog).parse_args(argv_list)
+    try:
+        protocol = tune_protocol.load_protocol(args.protocol)
+    except tune_protocol.ProtocolError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.action == "work":
+        import torch
+
+        torch.set_num_threads(1)  # one core per worker
+
+        def log(text: str) -> None:
+            import datetime
+
+            stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+            print(f"{stamp} {text}", flush=True)
+
+        tune_protocol.work(protocol, storage=args.storage, out_dir=args.out, worker=args.worker,
+             methods=args.methods, log=log, heartbeat_interval_s=args.heartbeat_interval,
+             heartbeat_grace_s=args.heartbeat_grace)
+        return 0
+    if args.action == "spaces":
+        table = tune_protocol.search_space_table(protocol)
+        if args.out is None:
+            print(table, end="")
+        else:
+            atomic_write_text(args.out, table)
+            print(f"wrote {args.out}")
+        return 0
+    if args.action == "report":
+        for path in tune_report.report(protocol, storage=args.storage, runs_dir=args.runs,
+                                 out_dir=args.out, tuned_root=args.tuned_dir,
+                                 command=[*prog.split(), *argv_list]):
+            print(f"wrote {path}")
+        return 0
+    raise AssertionError(args.action)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
