@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -53,7 +54,8 @@ class TuningProtocol:
 
     path: Path
     digest: str
-    """sha256 of the file's bytes (first 12 hex digits), recorded in every output."""
+    """sha256 of the file's settings (canonical JSON of the parsed TOML, so comments do not
+    count; first 12 hex digits), recorded in every output."""
     methods: tuple[str, ...]
     task: str
     demo_levels: tuple[str, ...]
@@ -185,7 +187,8 @@ def load_protocol(path: Path | str = DEFAULT_PROTOCOL) -> TuningProtocol:
         transfer[method] = tuple(_get(entry, "transfer_to", list, at, []))
         base[method] = dict(_get(entry, "base_overrides", dict, at, {}))
     protocol = TuningProtocol(
-        path=path, digest=hashlib.sha256(raw).hexdigest()[:12], methods=tuple(methods_table),
+        path=path, digest=hashlib.sha256(json.dumps(data, sort_keys=True).encode())
+        .hexdigest()[:12], methods=tuple(methods_table),
         task=task, demo_levels=levels, seeds=seeds, trials=trials, objective=objective,
         budget_fraction=fraction, grid=grid, budgets=budgets,
         demo_episodes=_get(data, "demo_episodes", int, where, 100),

@@ -57,6 +57,9 @@ class MethodSummary:
     best_params: dict[str, Any] | None
     history: list[tuple[int, float]]
     """(trial number, best complete objective up to it) of every complete trial."""
+    code: list[str]
+    """The trials' runs' code: ``<commit>`` (``+dirty`` when not from a clean tree), each
+    segment of every run counted."""
 
 
 def run_core_hours(trial_directory: Path) -> float:
@@ -67,6 +70,18 @@ def run_core_hours(trial_directory: Path) -> float:
         if lines:
             total += float(json.loads(lines[-1]).get("wall_s", 0.0))
     return total / 3600
+
+
+def run_code(trial_directory: Path) -> set[str]:
+    """Commits (``+dirty`` if uncommitted) of every segment of the runs of one trial."""
+    found = set()
+    for run_file in sorted(trial_directory.glob("*/run.json")):
+        record = json.loads(run_file.read_text())
+        for segment in record.get("segments") or [{"provenance": record["provenance"]}]:
+            git = segment["provenance"].get("git") or {}
+            found.add(f"{git.get('commit', 'unknown')[:12]}" + ("+dirty" if git.get("dirty")
+                                                                 else ""))
+    return found
 
 
 def summarize(study: Any, config: TuneConfig) -> MethodSummary:
@@ -92,7 +107,9 @@ def summarize(study: Any, config: TuneConfig) -> MethodSummary:
                          else float(reference.value)),
         best_value=None if best_trial is None else float(best_trial.value),
         best_trial=None if best_trial is None else best_trial.number,
-        best_params=None if best_trial is None else dict(best_trial.params), history=history)
+        best_params=None if best_trial is None else dict(best_trial.params), history=history,
+        code=sorted(set().union(*(run_code(config.study_dir / name)
+                                  for name in sorted(directories)))))
 
 
 def _number(value: float | None) -> str:
@@ -134,6 +151,9 @@ def table_markdown(protocol: TuningProtocol, rows: Sequence[MethodSummary],
                      f"{row.complete}/{row.pruned}/{row.failed}{running} | "
                      f"{row.core_hours:.2f} | {_number(row.reference_value)} | {best} | "
                      f"{_params(row.best_params)} |")
+    code = sorted(set().union(*(row.code for row in rows)))
+    lines += ["", f"Trial runs' code (commit of every run segment): "
+                  f"{', '.join(f'`{c}`' for c in code) if code else 'none yet'}."]
     return "\n".join(lines) + "\n"
 
 

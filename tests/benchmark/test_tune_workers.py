@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import signal
 import subprocess
@@ -223,6 +224,10 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
                 for k in (0, 1))
     assert cells[3] == f"{hours:.2f}" and hours > 0
     assert cells[4] == f"{reference.value:.3f}"
+    commit = json.loads((runs_dir / "ddpg-her-Reach" / "trial-0000" / "seed10000"
+                         / "run.json").read_text())["provenance"]["git"]
+    shown = commit["commit"][:12] + ("+dirty" if commit["dirty"] else "")
+    assert f"Trial runs' code (commit of every run segment): `{shown}`." in table
     assert (tmp_path / "out" / "history.png").read_bytes()[:4] == b"\x89PNG"
     assert "| ddpg-her | `polyak` | [0.9, 0.99] | linear | 0.95 |" in \
         (tmp_path / "out" / "search-spaces.md").read_text()
