@@ -16,7 +16,8 @@ or mutmut's operators change.
 
 ``python -m benchmark.measure.mutation_report run [--module NAME ...] [--incremental]``
 tests the named modules (default: all) and re-renders the report with the others' stored
-results; ``render`` only re-renders it; ``list`` prints the modules.
+results; ``collect`` re-reads stored modules from their scratch copies; ``render`` only
+re-renders the report; ``list`` prints the modules.
 """
 
 from __future__ import annotations
@@ -60,9 +61,9 @@ class Target:
     functions: tuple[str, ...] = ()
     """Globs of mutmut's mangled function names to mutate (``x_gae*``, ``xǁClassǁ*``);
     empty: every function of the module."""
-    skip: tuple[str, ...] = ()
-    """Regular expressions of lines whose statements (a ``def`` line: the whole function)
-    are not mutated (mutmut's ``do_not_mutate_patterns``)."""
+    exclude: tuple[str, ...] = ()
+    """Globs of mangled function names left out of the counts (out of scope: mutmut still
+    makes their mutants, which cost nothing while no selected test runs them)."""
     scope: str = "the whole module"
     """What of the module is mutated, as the report says it."""
 
@@ -76,14 +77,15 @@ class Target:
 
     def selects(self, mutant: str) -> bool:
         """Whether a mutant name (``benchmark.core.replay.x_f__mutmut_3``) is in scope."""
-        if not self.functions:
-            return True
         function = mutant.removeprefix(self.dotted + ".").rpartition("__mutmut_")[0]
-        return any(fnmatch.fnmatchcase(function, glob) for glob in self.functions)
+        if any(fnmatch.fnmatchcase(function, glob) for glob in self.exclude):
+            return False
+        return not self.functions or any(fnmatch.fnmatchcase(function, glob)
+                                         for glob in self.functions)
 
 
 TESTS = "tests/benchmark/"
-SEARCH_SPACE = (r"^def search_space\(", r"^    def search_space\(self")
+SEARCH_SPACE = ("x_search_space", "xǁ*ǁsearch_space")
 """A method's Optuna search space is tuning's, tested by tests/benchmark/test_tune.py."""
 NOT_TUNING = "all but search_space (tuning's: test_tune.py)"
 TARGETS: tuple[Target, ...] = (
@@ -94,11 +96,11 @@ TARGETS: tuple[Target, ...] = (
     Target("core/normalizer", "benchmark/core/normalizer.py", (TESTS + "test_normalizer.py",)),
     Target("report/stats", "benchmark/report/stats.py", (TESTS + "test_stats.py",)),
     Target("methods/rail", "benchmark/methods/rail.py", (TESTS + "test_rail.py",),
-           skip=SEARCH_SPACE, scope=NOT_TUNING),
+           exclude=SEARCH_SPACE, scope=NOT_TUNING),
     Target("methods/bc", "benchmark/methods/bc.py", (TESTS + "test_bc.py",),
-           skip=SEARCH_SPACE, scope=NOT_TUNING),
+           exclude=SEARCH_SPACE, scope=NOT_TUNING),
     Target("methods/ddpg_her_bc", "benchmark/methods/ddpg_her_bc.py",
-           (TESTS + "test_ddpg_her_bc.py",), skip=SEARCH_SPACE, scope=NOT_TUNING),
+           (TESTS + "test_ddpg_her_bc.py",), exclude=SEARCH_SPACE, scope=NOT_TUNING),
     Target("core/onpolicy", "benchmark/core/onpolicy.py", (TESTS + "test_gae.py",),
            scope="the whole module (GAIL's GAE and PPO losses)"),
     Target("methods/gail", "benchmark/methods/gail.py",
@@ -134,7 +136,6 @@ def mutmut_config(target: Target) -> str:
         f"only_mutate = {array([target.path])}",
         f"pytest_add_cli_args_test_selection = {array(target.tests)}",
         f"pytest_add_cli_args = {array(PYTEST_ARGS)}",
-        f"do_not_mutate_patterns = {array(target.skip)}",
         "",
     ])
 
@@ -377,6 +378,21 @@ def run(names: Sequence[str], incremental: bool) -> None:
                          "unchanged")
 
 
+def collect(names: Sequence[str]) -> None:
+    """Re-read the named targets' (default: all) counts and survivors from their scratch
+    copies (after a change of scope), keeping each run's time and date."""
+    results = load_results()
+    for target in TARGETS:
+        entry = results["modules"].get(target.path)
+        scratch = WORK / target.slug
+        if (names and target.name not in names) or entry is None or not scratch.is_dir():
+            continue
+        entry["counts"], entry["survivors"] = read_results(target, scratch)
+        entry["scope"] = target.scope
+    atomic_write_text(RESULTS, json.dumps(results, indent=1, ensure_ascii=False) + "\n")
+    write_report(results)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmark.measure.mutation_report",
                                      description=__doc__.split("\n\n")[0])
@@ -387,10 +403,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     run_parser.add_argument("--incremental", action="store_true",
                             help="reuse build/mutation/<module>/ and mutmut's kept verdicts")
     commands.add_parser("render", help="re-render mutation.md from the stored results")
+    collect_parser = commands.add_parser(
+        "collect", help="re-read stored modules' results from build/mutation/ (scope changes)")
+    collect_parser.add_argument("--module", action="append", default=[], metavar="NAME")
     commands.add_parser("list", help="the modules and their tests")
     args = parser.parse_args(argv)
     if args.command == "run":
         run(args.module, args.incremental)
+    elif args.command == "collect":
+        collect(args.module)
     elif args.command == "render":
         write_report(load_results())
     else:
