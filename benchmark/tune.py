@@ -361,9 +361,9 @@ class _TrialReporter:
         self.finished_values.append(value)
 
     def _step(self, env_steps: int) -> int:
-        every, budget = self.config.eval_every_env_steps, self.config.budget_env_steps
-        position = env_steps // every if env_steps % every == 0 and env_steps <= budget \
-            else self.per_run - 1
+        # The evaluation due at or after env_steps: exact multiples of the period, and the
+        # budget's (last) one; an evaluation a method ran a little late keeps its slot.
+        position = -(-env_steps // self.config.eval_every_env_steps)
         return self.run_index * self.per_run + min(position, self.per_run - 1)
 
     def _report(self, record: EvaluationRecord) -> None:
