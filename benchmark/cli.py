@@ -508,7 +508,7 @@ def _study_adopt(args: argparse.Namespace) -> int:
     skipped = adoption.explain()
     print(f"{len(adoption.adopted)} finished runs of {args.source} joined {args.out}"
           + (f"; left out: {skipped}" if skipped else ""))
-    if not adoption.adopted and adoption.skipped.get("other"):
+    if not adoption.adopted and adoption.skipped["other"] and not adoption.skipped["present"]:
         print("  a run joins only if its spec, resolved config and evaluation protocol equal "
               "a grid run's: train it with the spec's settings (`railbench study run` does, "
               "or `railbench train` with the same --steps, --eval-every, --eval-episodes, "

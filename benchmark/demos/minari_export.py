@@ -137,6 +137,7 @@ def export_dataset(dataset: Any, out: Path | str, episodes: int = DEFAULT_EPISOD
     minari = require_minari()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    out = out.resolve()  # Minari joins MINARI_DATASETS_PATH with its own relative paths
     identifier = dataset_id(dataset.task, dataset.level, episodes, seed)
     env_id = tasks.gym_id(dataset.task)
     final = out / identifier

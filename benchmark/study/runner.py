@@ -600,7 +600,9 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
             raise ValueError(f"--seeds {unknown}: not seeds of study {spec.name!r} "
                              f"({sorted(spec.seeds)})")
         planned = [p for p in planned if p.spec.seed in seeds]
-    prepare_demos(planned, progress)
+    unfinished = [p for p in planned
+                  if read_status(run_directory(out_dir, p))["state"] != "done"]
+    prepare_demos(unfinished, progress)  # only those that train (reused runs need none)
     deadline = time.time() + max_hours * 3600.0 if max_hours is not None else None
     command = tuple(sys.argv if command is None else command)
     jobs = collections.deque(
