@@ -217,3 +217,82 @@ def test_split_sizes_by_hand() -> None:
     with pytest.raises(ValueError, match=r"^BC needs at least 2 demonstration episodes for a "
                                          r"training/validation split; got 1$"):
         bc.split_episodes(1, 0.5, np.random.default_rng(0))
+
+
+def _captured_fit(monkeypatch, config: bc.BCConfig, seed: int = 2, n_demos: int = 3):
+    """Train BC on Reach demos; returns its record, the fitted Actor, the evaluated policy
+    and the (train, validation) transitions of its split."""
+    from benchmark.common.seeding import numpy_generator
+
+    actors, policies = [], []
+
+    class CapturingActor(bc.Actor):
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            actors.append(self)
+
+    class CapturingEvaluator(bc.Evaluator):
+        def evaluate(self, env_steps, policy, diagnostics=None):
+            policies.append(policy)
+            return super().evaluate(env_steps, policy, diagnostics)
+
+    monkeypatch.setattr(bc, "Actor", CapturingActor)
+    monkeypatch.setattr(bc, "Evaluator", CapturingEvaluator)
+    demos = _reach_demos(n_demos)
+    (record,) = bc.BC().train(lambda: tasks.make("Reach"), demos, 0, seed, config,
+                              evaluation=EvaluationConfig(episodes=1))
+    episodes = EpisodeArrays.from_episodes(demos)
+    train, validation = bc.split_episodes(n_demos, config.validation_fraction,
+                                          numpy_generator(seed, "method"))
+    (actor,) = actors
+    (policy,) = policies
+    return record, actor, policy, bc.transitions(episodes, train), \
+        bc.transitions(episodes, validation)
+
+
+def test_bc_inputs_follow_the_config_and_losses_are_the_fitted_policys(monkeypatch) -> None:
+    from benchmark.core.normalizer import ObsGoalNormalizer
+
+    config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(16,), max_epochs=3, patience=5,
+                                 batch_size=149, norm_clip=1.5, norm_eps=0.05, obs_clip=0.3)
+    record, actor, policy, (obs, goal, action), (val_obs, val_goal, _) = _captured_fit(
+        monkeypatch, config, n_demos=4)
+    # The inputs: statistics of the training transitions, clipped as configured.
+    normalizer = ObsGoalNormalizer(obs.shape[-1], goal.shape[-1], 0.05, 1.5, 0.3)
+    normalizer.update(obs, goal)
+    with torch.no_grad():
+        expected = actor(normalizer.torch(val_obs[:5], val_goal[:5])).numpy()
+        train_loss = float(bc.bc_loss(actor(normalizer.torch(obs, goal)),
+                                      torch.from_numpy(action)))
+    got = np.stack([policy({"observation": o, "desired_goal": g})
+                    for o, g in zip(val_obs[:5], val_goal[:5], strict=True)])
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    diagnostics = record.diagnostics
+    assert diagnostics["train_loss"] == pytest.approx(train_loss, rel=1e-5)
+    # 3 training episodes of 50 steps: 150 rows, minibatches of 149 -> 2 updates an epoch.
+    assert obs.shape[0] == 150
+    assert diagnostics["updates"] == 2 * diagnostics["epochs"] == 6
+
+
+def test_bc_takes_adam_steps_of_its_learning_rate(monkeypatch) -> None:
+    from benchmark.common.seeding import torch_generator
+
+    config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(16,), max_epochs=1,
+                                 batch_size=1000, learning_rate=0.02)
+    record, actor, _, (obs, goal, _), _ = _captured_fit(monkeypatch, config, seed=3)
+    fresh = bc.Actor(obs.shape[-1] + goal.shape[-1], 4, (16,), 1.0,
+                     torch_generator(3, "network_init"))
+    moved = max((p - q).abs().max().item()
+                for p, q in zip(actor.parameters(), fresh.parameters(), strict=True))
+    assert record.diagnostics["updates"] == 1
+    assert moved == pytest.approx(0.02, rel=0.05)  # Adam's first step: about lr per weight
+
+
+def test_bc_min_improvement_reaches_early_stopping(monkeypatch) -> None:
+    # No later epoch beats the first by a whole squared action unit: stop after patience.
+    config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(16,), max_epochs=50,
+                                 patience=2, min_improvement=1.0)
+    record, *_ = _captured_fit(monkeypatch, config)
+    assert (record.diagnostics["best_epoch"], record.diagnostics["epochs"]) == (0.0, 3.0)
+    with pytest.raises(ValueError, match=r"^BC needs demonstrations$"):
+        bc.BC().train(lambda: tasks.make("Reach"), None, 0, 0)
