@@ -395,3 +395,102 @@ def test_bound_positive_returns_clips_targets_at_the_return_bound() -> None:
     assert unbounded["target_mean"] == pytest.approx(float(reward.mean()) + 980.0, rel=1e-5)
     for gradient, got in zip(expected, actual, strict=True):
         torch.testing.assert_close(got, gradient)
+
+
+@pytest.mark.parametrize(("fields", "good", "field", "message"), [
+    ({"discriminator_updates_per_cycle": -1}, {"discriminator_updates_per_cycle": 0},
+     "discriminator_updates_per_cycle", "must be >= 0; got -1"),
+    ({"imitation_weight_min": -0.1}, {"imitation_weight_min": 0.0}, "imitation_weight_min",
+     "need 0 <= imitation_weight_min <= imitation_weight_max; got -0.1, 1.0"),
+    ({"imitation_weight_min": 1.5}, {"imitation_weight_min": 1.0}, "imitation_weight_min",
+     "need 0 <= imitation_weight_min <= imitation_weight_max; got 1.5, 1.0"),
+    ({"fixed_imitation_weight": -1.0}, {"fixed_imitation_weight": 0.0},
+     "fixed_imitation_weight", "must be >= 0; got -1.0"),
+    ({"success_smoothing": -0.1}, {"success_smoothing": 0.0}, "success_smoothing",
+     "must be in [0, 1); got -0.1"),
+    ({"success_smoothing": 1.0}, {"success_smoothing": 0.99}, "success_smoothing",
+     "must be in [0, 1); got 1.0"),
+    ({"max_imitation_reward": 0.0}, {"max_imitation_reward": 1e-6}, "max_imitation_reward",
+     "must be > 0; got 0.0"),
+    ({"demo_batch_size": 0}, {"demo_batch_size": 1}, "demo_batch_size",
+     "must be >= 1; got 0"),
+    ({"adversarial": False, "variable_reward": False}, {"adversarial": False},
+     "adversarial", "adversarial = false needs variable_reward = true (the task reward is "
+     "then the whole reward; without it the reward would be 0)"),
+    ({"discriminator_agent_actions": "noise"}, {"discriminator_agent_actions": "policy"},
+     "discriminator_agent_actions", "must be 'all' or 'policy'; got 'noise'"),
+    ({"discriminator_agent_actions": "policy", "random_action_probability": 1.0},
+     {"discriminator_agent_actions": "all", "random_action_probability": 1.0},
+     "discriminator_agent_actions",
+     "'policy' needs random_action_probability < 1 (no policy actions otherwise)"),
+    ({"discriminator_demo_relabel_probability": -0.5},
+     {"discriminator_demo_relabel_probability": 0.0},
+     "discriminator_demo_relabel_probability", "must be in [0, 1]; got -0.5"),
+    ({"discriminator_demo_relabel_probability": 1.5},
+     {"discriminator_demo_relabel_probability": 1.0},
+     "discriminator_demo_relabel_probability", "must be in [0, 1]; got 1.5"),
+])
+def test_config_bounds_and_messages(fields, good, field, message) -> None:
+    with pytest.raises(ValueError) as error:
+        rail.RAILConfig(**fields)
+    assert str(error.value) == f"config field {field!r}: {message}"
+    config = rail.RAILConfig(**good)
+    assert all(getattr(config, k) == v for k, v in good.items())
+
+
+def test_config_defaults() -> None:
+    c = rail.RAILConfig()
+    assert (c.variable_reward, c.weight_schedule, c.adversarial, c.hindsight_copy) == (
+        True, True, True, True)
+    assert (c.discriminator_updates_per_cycle, c.imitation_weight_max, c.imitation_weight_min,
+            c.fixed_imitation_weight, c.success_smoothing, c.max_imitation_reward,
+            c.demo_batch_size, c.discriminator_demo_relabel_probability,
+            c.clip_positive_returns, c.discriminator_agent_actions,
+            c.bound_positive_returns) == (10, 1.0, 0.1, 1.0, 0.9, 4.0, 128, 1.0, False, "all",
+                                          False)
+
+
+def test_initial_weight_and_schedule_state() -> None:
+    config = dataclasses.replace(rail.RAILConfig(), imitation_weight_max=2.0,
+                                 fixed_imitation_weight=0.7)
+    assert rail.initial_imitation_weight(config) == 2.0
+    assert rail.initial_imitation_weight(dataclasses.replace(config, weight_schedule=False)) \
+        == 0.7
+    assert rail.initial_imitation_weight(dataclasses.replace(config, variable_reward=False)) \
+        == 0.7
+    schedule = rail.VariableRewardSchedule(config)
+    assert (schedule.smoothed_success, schedule.weight) == (0.0, 2.0)
+    schedule.update(1.0)  # smoothing 0.9: 0.1; w = 0.1 + 1.9 * 0.9 = 1.81
+    assert schedule.state_dict() == pytest.approx({"smoothed_success": 0.1, "weight": 1.81})
+    restored = rail.VariableRewardSchedule(config)
+    restored.load_state_dict({"smoothed_success": 0.5, "weight": 0.3})
+    assert (restored.smoothed_success, restored.weight) == (0.5, 0.3)
+    assert restored.update(0.5) == pytest.approx(0.1 + 1.9 * 0.5)
+
+
+def test_discriminator_relabel_probability_follows_hc() -> None:
+    config = dataclasses.replace(rail.RAILConfig(), discriminator_demo_relabel_probability=0.3)
+    assert rail.discriminator_demo_relabel_probability(config) == 0.3
+    no_hc = dataclasses.replace(config, hindsight_copy=False)
+    assert rail.discriminator_demo_relabel_probability(no_hc) == 0.0
+
+
+def test_policy_rows_run_out_with_a_clear_error() -> None:
+    demos = _tagged_demos(2)
+    buffer = EpisodeReplayBuffer(2, HORIZON, 6, 3, 4, _never_reached, 0.8)
+    buffer.store(dataclasses.replace(demos, random_actions=np.ones((2, HORIZON), bool)))
+    config = rail.RAILConfig(discriminator=rail.DiscriminatorConfig(batch_size=4),
+                             discriminator_agent_actions="policy")
+    with pytest.raises(RuntimeError, match=r"^discriminator_agent_actions = 'policy': the "
+                                           r"agent's replay holds too few policy actions"):
+        rail.discriminator_agent_batch(buffer, config, np.random.default_rng(0))
+
+
+def test_the_variants_are_registered_with_their_switches() -> None:
+    assert get_method("rail-no-vr-no-hc").default_switches == {
+        "variable_reward": False, "hindsight_copy": False, "weight_schedule": True,
+        "adversarial": True}
+    assert type(get_method("rail-fixed-w")).__name__ == "RAIL_rail_fixed_w"
+    assert type(get_method("rail-no-hc")).__doc__ == "RAIL with hindsight_copy off."
+    assert type(get_method("rail")).__doc__ == "RAIL with every switch on."
+    assert get_method("rail").uses_demos and get_method("rail").supports_checkpointing
