@@ -41,3 +41,46 @@ def test_explained_variance_by_hand() -> None:
     assert gail.explained_variance(target, target) == 1.0
     assert gail.explained_variance(np.zeros(3), target) == pytest.approx(0.0, abs=1e-12)
     assert math.isnan(gail.explained_variance(np.zeros(2), np.ones(2)))
+
+
+def test_advantage_normalisation_by_hand() -> None:
+    import torch
+
+    from benchmark.core.onpolicy import normalize_advantages
+
+    # Two rows: mean 2, unbiased std sqrt(2).
+    np.testing.assert_allclose(normalize_advantages(torch.tensor([1.0, 3.0])).numpy(),
+                               [-1 / math.sqrt(2), 1 / math.sqrt(2)], rtol=1e-6)
+    assert normalize_advantages(torch.tensor([5.0])).tolist() == [0.0]  # only centred
+    np.testing.assert_array_equal(normalize_advantages(torch.full((3,), 2.0)).numpy(), 0.0)
+    # The eps is added to the std: 1e-8 / (1.414e-8 + 1e-8).
+    small = normalize_advantages(torch.tensor([0.0, 2e-8], dtype=torch.float64))
+    assert float(small[1]) == pytest.approx(1e-8 / (math.sqrt(2) * 1e-8 + 1e-8), rel=1e-6)
+
+
+def test_gae_refusals_and_float64_output() -> None:
+    from benchmark.core.onpolicy import gae_advantages
+
+    ones, no = np.ones(4, np.float32), np.zeros(4, bool)
+    advantages, returns = gae_advantages(ones, ones, ones, no, no, 0.5, 0.5)
+    assert advantages.dtype == returns.dtype == np.float64
+    with pytest.raises(ValueError, match=r"^rewards, values, next_values, terminated and "
+                                         r"episode_end need one shape; got \(4,\), \(3,\), "
+                                         r"\(4,\), \(4,\), \(4,\)$"):
+        gae_advantages(ones, ones[:3], ones, no, no, 0.5, 0.5)
+    ended = np.array([False, True, False, False])
+    with pytest.raises(ValueError, match=r"^a terminated step must also be an episode end$"):
+        gae_advantages(ones, ones, ones, ended, no, 0.5, 0.5)
+    gae_advantages(ones, ones, ones, ended, ended, 0.5, 0.5)  # terminated and ended: fine
+
+
+def test_ppo_diagnostics_carry_no_gradient_and_count_strictly_beyond_the_clip() -> None:
+    import torch
+
+    from benchmark.core.onpolicy import ppo_clipped_loss
+
+    log_prob = torch.log(torch.tensor([1.0, 1.5, 0.5, 1.1])).requires_grad_(True)
+    loss, diagnostics = ppo_clipped_loss(log_prob, torch.zeros(4), torch.ones(4), clip=0.2)
+    assert loss.requires_grad
+    assert not any(value.requires_grad for value in diagnostics.values())
+    assert float(diagnostics["clip_fraction"]) == pytest.approx(0.5)  # 1.5 and 0.5
