@@ -201,8 +201,7 @@ def write_summary(root: Path | str, out: Path | str | None = None) -> tuple[Path
     runs = load_runs(root)
     if not runs:
         raise ValueError(f"{root}: no run directories with evaluation records")
-    command = f"railbench runs summary {root.as_posix()}" + (
-        f" --out {out.as_posix()}" if out != root else "")
+    command = f"railbench runs summary {root.as_posix()} --out {out.as_posix()}"
     text = ("# Training runs\n\nRebuilt from the run directories below by "
             f"`{command}`"
             + (f" (directories relative to `{root.as_posix()}`)" if out != root else "")
