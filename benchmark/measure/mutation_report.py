@@ -96,7 +96,11 @@ TARGETS: tuple[Target, ...] = (
     Target("core/normalizer", "benchmark/core/normalizer.py", (TESTS + "test_normalizer.py",)),
     Target("report/stats", "benchmark/report/stats.py", (TESTS + "test_stats.py",)),
     Target("methods/rail", "benchmark/methods/rail.py", (TESTS + "test_rail.py",),
-           exclude=SEARCH_SPACE, scope=NOT_TUNING),
+           functions=("x_[!s_]*", "x_smoothed_success", "x_scheduled_weight",
+                      "x_source_split_outputs", "xǁRAILConfigǁ*", "xǁRAILLearnerǁ*",
+                      "xǁVariableRewardScheduleǁ*", "xǁRAILǁdefault_config"),
+           scope="all but RAIL.train (the loop: the learning and study tests), "
+                 "search_space (tuning's: test_tune.py) and _variant (run at import)"),
     Target("methods/bc", "benchmark/methods/bc.py", (TESTS + "test_bc.py",),
            exclude=SEARCH_SPACE, scope=NOT_TUNING),
     Target("methods/ddpg_her_bc", "benchmark/methods/ddpg_her_bc.py",

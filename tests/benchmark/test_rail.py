@@ -494,3 +494,49 @@ def test_the_variants_are_registered_with_their_switches() -> None:
     assert type(get_method("rail-no-hc")).__doc__ == "RAIL with hindsight_copy off."
     assert type(get_method("rail")).__doc__ == "RAIL with every switch on."
     assert get_method("rail").uses_demos and get_method("rail").supports_checkpointing
+
+
+def test_a_discriminator_step_trains_on_the_rows_it_draws() -> None:
+    from benchmark.core.ddpg import DDPGAgent, EnvDims
+    from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
+
+    config = dataclasses.replace(rail.RAILConfig(), hidden_sizes=(8,),
+                                 discriminator=rail.DiscriminatorConfig(hidden_sizes=(8,),
+                                                                        batch_size=6))
+    agent = DDPGAgent(EnvDims(6, 3, 4, max_action=2.0), config, torch.Generator().manual_seed(0))
+    demo_buffer = _demo_buffer(_tagged_demos(3))
+    agent.update_normalizers(demo_buffer.sample(32, np.random.default_rng(1)))
+    agent_buffer = EpisodeReplayBuffer(2, HORIZON, 6, 3, 4, _never_reached, 0.8)
+    flags = np.zeros((2, HORIZON), bool)
+    flags[:, ::3] = True
+    agent_buffer.store(dataclasses.replace(_tagged_demos(2), actions=np.full(
+        (2, HORIZON, 4), 1.5, np.float32), random_actions=flags))
+    trainer = DiscriminatorTrainer(13, config.discriminator, torch.Generator().manual_seed(2))
+    twin = DiscriminatorTrainer(13, config.discriminator, torch.Generator().manual_seed(2))
+    learner = rail.RAILLearner(agent, trainer, rail.VariableRewardSchedule(config),
+                               agent_buffer, demo_buffer, config, np.random.default_rng(4))
+    diagnostics = learner.discriminator_step()
+    # The same rows by hand: HC demo copies, then agent rows, from a generator in that state;
+    # inputs [s_norm, g_norm, a / max_action] with the agent's statistics.
+    rng = np.random.default_rng(4)
+    expert = rail.discriminator_demo_batch(demo_buffer, config, rng)
+    agent_rows = rail.discriminator_agent_batch(agent_buffer, config, rng)
+
+    def inputs(batch):
+        obs_goal = agent.normalized_inputs_torch(torch.from_numpy(batch.obs),
+                                                 torch.from_numpy(batch.goal))
+        return discriminator_inputs(obs_goal, torch.from_numpy(batch.action), 2.0)
+
+    torch.testing.assert_close(rail.discriminator_batch_inputs(agent, agent_rows),
+                               inputs(agent_rows))
+    assert float(inputs(agent_rows)[0, -1]) == pytest.approx(0.75)  # 1.5 / max_action
+    expected = twin.train_step(inputs(expert), inputs(agent_rows))
+    assert {k: diagnostics[k] for k in expected} == expected
+    d_expert = twin.discriminator.probability(inputs(expert)).numpy()
+    d_agent = twin.discriminator.probability(inputs(agent_rows)).numpy()
+    split = {**rail.source_split_outputs(d_expert, expert, "d_expert"),
+             **rail.source_split_outputs(d_agent, agent_rows, "d_agent")}
+    assert {"d_expert_relabelled", "d_agent_random_action", "d_agent_policy_action"} <= \
+        set(split)
+    assert {k: diagnostics[k] for k in split} == pytest.approx(split)
+    assert set(diagnostics) == set(expected) | set(split)
