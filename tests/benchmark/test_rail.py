@@ -540,3 +540,35 @@ def test_a_discriminator_step_trains_on_the_rows_it_draws() -> None:
         set(split)
     assert {k: diagnostics[k] for k in split} == pytest.approx(split)
     assert set(diagnostics) == set(expected) | set(split)
+
+
+def test_policy_rows_stop_drawing_once_enough_are_found() -> None:
+    # Every action the policy's: the first batch has exactly enough rows, so no second
+    # batch is drawn (the generator then goes on as after one draw).
+    buffer = EpisodeReplayBuffer(2, HORIZON, 6, 3, 4, _never_reached, 0.8)
+    buffer.store(_tagged_demos(2))
+    config = rail.RAILConfig(discriminator=rail.DiscriminatorConfig(batch_size=5),
+                             discriminator_agent_actions="policy")
+    rng, reference = np.random.default_rng(6), np.random.default_rng(6)
+    batch = rail.discriminator_agent_batch(buffer, config, rng)
+    expected = buffer.sample(5, reference)
+    np.testing.assert_array_equal(batch.step, expected.step)
+    assert rng.random() == reference.random()
+
+
+def test_the_reward_hook_scales_actions_by_the_action_bound() -> None:
+    seen = []
+
+    class Trainer:
+        def reward(self, inputs: torch.Tensor) -> torch.Tensor:
+            seen.append(inputs)
+            return torch.zeros(len(inputs))
+
+    config = rail.RAILConfig()
+    agent = type("Agent", (), {"dims": type("Dims", (), {"max_action": 2.0})()})()
+    learner = rail.RAILLearner(agent, Trainer(), rail.VariableRewardSchedule(config), None,
+                               None, config, None)
+    batch = type("Batch", (), {"reward": torch.tensor([-1.0]), "obs_goal": torch.zeros(1, 2),
+                               "action": torch.tensor([[1.0, -2.0]])})()
+    learner.reward_hook(batch)
+    torch.testing.assert_close(seen[0], torch.tensor([[0.0, 0.0, 0.5, -1.0]]))
