@@ -104,7 +104,9 @@ TARGETS: tuple[Target, ...] = (
     Target("methods/bc", "benchmark/methods/bc.py", (TESTS + "test_bc.py",),
            exclude=SEARCH_SPACE, scope=NOT_TUNING),
     Target("methods/ddpg_her_bc", "benchmark/methods/ddpg_her_bc.py",
-           (TESTS + "test_ddpg_her_bc.py",), exclude=SEARCH_SPACE, scope=NOT_TUNING),
+           (TESTS + "test_ddpg_her_bc.py",), exclude=(*SEARCH_SPACE, "xǁDDPGHERBCǁtrain"),
+           scope="all but DDPGHERBC.train (the loop: the learning and study tests) and "
+                 "search_space (tuning's: test_tune.py)"),
     Target("core/onpolicy", "benchmark/core/onpolicy.py",
            (TESTS + "test_gae.py", TESTS + "test_gail_reward.py"),
            scope="the whole module (GAIL's GAE and PPO losses)"),

@@ -107,3 +107,12 @@ def test_pass_rate_without_demo_rows_is_zero() -> None:
     _, diagnostics = q_filtered_bc_actor_loss(DDPGHERBCConfig())(inputs)
     assert diagnostics["q_filter_pass_rate"].item() == 0.0
     assert diagnostics["bc_loss"].item() == 0.0
+
+
+def test_pass_rate_of_a_single_demo_row() -> None:
+    inputs = ActorLossInputs(
+        batch=_Batch(torch.zeros(2, 1), torch.tensor([True, False])),  # type: ignore[arg-type]
+        pi=torch.zeros(2, 1), q_pi=torch.zeros(2), q_data=torch.ones(2), max_action=1.0,
+        action_l2=0.0)
+    _, diagnostics = q_filtered_bc_actor_loss(DDPGHERBCConfig())(inputs)
+    assert diagnostics["q_filter_pass_rate"].item() == 1.0  # its one demo row passes
