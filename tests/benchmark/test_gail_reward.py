@@ -84,3 +84,19 @@ def test_ppo_diagnostics_carry_no_gradient_and_count_strictly_beyond_the_clip() 
     assert loss.requires_grad
     assert not any(value.requires_grad for value in diagnostics.values())
     assert float(diagnostics["clip_fraction"]) == pytest.approx(0.5)  # 1.5 and 0.5
+
+
+def test_ppo_ratio_is_against_the_old_log_probabilities() -> None:
+    import torch
+
+    from benchmark.core.onpolicy import ppo_clipped_loss
+
+    old = torch.tensor([-1.0, -2.0, -0.5])
+    new = old + torch.log(torch.tensor([1.0, 1.1, 2.0]))
+    loss, diagnostics = ppo_clipped_loss(new, old, torch.ones(3), clip=0.2)
+    # min(rho, clip(rho, .8, 1.2)) with rho = 1, 1.1, 2: 1, 1.1, 1.2
+    assert float(loss) == pytest.approx(-(1.0 + 1.1 + 1.2) / 3, rel=1e-6)
+    assert float(diagnostics["clip_fraction"]) == pytest.approx(1 / 3)
+    # At clip 0 a ratio of exactly 1 is not beyond the clip.
+    _, at_one = ppo_clipped_loss(old, old, torch.ones(3), clip=0.0)
+    assert float(at_one["clip_fraction"]) == 0.0
