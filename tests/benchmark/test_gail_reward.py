@@ -100,3 +100,20 @@ def test_ppo_ratio_is_against_the_old_log_probabilities() -> None:
     # At clip 0 a ratio of exactly 1 is not beyond the clip.
     _, at_one = ppo_clipped_loss(old, old, torch.ones(3), clip=0.0)
     assert float(at_one["clip_fraction"]) == 0.0
+
+
+def test_rollout_advantages_of_more_episodes_than_steps_and_longer_ones() -> None:
+    # Three episodes of four steps: each row is its own GAE recursion over all its steps,
+    # bootstrapped by V(s_T) at the end (the reference runs one episode at a time).
+    from benchmark.core.onpolicy import gae_advantages
+
+    rng = np.random.default_rng(0)
+    rewards, values = rng.normal(size=(3, 4)), rng.normal(size=(3, 5))
+    advantages, returns = gail.rollout_advantages(rewards, values, gamma=0.9, lam=0.7)
+    assert advantages.shape == returns.shape == (3, 4)
+    for e in range(3):
+        no = np.zeros(4, bool)
+        expected, expected_returns = gae_advantages(rewards[e], values[e, :-1], values[e, 1:],
+                                                    no, no, 0.9, 0.7)
+        np.testing.assert_allclose(advantages[e], expected)
+        np.testing.assert_allclose(returns[e], expected_returns)
