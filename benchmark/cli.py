@@ -295,7 +295,11 @@ def _study_run(args: argparse.Namespace) -> int:
     if args.build_results:
         from benchmark.results import build_results_table
 
-        print(f"wrote {build_results_table(report.out_dir, report.out_dir / 'results.parquet')}")
+        table = report.out_dir / "results.parquet"
+        try:
+            print(f"wrote {build_results_table(report.out_dir, table)}")
+        except ValueError:  # nothing evaluated yet (e.g. stopped before the first evaluation)
+            print(f"no {table} yet: no run of the study has an evaluation")
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")

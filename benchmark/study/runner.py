@@ -605,9 +605,9 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     prepare_demos(unfinished, progress)  # only those that train (reused runs need none)
     deadline = time.time() + max_hours * 3600.0 if max_hours is not None else None
     command = tuple(sys.argv if command is None else command)
-    jobs = collections.deque(
-        RunJob(p.spec, str(run_directory(out_dir, p)), deadline, retry_failed, spec.plugins,
-               command)
+    jobs = collections.deque(  # absolute paths: a Ray worker's working directory is its own
+        RunJob(p.spec, str(run_directory(out_dir.resolve(), p)), deadline, retry_failed,
+               spec.plugins, command)
         for p in planned
         if read_status(run_directory(out_dir, p))["state"] != "done")
     outcomes: list[RunOutcome] = []
