@@ -203,10 +203,15 @@ def plot_quality(rows: Sequence[LevelRow], path: Path) -> Path:
 
 
 def report_provenance(command: str, episodes: int, seed: int, levels_path: Path,
-                      wall_s: float, reused: int = 0) -> dict[str, Any]:
+                      wall_s: float, reused: int = 0,
+                      task_names: Sequence[str] = ()) -> dict[str, Any]:
     """Where and how the report was made: the report's own facts beside the code version,
-    package versions and host of ``benchmark.common.provenance``."""
+    package versions (with the packages the ``task_names``' envs come from, e.g.
+    gymnasium_robotics) and host of ``benchmark.common.provenance``."""
     code = datasets.code_version()
+    versions = datasets.package_versions()
+    for task in task_names:
+        versions.update(datasets.package_versions(task))
     return {
         "command": command,
         "generated_utc": provenance.utc_now(),
@@ -219,7 +224,7 @@ def report_provenance(command: str, episodes: int, seed: int, levels_path: Path,
         "git_dirty": code["git_dirty"],
         "generator_sha256": code["generator_sha256"],
         "railbench": code["railbench"],
-        "package_versions": datasets.package_versions(),
+        "package_versions": dict(sorted(versions.items())),
         "host": provenance.host_info(),
         "wall_s": round(wall_s, 1),
         "datasets_reused_from_cache": reused,
@@ -241,7 +246,7 @@ def write_quality_report(task_names: Sequence[str] | None = None, episodes: int 
     wall_s = time.perf_counter() - start
     command = command or shlex.join(sys.argv)
     facts = report_provenance(command, episodes, seed, levels_file, wall_s,
-                              reused=sum(row.reused for row in rows))
+                              reused=sum(row.reused for row in rows), task_names=task_names)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figure = out / "quality.png"

@@ -111,3 +111,18 @@ def test_the_crosscheck_spec_is_the_reduced_protocol_on_fetch() -> None:
         counterpart = tasks.get_registration(spec.task).counterpart
         ours = reduced[(counterpart, spec.method, spec.demo_level, spec.seed)]
         assert dataclasses.replace(ours, task=spec.task) == spec, planned.directory_name
+
+
+def test_the_demo_report_measures_the_ladder_on_fetch(tmp_path: Path, monkeypatch) -> None:
+    from benchmark.demos import quality
+    from benchmark.demos import report as demo_report
+
+    monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
+    files = demo_report.write_quality_report(["FetchPush-v4"], episodes=2,
+                                             out_dir=tmp_path / "report")
+    assert [(row.task, row.level) for row in files.rows] == [
+        ("FetchPush-v4", level) for level in quality.LEVELS]
+    text = files.markdown.read_text()
+    assert "## FetchPush-v4" in text and "the levels of Push" in text
+    facts = json.loads(files.table.read_text())["provenance"]
+    assert facts["package_versions"]["gymnasium_robotics"] == "1.4.2"
