@@ -170,8 +170,9 @@ LINES = readme_command_lines()
 
 
 def test_the_readme_shows_commands() -> None:
-    assert len(LINES) >= 10 and any("study run" in line or "nox -s ablation" in line
-                                    for line in LINES)
+    # the two front-door commands first, then the rerun, compare and verify paths
+    assert LINES[:2] == ["nox -s ablation", "nox -s tests"]
+    assert any("compare" in line for line in LINES) and "nox -s verify" in LINES
 
 
 @pytest.mark.parametrize("line", [line for line in LINES if line.startswith("railbench ")])
