@@ -168,7 +168,7 @@ CHECKPOINT_SCHEMA_VERSION = 2
 """Version of the checkpoint file (``checkpoint.pt``). 2: data only, loaded with
 ``torch.load(weights_only=True)``: the state's numpy arrays and scalars stored as tensors
 (tagged, restored to the same dtype and type), beside the run's identity (run id and config
-digest). 1 (before 2026-12): a full pickle, which is refused unread."""
+digest). 1 (earlier versions): a full pickle, which is refused unread."""
 
 CHECKPOINT_FORMAT = "railbench-checkpoint"
 """The ``format`` field of a checkpoint file."""
