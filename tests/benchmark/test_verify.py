@@ -107,5 +107,6 @@ def test_earlier_runs_are_paired_with_the_grid_and_compared_exactly(tmp_path: Pa
             "from env step 200 (20 v 100") in out.read_text()
     with pytest.raises(FileNotFoundError, match="not a study directory"):
         verify.earlier_runs(tmp_path)
-    with pytest.raises(SystemExit):
-        verify.main(["--out", str(out)])
+    with pytest.raises(SystemExit):  # run directories and --earlier-in: one or the other
+        verify.main([str(study / "runs" / "new"), "--earlier-in", str(study), "--out",
+                     str(out)])

@@ -18,7 +18,7 @@ SCRIPT = textwrap.dedent("""\
         raise KeyboardInterrupt
 
     handler = old_stop if sys.argv[1] == "sig_ign" else executors._stop_worker
-    executors._running.set()  # a worker in a run (an idle one exits at once instead)
+    executors._running.set()  # as in a worker executing a run (an idle one just exits)
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
     both = {signal.SIGINT, signal.SIGTERM}
