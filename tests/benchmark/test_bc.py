@@ -291,8 +291,67 @@ def test_bc_takes_adam_steps_of_its_learning_rate(monkeypatch) -> None:
 def test_bc_min_improvement_reaches_early_stopping(monkeypatch) -> None:
     # No later epoch beats the first by a whole squared action unit: stop after patience.
     config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(16,), max_epochs=50,
-                                 patience=2, min_improvement=1.0)
+                                 patience=2, learning_rate=1e-2, batch_size=32)
     record, *_ = _captured_fit(monkeypatch, config)
+    assert record.diagnostics["best_epoch"] > 0  # without a margin, later epochs improve
+    strict = dataclasses.replace(config, min_improvement=1.0)
+    record, *_ = _captured_fit(monkeypatch, strict)
     assert (record.diagnostics["best_epoch"], record.diagnostics["epochs"]) == (0.0, 3.0)
     with pytest.raises(ValueError, match=r"^BC needs demonstrations$"):
         bc.BC().train(lambda: tasks.make("Reach"), None, 0, 0)
+
+
+def test_bc_training_loop_by_hand(monkeypatch) -> None:
+    # One epoch re-done by hand: the Actor from the run's init stream, the minibatches of one
+    # permutation of the method stream (drawn after the split), Adam at the config's rate.
+    from benchmark.common.seeding import numpy_generator, torch_generator
+    from benchmark.core.normalizer import ObsGoalNormalizer
+
+    config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(8,), max_epochs=1,
+                                 batch_size=60, learning_rate=0.01)
+    record, actor, _, (obs, goal, action), _ = _captured_fit(monkeypatch, config, seed=4,
+                                                            n_demos=4)
+    rng = numpy_generator(4, "method")
+    bc.split_episodes(4, config.validation_fraction, rng)
+    order = torch.from_numpy(rng.permutation(len(obs)))
+    normalizer = ObsGoalNormalizer(obs.shape[-1], goal.shape[-1], config.norm_eps,
+                                   config.norm_clip, config.obs_clip)
+    normalizer.update(obs, goal)
+    inputs, targets = normalizer.torch(obs, goal), torch.from_numpy(action)
+    mine = bc.Actor(inputs.shape[-1], 4, (8,), 1.0, torch_generator(4, "network_init"))
+    optimizer = torch.optim.Adam(mine.parameters(), lr=0.01)
+    for start in range(0, len(obs), 60):  # 150 rows: 60, 60, 30
+        index = order[start:start + 60]
+        loss = bc.bc_loss(mine(inputs[index]), targets[index])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    for a, b in zip(actor.parameters(), mine.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+    assert record.diagnostics["updates"] == 3
+
+
+def test_bc_evaluates_on_the_final_seeds_after_its_fit(monkeypatch) -> None:
+    from benchmark.evaluation import evaluation_seeds, run_test_episodes
+
+    config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(8,), max_epochs=1)
+    evaluation = EvaluationConfig(episodes=1, final_episodes=2)
+
+    class Capturing(bc.Evaluator):
+        def evaluate(self, env_steps, policy, diagnostics=None):
+            captured.append(policy)
+            return super().evaluate(env_steps, policy, diagnostics)
+
+    captured = []
+    monkeypatch.setattr(bc, "Evaluator", Capturing)
+    (record,) = bc.BC().train(lambda: tasks.make("Reach"), _reach_demos(2), 0, 6, config,
+                              evaluation=evaluation)
+    assert record.episodes == 2  # the budget (0 env steps) is reached: the final protocol
+    env = tasks.make("Reach")
+    summary = run_test_episodes(env, captured[0], evaluation_seeds(6, 2))
+    env.close()
+    assert record.mean_final_distance == summary.mean_final_distance
+    fit = record.diagnostics["fit_wall_s"]
+    assert 0.0 < fit <= record.wall_s < 600.0  # both timed from the start of the fit
+    action = captured[0]({"observation": np.zeros(10), "desired_goal": np.zeros(3)})
+    assert action.dtype == np.float32 and action.shape == (4,)
