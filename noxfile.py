@@ -132,12 +132,15 @@ def tune(session: nox.Session) -> None:
     """Optuna tuning (``railbench tune``). The protocol of ablations/tuning.toml (every
     compared method on equal terms): ``nox -s tune -- work --storage URL --out DIR --worker
     K`` is one worker (scripts/tune_workers.sh starts two, detached), ``-- report --storage
-    URL --runs DIR`` writes ablations/tuned/Push/<method>.toml, results/tuning/tuning.md and
-    the figures, ``-- spaces`` the search-space table. One study of one method: ``nox -s tune
-    -- --method rail --task Push --demos expert poor`` (``-- --help`` lists the options:
-    trials, env steps, seeds, objective, --storage for an RDB URL shared by workers); it
-    writes ablations/tuned/<task>/<method>[-<demos>].toml, its journal and trial runs go to
-    runs/tuning/, and rerunning continues the study."""
+    URL --runs DIR --out results/tuning --tuned-dir ablations/tuned`` writes
+    ablations/tuned/Push/<method>.toml, results/tuning/tuning.md and the figures (without
+    the two paths, under runs/), ``-- spaces`` the search-space table. One study of one
+    method: ``nox -s tune -- --method rail --task Push --demos expert poor`` (``-- --help``
+    lists the options: trials, env steps, seeds, objective, --storage for an RDB URL shared
+    by workers); it
+    writes runs/tuned/<task>/<method>[-<demos>].toml (``--tuned-dir ablations/tuned`` for
+    the committed files), its journal and trial runs go to runs/tuning/, and rerunning
+    continues the study."""
     install_project(session, "tune")
     session.run("railbench", "tune", *session.posargs, env={"MUJOCO_GL": "disable"})
 

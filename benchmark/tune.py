@@ -81,6 +81,9 @@ DEFAULT_SEEDS: tuple[int, ...] = (10_000, 10_001)
 DEFAULT_OUT_DIR = Path("runs/tuning")
 """Where the studies' journals and trial run directories go (not committed)."""
 DEFAULT_TUNED_ROOT = Path("ablations/tuned")
+DEFAULT_TUNED_OUT = Path("runs/tuned")
+"""Where a tuning writes its best parameters unless told (``--tuned-dir ablations/tuned``:
+the committed files the specs read, which maintainers write on purpose)."""
 """Where the best parameters and importance plots go (committed; read by study specs)."""
 TUNED_SCHEMA_VERSION = 1
 """Schema version of the tuned-parameter TOML files."""
@@ -153,8 +156,8 @@ class TuneConfig:
     study has exactly one)."""
     out_dir: Path = DEFAULT_OUT_DIR
     """Folder of the default journal and of the trials' run directories."""
-    tuned_root: Path = DEFAULT_TUNED_ROOT
-    """Folder of the tuned-parameter files and importance plots."""
+    tuned_root: Path = DEFAULT_TUNED_OUT
+    """Folder the tuned-parameter files and importance plots are written to."""
     sampler_seed: int = 0
     """Root seed of the TPE sampler (give each worker of a shared study its own)."""
     sampler_startup_trials: int = 10
@@ -1069,8 +1072,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="DIR",
                         help=f"journal and trial run directories (default {DEFAULT_OUT_DIR})")
     parser.add_argument("--tuned-dir", dest="tuned_root", type=Path,
-                        default=DEFAULT_TUNED_ROOT, metavar="DIR",
-                        help=f"where the best parameters go (default {DEFAULT_TUNED_ROOT})")
+                        default=DEFAULT_TUNED_OUT, metavar="DIR",
+                        help=f"where the best parameters go (default {DEFAULT_TUNED_OUT}; "
+                             f"the committed ones the specs read: {DEFAULT_TUNED_ROOT})")
     parser.add_argument("--sampler-seed", type=int, default=0, metavar="N",
                         help="TPE root seed (one per worker of a shared study; default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

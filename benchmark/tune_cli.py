@@ -29,10 +29,12 @@ def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentPars
     report.add_argument("--storage", required=True, help="the workers' storage")
     report.add_argument("--runs", type=Path, required=True,
                         help="the workers' --out (trial run directories, for core-hours)")
-    report.add_argument("--out", type=Path, default=Path("results/tuning"),
-                        help="tuning.md, history.png, search-spaces.md (default results/tuning)")
-    report.add_argument("--tuned-dir", type=Path, default=Path("ablations/tuned"),
-                        help="where the tuned files go (default ablations/tuned)")
+    report.add_argument("--out", type=Path, default=Path("runs/tuning/report"),
+                        help="tuning.md, history.png, search-spaces.md (default "
+                             "runs/tuning/report; the committed record: results/tuning)")
+    report.add_argument("--tuned-dir", type=Path, default=Path("runs/tuned"),
+                        help="where the tuned files go (default runs/tuned; the committed "
+                             "ones the specs read: ablations/tuned)")
     work_parser.add_argument("--storage", required=True,
                              help="RDB URL (sqlite:////abs/path.db, postgresql://...) or "
                                   "journal file shared by the workers")
