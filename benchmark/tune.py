@@ -43,9 +43,12 @@ import dataclasses
 import io
 import json
 import math
+import os
+import platform
 import re
 import sys
 import textwrap
+import time
 import tomllib
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -102,6 +105,13 @@ def search_space_for(method_name: str) -> SearchSpace:
 _STUDY_NAME = re.compile(r"[A-Za-z0-9_.-]+\Z")
 
 
+OBJECTIVES = ("auc", "last_evaluations")
+"""Trial objectives: ``auc`` (benchmark.report.metrics: area under each run's success curve
+over the trial budget, divided by it; for an offline method with budget 0, its single
+evaluation's success) or ``last_evaluations`` (mean success of each run's last
+``objective_last_evaluations`` evaluations). Either is averaged over the trial's runs."""
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
     """One tuning study: what is tuned, under which protocol, and where it is kept."""
@@ -110,8 +120,9 @@ class TuneConfig:
     """Registered method name."""
     task: str
     """Task name (Push, PickAndPlace, Reach)."""
-    demo_level: str | None = None
-    """Demonstration quality level (None for methods without demonstrations)."""
+    demo_levels: tuple[str, ...] = ()
+    """Demonstration quality levels of every trial (one run per level and seed); empty for
+    methods without demonstrations."""
     trials: int = DEFAULT_TRIALS
     """Finished trials (complete or pruned) the study should hold; a rerun adds the rest."""
     budget_env_steps: int = DEFAULT_BUDGET_ENV_STEPS
@@ -129,13 +140,17 @@ class TuneConfig:
     base_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     """Fixed config overrides under the sampled ones (e.g. a cheaper network for a test);
     recorded in the output, not part of ``[params]``."""
+    objective: str = "last_evaluations"
+    """The trial objective, one of :data:`OBJECTIVES`."""
     objective_last_evaluations: int = 3
-    """A run's score: mean success rate over its last this-many evaluations."""
+    """With ``objective = "last_evaluations"``: a run's score is its mean success rate over
+    its last this-many evaluations."""
     storage: str | None = None
     """Optuna storage: an RDB URL (``sqlite:///x.db``, ``postgresql://...``) or a journal
     file path; None: ``<out_dir>/<study_name>/journal.log``."""
     study_name: str | None = None
-    """Optuna study name; None: ``<method>-<task>[-<demo_level>]``."""
+    """Optuna study name; None: ``<method>-<task>[-<demo_level>]`` (the level only when the
+    study has exactly one)."""
     out_dir: Path = DEFAULT_OUT_DIR
     """Folder of the default journal and of the trials' run directories."""
     tuned_root: Path = DEFAULT_TUNED_ROOT
@@ -144,13 +159,28 @@ class TuneConfig:
     """Root seed of the TPE sampler (give each worker of a shared study its own)."""
     sampler_startup_trials: int = 10
     """Trials sampled at random before TPE models the results."""
+    sampler_multivariate: bool = False
+    """Multivariate TPE (one joint density over the parameters, not one per parameter)."""
+    sampler_constant_liar: bool = False
+    """TPE treats running trials as bad ones, so workers sharing a study do not propose the
+    same point while the other's trial runs."""
     pruner_startup_trials: int = 5
     """Finished trials before the median pruner prunes anything."""
     pruner_warmup_evaluations: int = 2
-    """Evaluations of a trial (over its seeds, in order) before it may be pruned."""
+    """Evaluations of a trial (over its runs, in order) before it may be pruned."""
+    enqueue_reference: bool = False
+    """Trial 0 of a new study is the method's reference parameters (its config defaults of
+    the searched fields, :func:`reference_params`), so default and tuned are scored alike."""
+    heartbeat_interval_s: int = 60
+    """RDB storages: seconds between a running trial's heartbeats."""
+    heartbeat_grace_s: int = 300
+    """RDB storages: a running trial without a heartbeat for this long belongs to a dead
+    worker: it is failed, and its parameters are retried once (in its own directory, so its
+    finished runs are kept)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "seeds", tuple(self.seeds))
+        object.__setattr__(self, "demo_levels", tuple(self.demo_levels))
         object.__setattr__(self, "out_dir", Path(self.out_dir))
         object.__setattr__(self, "tuned_root", Path(self.tuned_root))
         object.__setattr__(self, "base_overrides", dict(self.base_overrides))
@@ -158,11 +188,16 @@ class TuneConfig:
         require(self.budget_env_steps >= 0, "budget_env_steps",
                  f"must be >= 0; got {self.budget_env_steps}")
         for name in ("eval_every_env_steps", "eval_episodes", "demo_episodes",
-                     "objective_last_evaluations"):
+                     "objective_last_evaluations", "heartbeat_interval_s"):
             require(getattr(self, name) >= 1, name, f"must be >= 1; got {getattr(self, name)}")
+        require(self.heartbeat_grace_s > self.heartbeat_interval_s, "heartbeat_grace_s",
+                 f"must exceed heartbeat_interval_s ({self.heartbeat_interval_s}); got "
+                 f"{self.heartbeat_grace_s}")
         for name in ("sampler_startup_trials", "pruner_startup_trials",
                      "pruner_warmup_evaluations"):
             require(getattr(self, name) >= 0, name, f"must be >= 0; got {getattr(self, name)}")
+        require(self.objective in OBJECTIVES, "objective",
+                 f"expected one of {list(OBJECTIVES)}; got {self.objective!r}")
         require(len(self.seeds) > 0, "seeds", "need at least one tuning seed")
         require(all(isinstance(s, int) and not isinstance(s, bool) for s in self.seeds),
                  "seeds", f"need integers; got {list(self.seeds)}")
@@ -171,22 +206,39 @@ class TuneConfig:
         low = sorted(s for s in self.seeds if s < TUNING_SEED_MIN)
         require(not low, "seeds", f"tuning seeds must be >= {TUNING_SEED_MIN}, disjoint from "
                  f"the evaluation studies' seeds (0, 1, ...); got {low}")
+        require(len(set(self.demo_levels)) == len(self.demo_levels), "demo_levels",
+                 f"need distinct levels; got {list(self.demo_levels)}")
         require(self.study_name is None or bool(_STUDY_NAME.match(self.study_name)),
                  "study_name", f"need letters, digits, '_', '.', '-' (it names a folder); "
                  f"got {self.study_name!r}")
-        # Method, task, demo level and the fixed overrides, before a study is created.
-        self.run_spec(self.seeds[0], {}).method_config()
-        if self.demo_level is not None:
+        # Method, task, demo levels and the fixed overrides, before a study is created.
+        for level, seed in self.runs:
+            self.run_spec(seed, {}, level).method_config()
+        if self.demo_levels:
             from benchmark.demos import quality
 
-            quality.get_level(self.task, self.demo_level)
+            for level in self.demo_levels:
+                quality.get_level(self.task, level)
+
+    @property
+    def runs(self) -> list[tuple[str | None, int]]:
+        """``(demo level, seed)`` of each run of a trial, in the order they train (levels
+        outer): the pruner's step k is the same run and env step in every trial."""
+        return [(level, seed) for level in (self.demo_levels or (None,)) for seed in self.seeds]
+
+    @property
+    def file_level(self) -> str | None:
+        """The level in the study's and the tuned file's names: the study's only level;
+        None for several (the file then holds the method's parameters at every level)."""
+        return self.demo_levels[0] if len(self.demo_levels) == 1 else None
 
     @property
     def resolved_study_name(self) -> str:
         """The study's name in its storage."""
         if self.study_name is not None:
             return self.study_name
-        return f"{self.method}-{self.task}" + (f"-{self.demo_level}" if self.demo_level else "")
+        level = self.file_level
+        return f"{self.method}-{self.task}" + (f"-{level}" if level else "")
 
     @property
     def study_dir(self) -> Path:
@@ -200,16 +252,22 @@ class TuneConfig:
             else str(self.study_dir / "journal.log")
 
     def trial_directory(self, trial_number: int) -> Path:
-        """Run directories of one trial (one ``seed<s>`` folder per seed)."""
+        """Run directories of one trial (one folder per run, :meth:`run_directory_name`)."""
         return self.study_dir / f"trial-{trial_number:04d}"
 
-    def run_spec(self, seed: int, overrides: Mapping[str, Any]) -> RunSpec:
-        """The run of one trial and seed: sampled ``overrides`` over the fixed ones."""
+    @staticmethod
+    def run_directory_name(level: str | None, seed: int) -> str:
+        """``seed<s>``, or ``<level>-seed<s>`` for a run with demonstrations."""
+        return f"{level}-seed{seed}" if level else f"seed{seed}"
+
+    def run_spec(self, seed: int, overrides: Mapping[str, Any],
+                 demo_level: str | None = None) -> RunSpec:
+        """The run of one trial, level and seed: sampled ``overrides`` over the fixed ones."""
         clash = sorted(set(overrides) & set(self.base_overrides))
         if clash:
             raise ValueError(f"sampled field(s) {clash} are also fixed by base_overrides")
         return RunSpec(method=self.method, task=self.task, seed=seed,
-                       budget_env_steps=self.budget_env_steps, demo_level=self.demo_level,
+                       budget_env_steps=self.budget_env_steps, demo_level=demo_level,
                        demo_episodes=self.demo_episodes, demo_seed=self.demo_seed,
                        config_overrides={**self.base_overrides, **overrides},
                        eval_every_env_steps=self.eval_every_env_steps,
@@ -218,14 +276,23 @@ class TuneConfig:
     def protocol(self) -> dict[str, Any]:
         """What decides a trial's value besides its sampled parameters (JSON-plain)."""
         return json.loads(json.dumps({
-            "method": self.method, "task": self.task, "demo_level": self.demo_level,
+            "method": self.method, "task": self.task, "demo_levels": list(self.demo_levels),
             "budget_env_steps": self.budget_env_steps,
             "eval_every_env_steps": self.eval_every_env_steps,
             "eval_episodes": self.eval_episodes, "seeds": list(self.seeds),
             "demo_episodes": self.demo_episodes, "demo_seed": self.demo_seed,
-            "base_overrides": dict(self.base_overrides),
+            "base_overrides": dict(self.base_overrides), "objective": self.objective,
             "objective_last_evaluations": self.objective_last_evaluations,
         }, sort_keys=True))
+
+    def objective_description(self) -> str:
+        """The objective in words (recorded in the tuned file)."""
+        if self.objective == "auc":
+            return ("auc (benchmark.report.metrics: area under the success curve over "
+                    f"[0, {self.budget_env_steps}] env steps / budget; with budget 0 the "
+                    "single evaluation's success) of each run, averaged over the runs")
+        return (f"mean success_rate over the last {self.objective_last_evaluations} "
+                "evaluations of each run, averaged over the runs")
 
 
 class StudyMismatchError(ValueError):
@@ -242,59 +309,141 @@ def objective_value(success_curves: Sequence[Sequence[float]], last_evaluations:
     return float(np.mean([np.mean(curve[-last_evaluations:]) for curve in success_curves]))
 
 
+def run_auc(env_steps: Sequence[int], success: Sequence[float], budget: int,
+            upto: int | None = None) -> float:
+    """A run's ``auc`` (benchmark.report.metrics) over its budget; with ``upto`` (the env
+    steps evaluated so far) the area over [0, upto] only, still divided by the budget, so
+    the value grows to the run's auc as it trains (what the pruner compares, step by
+    step). With budget 0 (an offline method) it is the last evaluation's success."""
+    from benchmark.report.metrics import auc, make_curve
+
+    if budget == 0:
+        return float(make_curve(env_steps, success, 0).success[-1])
+    end = budget if upto is None else min(int(upto), budget)
+    if end == 0:
+        return 0.0
+    return auc(make_curve(env_steps, success, end)) * end / budget
+
+
+def evaluations_per_run(budget_env_steps: int, eval_every_env_steps: int) -> int:
+    """Evaluations of one run: at 0, every ``eval_every`` env steps, and at the budget."""
+    return budget_env_steps // eval_every_env_steps + 1 \
+        + (1 if budget_env_steps % eval_every_env_steps else 0)
+
+
 class _TrialReporter:
     """``train_run``'s ``on_record`` for one trial: reports, asks the pruner, shows progress.
 
-    Steps count the trial's evaluations over its seeds in order."""
+    The intermediate step of an evaluation is fixed by its run's place in the trial and its
+    env step (the same run and env step in every trial, whatever was resumed); the value
+    reported is the objective so far (``auc``: the finished runs' aucs plus the current run's
+    area so far, over the number of runs; else the evaluation's success rate)."""
 
-    def __init__(self, trial: optuna.Trial, bar: Any) -> None:
+    def __init__(self, trial: optuna.Trial, bar: Any, config: TuneConfig) -> None:
         self.trial = trial
         self.bar = bar
-        self.step = 0
-        self.seed: int | None = None
+        self.config = config
+        self.per_run = evaluations_per_run(config.budget_env_steps, config.eval_every_env_steps)
+        self.run_index = 0
+        self.label = ""
+        self.finished_values: list[float] = []
+        self.steps: dict[int, float] = {}
+        self.reported: set[int] = set()
         self.pruned = False
 
+    def start_run(self, index: int, label: str, earlier: Sequence[EvaluationRecord]) -> None:
+        """A new run of the trial; ``earlier``: its records from before a resume."""
+        self.run_index, self.label, self.steps = index, label, {}
+        for record in earlier:
+            self._report(record)
+
+    def finish_run(self, value: float) -> None:
+        self.finished_values.append(value)
+
+    def _step(self, env_steps: int) -> int:
+        every, budget = self.config.eval_every_env_steps, self.config.budget_env_steps
+        position = env_steps // every if env_steps % every == 0 and env_steps <= budget \
+            else self.per_run - 1
+        return self.run_index * self.per_run + min(position, self.per_run - 1)
+
+    def _report(self, record: EvaluationRecord) -> None:
+        self.steps[int(record.env_steps)] = float(record.success_rate)
+        if self.config.objective == "auc":
+            steps = sorted(self.steps)
+            current = run_auc(steps, [self.steps[k] for k in steps],
+                              self.config.budget_env_steps, upto=steps[-1])
+            value = (sum(self.finished_values) + current) / len(self.config.runs)
+        else:
+            value = float(record.success_rate)
+        step = self._step(int(record.env_steps))
+        if step not in self.reported:  # a resumed run may repeat its last evaluation
+            self.reported.add(step)
+            self.trial.report(value, step)
+
     def __call__(self, record: EvaluationRecord) -> bool:
-        self.trial.report(record.success_rate, self.step)
-        self.step += 1
-        self.bar.set_postfix_str(f"trial {self.trial.number} seed {self.seed}: "
+        self._report(record)
+        self.bar.set_postfix_str(f"trial {self.trial.number} {self.label}: "
                                  f"{record.env_steps} steps, success {record.success_rate:.2f}")
         self.pruned = self.trial.should_prune()
         return self.pruned
 
 
-def _objective(config: TuneConfig, space: SearchSpace, bar: Any,
-               command: Sequence[str] | None) -> Callable[[optuna.Trial], float]:
+def _retried_from(trial: optuna.Trial) -> int | None:
+    """The first trial of a retry chain (a dead worker's trial re-enqueued by the RDB
+    heartbeat callback), whose run directories a retry continues."""
+    frozen = trial.study._storage.get_trial(trial._trial_id)
+    failed = frozen.system_attrs.get("failed_trial")
+    return int(failed) if failed is not None else None
+
+
+def make_objective(config: TuneConfig, space: SearchSpace, bar: Any,
+                   command: Sequence[str] | None) -> Callable[[optuna.Trial], float]:
+    """The study's objective: train the trial's runs (resuming a retried trial's), report
+    each evaluation to the pruner, return the mean of the runs' scores. ``bar`` shows
+    progress (anything with ``set_postfix_str``)."""
     import optuna
+
+    from benchmark.runs import read_curve
 
     def objective(trial: optuna.Trial) -> float:
         overrides = space(trial)
         trial.set_user_attr("config_overrides", overrides)
-        directory = config.trial_directory(trial.number)
-        if directory.exists() and any(directory.iterdir()):
+        trial.set_user_attr("worker", {"host": platform.node(), "pid": os.getpid()})
+        retried = _retried_from(trial)
+        directory = config.trial_directory(trial.number if retried is None else retried)
+        if retried is None and directory.exists() and any(directory.iterdir()):
             # Trial numbers are never reused within a storage: these are another storage's.
             raise ValueError(f"{directory} already holds runs that the study's storage "
                              f"({config.resolved_storage}) does not know; delete it or use "
                              "another --out or --study-name")
-        reporter = _TrialReporter(trial, bar)
-        curves = []
-        for seed in config.seeds:
-            reporter.seed = seed
+        trial.set_user_attr("directory", directory.name)
+        reporter = _TrialReporter(trial, bar, config)
+        values: dict[str, float] = {}
+        curves: list[list[float]] = []
+        for index, (level, seed) in enumerate(config.runs):
+            name = config.run_directory_name(level, seed)
+            reporter.start_run(index, name, read_curve(directory / name))
             try:
-                result = train_run(config.run_spec(seed, overrides), directory / f"seed{seed}",
+                result = train_run(config.run_spec(seed, overrides, level), directory / name,
                                    progress=False, command=command, on_record=reporter)
             except NonFiniteLossError as error:
-                trial.set_user_attr("diverged", f"seed {seed}: {error}")
+                trial.set_user_attr("diverged", f"{name}: {error}")
                 return 0.0
             if reporter.pruned:
                 last = result.records[-1]
                 raise optuna.TrialPruned(f"success {last.success_rate:.2f} at env step "
-                                         f"{last.env_steps} of seed {seed}")
-            curves.append([record.success_rate for record in result.records])
-        trial.set_user_attr("value_by_seed", {
-            str(seed): objective_value([curve], config.objective_last_evaluations)
-            for seed, curve in zip(config.seeds, curves, strict=True)})
-        return objective_value(curves, config.objective_last_evaluations)
+                                         f"{last.env_steps} of {name}")
+            records = read_curve(directory / name)
+            curves.append([record.success_rate for record in records])
+            if config.objective == "auc":
+                values[name] = run_auc([r.env_steps for r in records],
+                                       [r.success_rate for r in records],
+                                       config.budget_env_steps)
+            else:
+                values[name] = objective_value([curves[-1]], config.objective_last_evaluations)
+            reporter.finish_run(values[name])
+        trial.set_user_attr("value_by_run", values)
+        return float(np.mean(list(values.values())))
 
     return objective
 
@@ -304,23 +453,85 @@ def _is_url(storage: str) -> bool:
     return "://" in storage
 
 
-def open_storage(storage: str | Path) -> optuna.storages.BaseStorage:
-    """An RDB storage for a URL (with heartbeats, dead workers' trials retried once), else
-    a journal file storage at that path."""
+def open_storage(storage: str | Path, heartbeat_interval_s: int = 60,
+                 heartbeat_grace_s: int = 300) -> optuna.storages.BaseStorage:
+    """An RDB storage for a URL (with heartbeats: a dead worker's running trial is failed
+    after ``heartbeat_grace_s`` and its parameters retried once), else a journal file
+    storage at that path (there :func:`fail_dead_workers_trials` does the same for workers
+    on this host). SQLite waits up to 60 s for a lock held by another worker."""
     import optuna
 
     storage = str(storage)
     if _is_url(storage):
-        with warnings.catch_warnings():  # heartbeats are "experimental" (since optuna 2.8)
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            return optuna.storages.RDBStorage(
-                storage, heartbeat_interval=60, grace_period=300,
-                heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
-                    max_retry=1))
+        engine_kwargs = {"connect_args": {"timeout": 60}} if storage.startswith("sqlite") \
+            else {}
+        import sqlalchemy.exc
+
+        for attempt in range(10):
+            try:
+                with warnings.catch_warnings():  # heartbeats are "experimental" (optuna 2.8)
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    return optuna.storages.RDBStorage(
+                        storage, engine_kwargs=engine_kwargs,
+                        heartbeat_interval=heartbeat_interval_s, grace_period=heartbeat_grace_s,
+                        heartbeat_stale_trial_callback=optuna.storages
+                        .RetryHeartbeatStaleTrialCallback(max_retry=1))
+            except (sqlalchemy.exc.OperationalError, sqlalchemy.exc.IntegrityError):
+                # Two workers creating a new database's tables at once: the loser retries
+                # (and finds them).
+                if attempt == 9:
+                    raise
+                time.sleep(0.5 + attempt)
     from optuna.storages.journal import JournalFileBackend
 
     Path(storage).parent.mkdir(parents=True, exist_ok=True)
     return optuna.storages.JournalStorage(JournalFileBackend(storage))
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def fail_dead_workers_trials(study: optuna.Study) -> list[int]:
+    """Fail the running trials of dead workers and retry each once (as a waiting trial with
+    its parameters, continued in its own directory): through the storage's heartbeats for an
+    RDB, else for the trials of this host whose worker process is gone (a journal shared
+    between hosts cannot tell; give it an RDB URL). Returns the failed trials' numbers."""
+    import optuna
+    from optuna.storages._heartbeat import BaseHeartbeat, is_heartbeat_enabled
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    if isinstance(storage, BaseHeartbeat) and is_heartbeat_enabled(storage):
+        before = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
+        return sorted({t.number for t in study.get_trials(deepcopy=False,
+                                                          states=(TrialState.FAIL,))} - before)
+    host = platform.node()
+    failed = []
+    retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        worker = trial.user_attrs.get("worker") or {}
+        if worker.get("host") != host or _process_alive(int(worker.get("pid", -1))):
+            continue
+        try:
+            if not storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL):
+                continue
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue  # another worker failed it first
+        failed.append(trial.number)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            retry(study, storage.get_trial(trial._trial_id))
+    return failed
 
 
 def describe_storage(storage: str | Path) -> str:
@@ -361,27 +572,81 @@ def _sampler(config: TuneConfig, trials_so_far: int) -> optuna.samplers.BaseSamp
     import optuna
 
     seed = np.random.SeedSequence([config.sampler_seed, trials_so_far]).generate_state(1)[0]
-    return optuna.samplers.TPESampler(seed=int(seed),
-                                      n_startup_trials=config.sampler_startup_trials)
+    with warnings.catch_warnings():  # multivariate and constant_liar are "experimental"
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.samplers.TPESampler(seed=int(seed),
+                                          n_startup_trials=config.sampler_startup_trials,
+                                          multivariate=config.sampler_multivariate,
+                                          constant_liar=config.sampler_constant_liar)
+
+
+def _count(study: optuna.Study, *states: Any) -> int:
+    return len(study.get_trials(deepcopy=False, states=states))
 
 
 def _finished(study: optuna.Study) -> int:
     from optuna.trial import TrialState
 
-    return len(study.get_trials(deepcopy=False,
-                                states=(TrialState.COMPLETE, TrialState.PRUNED)))
+    return _count(study, TrialState.COMPLETE, TrialState.PRUNED)
+
+
+def reference_params(method: str, space: SearchSpace | None = None) -> dict[str, Any]:
+    """The Optuna parameters that reproduce the method's reference config (its defaults) in
+    the searched fields: each parameter's value is the default config's field of that name
+    (dotted for a nested table, ``discriminator.lr``); a ``<x>_width`` parameter is the
+    common width of ``<x>_sizes``. Raises ``ValueError`` when a default lies outside its
+    range or the parameters do not give back the defaults."""
+    import optuna
+
+    from benchmark.core.config import config_to_dict
+
+    space = space or search_space_for(method)
+    method_object = get_method(method)
+    defaults = config_to_dict(method_object.default_config()
+                              if hasattr(method_object, "default_config")
+                              else method_object.config_type())
+    probe = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0)).ask()
+    space(probe)
+    params: dict[str, Any] = {}
+    for name, distribution in probe.distributions.items():
+        value: Any = defaults
+        try:
+            for part in name.split("."):
+                value = value[part]
+        except (KeyError, TypeError):
+            sizes = defaults.get(name.removesuffix("_width") + "_sizes") \
+                if name.endswith("_width") else None
+            if not sizes or len(set(sizes)) != 1:
+                raise ValueError(f"method {method!r}: searched parameter {name!r} names no "
+                                 "field of its config") from None
+            value = sizes[0]
+        if not distribution._contains(distribution.to_internal_repr(value)):
+            raise ValueError(f"method {method!r}: the reference value {value!r} of {name!r} "
+                             f"lies outside its search range {distribution}")
+        params[name] = value
+    overrides = space(optuna.trial.FixedTrial(params))
+    applied = RunSpec(method=method, task="Push", seed=TUNING_SEED_MIN, budget_env_steps=0,
+                      demo_level="expert" if method_object.uses_demos else None,
+                      config_overrides=overrides).method_config()
+    if config_to_dict(applied) != defaults:
+        raise ValueError(f"method {method!r}: the reference parameters {params} do not give "
+                         "back its default config")
+    return params
 
 
 def open_study(config: TuneConfig, pruner: optuna.pruners.BasePruner | None = None,
                ) -> optuna.Study:
-    """Create or load the study of ``config`` (refused if stored under another protocol)."""
+    """Create or load the study of ``config`` (refused if stored under another protocol);
+    a new study gets the reference parameters as its first trial if the config asks."""
     import optuna
 
     if pruner is None:
         pruner = optuna.pruners.MedianPruner(n_startup_trials=config.pruner_startup_trials,
                                              n_warmup_steps=config.pruner_warmup_evaluations)
     study = optuna.create_study(
-        study_name=config.resolved_study_name, storage=open_storage(config.resolved_storage),
+        study_name=config.resolved_study_name,
+        storage=open_storage(config.resolved_storage, config.heartbeat_interval_s,
+                             config.heartbeat_grace_s),
         sampler=_sampler(config, 0), pruner=pruner, direction="maximize",
         load_if_exists=True)
     protocol = config.protocol()
@@ -395,35 +660,103 @@ def open_study(config: TuneConfig, pruner: optuna.pruners.BasePruner | None = No
         raise StudyMismatchError(
             f"study {config.resolved_study_name!r} in {describe_storage(config.resolved_storage)}"
             f" was run under another protocol ({stored}); use another study name or storage")
+    if config.enqueue_reference and not study.user_attrs.get("reference_enqueued"):
+        # skip_if_exists: a second worker opening the new study does not enqueue it again.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            study.enqueue_trial(reference_params(config.method),
+                                user_attrs={"reference": True}, skip_if_exists=True)
+        study.set_user_attr("reference_enqueued", True)
     return study
 
 
 def tune(config: TuneConfig, progress: bool = True, *,
          pruner: optuna.pruners.BasePruner | None = None,
-         command: Sequence[str] | None = None) -> TuneResult:
+         command: Sequence[str] | None = None, write: bool = True) -> TuneResult | None:
     """Run (or continue) the study of ``config`` until it holds ``config.trials`` finished
     trials, then write the best parameters and the importance plot (if a trial completed).
 
-    ``pruner`` replaces the default median pruner; ``command`` is recorded as provenance
-    (default: this process's command line)."""
+    Several workers may share the study (one storage): each starts a trial only while the
+    finished, running and waiting ones are fewer than ``config.trials``, and first fails
+    (and retries once) dead workers' trials, :func:`fail_dead_workers_trials`. ``pruner``
+    replaces the default median pruner; ``command`` is recorded as provenance (default: this
+    process's command line); ``write=False`` writes nothing and returns None."""
     space = search_space_for(config.method)
     study = open_study(config, pruner)
     bar = tqdm(total=config.trials, initial=min(_finished(study), config.trials),
                disable=not progress, unit="trial",
                desc=f"tune {config.resolved_study_name}")
-    objective = _objective(config, space, bar, command)
+    objective = make_objective(config, space, bar, command)
     try:
-        while (finished := _finished(study)) < config.trials:
-            bar.n = finished
+        while run_one_trial(study, config, objective) is not None:
+            bar.n = min(_finished(study), config.trials)
             bar.refresh()
-            # A fresh seeded sampler per trial: a resumed study samples as an unbroken one.
-            study.sampler = _sampler(config, len(study.trials))
-            study.optimize(objective, n_trials=1, catch=())
         bar.n = min(_finished(study), config.trials)
         bar.refresh()
     finally:
         bar.close()
-    return write_tuned(study, config, command)
+    return write_tuned(study, config, command) if write else None
+
+
+def _requeue(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+    """Add a waiting copy of ``trial`` (its parameters and attributes)."""
+    import optuna
+
+    study.add_trial(optuna.trial.create_trial(
+        state=optuna.trial.TrialState.WAITING, params=trial.params,
+        distributions=trial.distributions, user_attrs=trial.user_attrs,
+        system_attrs=trial.system_attrs))
+
+
+def run_one_trial(study: optuna.Study, config: TuneConfig,
+                  objective: Callable[[optuna.Trial], float],
+                  ) -> optuna.trial.FrozenTrial | None:
+    """Start and finish one trial of a study that workers may share (the finished trial);
+    None (nothing run) once its finished and running trials reach ``config.trials``.
+
+    A waiting trial (the reference, a dead worker's retry) is taken first. Trial numbers
+    order the workers: a trial with ``config.trials`` finished or running ones before it
+    (another worker took the last slot in the meantime) is given back unrun, its record
+    failed with the user attribute ``surplus`` (and a waiting copy if it was one)."""
+    import optuna
+    from optuna.storages._heartbeat import get_heartbeat_thread
+    from optuna.trial import TrialState
+
+    live = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
+    fail_dead_workers_trials(study)
+    if _count(study, *live) >= config.trials:
+        return None
+    # A fresh seeded sampler per trial: a resumed study samples as an unbroken one.
+    study.sampler = _sampler(config, len(study.trials))
+    with warnings.catch_warnings():  # the heartbeat thread is started here, below
+        warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
+        trial = study.ask()
+    ahead = sum(t.number < trial.number for t in study.get_trials(deepcopy=False, states=live))
+    if ahead >= config.trials:
+        trial.set_user_attr("surplus", True)
+        frozen = study._storage.get_trial(trial._trial_id)
+        study.tell(trial, state=TrialState.FAIL)
+        if frozen.system_attrs.get("fixed_params") is not None or \
+                "failed_trial" in frozen.system_attrs:
+            _requeue(study, frozen)
+        return None
+    with get_heartbeat_thread(trial._trial_id, study._storage):
+        try:
+            value = objective(trial)
+        except optuna.TrialPruned:
+            return study.tell(trial, state=TrialState.PRUNED)
+        except KeyboardInterrupt:
+            # Interrupted by hand: failed, and retried once like a dead worker's trial.
+            study.tell(trial, state=TrialState.FAIL)
+            frozen = study._storage.get_trial(trial._trial_id)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)(study, frozen)
+            raise
+        except BaseException:
+            study.tell(trial, state=TrialState.FAIL)
+            raise
+    return study.tell(trial, value)
 
 
 # ----- outputs -------------------------------------------------------------------------------
@@ -486,16 +819,32 @@ def _importance_png(importances: Mapping[str, float], note: str | None, title: s
     return buffer.getvalue()
 
 
+def reference_trial(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
+    """The finished (complete or pruned) trial of the reference parameters, if any: the
+    enqueued one, or its retry."""
+    from optuna.trial import TrialState
+
+    for trial in study.get_trials(deepcopy=False,
+                                  states=(TrialState.COMPLETE, TrialState.PRUNED)):
+        if trial.user_attrs.get("reference"):
+            return trial
+    return None
+
+
 def write_tuned(study: optuna.Study, config: TuneConfig,
-                command: Sequence[str] | None = None) -> TuneResult:
+                command: Sequence[str] | None = None,
+                protocol_record: Mapping[str, Any] | None = None) -> TuneResult:
     """Write ``[params]``/``[tuning]`` and the importance plot of the study's best trial
-    (nothing when no trial completed); the summary either way."""
+    (nothing when no trial completed); the summary either way. ``protocol_record`` (e.g.
+    the tuning protocol file's name, hash and settings) is recorded as ``[tuning.protocol]``."""
     from optuna.trial import TrialState
 
     from benchmark.common import provenance
 
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     pruned = study.get_trials(deepcopy=False, states=(TrialState.PRUNED,))
+    failed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
+              if not t.user_attrs.get("surplus")]
     diverged = sum("diverged" in trial.user_attrs for trial in complete)
     storage = describe_storage(config.resolved_storage)
     summary = {"study_name": config.resolved_study_name, "storage": storage,
@@ -507,33 +856,42 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
     best = study.best_trial
     params = best.user_attrs["config_overrides"]
     importances, note = parameter_importances(study)
-    level = f" ({config.demo_level} demos)" if config.demo_level else ""
-    plot_path = importance_plot_path(config.task, config.method, config.demo_level,
-                                     config.tuned_root)
+    level = config.file_level
+    levels = f" ({', '.join(config.demo_levels)} demos)" if config.demo_levels else ""
+    plot_path = importance_plot_path(config.task, config.method, level, config.tuned_root)
     atomic_write_bytes(plot_path, _importance_png(
-        importances, note, f"{config.method} on {config.task}{level}: "
+        importances, note, f"{config.method} on {config.task}{levels}: "
         f"{len(complete)} complete, {len(pruned)} pruned trials"))
+    reference = reference_trial(study)
     tuning: dict[str, Any] = {
-        "method": config.method, "task": config.task, "demo_level": config.demo_level,
+        "method": config.method, "task": config.task, "demo_levels": list(config.demo_levels),
         "study_name": config.resolved_study_name, "storage": storage,
-        "objective": f"mean success_rate over the last {config.objective_last_evaluations} "
-                     "evaluations of each run, averaged over the seeds",
+        "objective": config.objective_description(),
         "best_value": float(best.value), "best_trial": best.number,
+        "reference_value": (float(reference.value) if reference is not None
+                            and reference.value is not None else None),
+        "reference_state": reference.state.name.lower() if reference is not None else None,
         "trials_target": config.trials, "trials_complete": len(complete),
-        "trials_pruned": len(pruned), "trials_diverged": diverged,
+        "trials_pruned": len(pruned), "trials_failed": len(failed),
+        "trials_diverged": diverged,
         "budget_env_steps": config.budget_env_steps,
         "eval_every_env_steps": config.eval_every_env_steps,
         "eval_episodes": config.eval_episodes, "seeds": list(config.seeds),
         "demo_episodes": config.demo_episodes, "demo_seed": config.demo_seed,
-        "sampler": f"TPESampler (seed {config.sampler_seed}, per-trial reseeding, "
-                   f"{config.sampler_startup_trials} random startup trials)",
-        "pruner": type(study.pruner).__name__,
+        "sampler": f"TPESampler (seed {config.sampler_seed} + worker, per-trial reseeding, "
+                   f"{config.sampler_startup_trials} startup trials, multivariate "
+                   f"{str(config.sampler_multivariate).lower()}, constant_liar "
+                   f"{str(config.sampler_constant_liar).lower()})",
+        "pruner": f"{type(study.pruner).__name__} ({config.pruner_startup_trials} startup "
+                  f"trials, {config.pruner_warmup_evaluations} warm-up evaluations)",
         "importance_plot": plot_path.name, "importance_note": note,
         "optuna_params": dict(best.params), "base_overrides": dict(config.base_overrides),
-        "importance": importances, "provenance": provenance.collect(command),
+        "importance": importances,
+        "protocol": dict(protocol_record) if protocol_record else None,
+        "provenance": provenance.collect(command),
     }
-    path = tuned_params_path(config.task, config.method, config.demo_level, config.tuned_root)
-    header = (f"# Tuned hyper-parameters of {config.method} on {config.task}{level}, written "
+    path = tuned_params_path(config.task, config.method, level, config.tuned_root)
+    header = (f"# Tuned hyper-parameters of {config.method} on {config.task}{levels}, written "
               "by benchmark.tune.\n# [params]: config overrides of the best trial (what "
               "studies pass as config_overrides); [tuning]: how they were found.\n")
     atomic_write_text(path, header + _toml_dumps({
@@ -545,14 +903,23 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
 
 def load_tuned_params(task: str, method: str, demo_level: str | None = None,
                       root: Path | str = DEFAULT_TUNED_ROOT) -> dict[str, Any]:
-    """The ``[params]`` of a tuned-parameter file, validated against the method's config
-    (errors name the file and the field). Needs no optuna."""
+    """The ``[params]`` of the tuned-parameter file of a method on a task at a level,
+    validated against the method's config (errors name the file and the field). Needs no
+    optuna.
+
+    The level's own file ``<method>-<level>.toml`` if there is one, else the method's file
+    ``<method>.toml`` (tuned over several levels, for every level). A file may carry
+    parameters tuned on another task: ``tuning.task`` is where they were tuned,
+    ``tuning.applied_to_task`` the task the file is for (written by the tuning report)."""
     path = tuned_params_path(task, method, demo_level, root)
+    level_file = demo_level is not None and path.exists()
+    if not level_file:
+        path = tuned_params_path(task, method, None, root)
     if not path.exists():
         demos = f" --demos {demo_level}" if demo_level else ""
         raise FileNotFoundError(f"{path}: no tuned parameters for {method} on {task}; make "
                                 f"them with `nox -s tune -- --method {method} --task {task}"
-                                f"{demos}`")
+                                f"{demos}` (or the tuning protocol, ablations/tuning.toml)")
     try:
         document = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as error:
@@ -566,10 +933,20 @@ def load_tuned_params(task: str, method: str, demo_level: str | None = None,
     tuning = document.get("tuning")
     if not isinstance(tuning, dict):
         raise ValueError(f"{path}: field 'tuning': missing or not a table")
-    for name, expected in (("method", method), ("task", task), ("demo_level", demo_level)):
-        if tuning.get(name) != expected:
-            raise ValueError(f"{path}: field 'tuning.{name}': the file is for "
-                             f"{tuning.get(name)!r}, asked for {expected!r}")
+    if tuning.get("method") != method:
+        raise ValueError(f"{path}: field 'tuning.method': the file is for "
+                         f"{tuning.get('method')!r}, asked for {method!r}")
+    for_task = tuning.get("applied_to_task", tuning.get("task"))
+    if for_task != task:
+        name = "tuning.applied_to_task" if "applied_to_task" in tuning else "tuning.task"
+        raise ValueError(f"{path}: field {name!r}: the file is for {for_task!r}, asked for "
+                         f"{task!r}")
+    # Files of one level name it: tuning.demo_levels = [level] (tuning.demo_level before).
+    levels = tuning.get("demo_levels", [tuning["demo_level"]] if "demo_level" in tuning
+                        else [])
+    if level_file and levels != [demo_level]:
+        raise ValueError(f"{path}: field 'tuning.demo_levels': the file is for {levels!r}, "
+                         f"asked for {[demo_level]!r}")
     try:
         RunSpec(method=method, task=task, seed=TUNING_SEED_MIN, budget_env_steps=0,
                 demo_level=demo_level, config_overrides=params).method_config()
@@ -634,8 +1011,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", required=True, metavar="M", help="registered method name")
     parser.add_argument("--task", required=True, metavar="T",
                         help="task name (Push, PickAndPlace, Reach)")
-    parser.add_argument("--demos", dest="demo_level", default=None, metavar="L",
-                        help="demonstration quality level (methods with demonstrations)")
+    parser.add_argument("--demos", dest="demo_levels", nargs="+", default=[], metavar="L",
+                        help="demonstration quality level(s) of every trial (methods with "
+                             "demonstrations; one run per level and seed)")
+    parser.add_argument("--objective", choices=OBJECTIVES, default="last_evaluations",
+                        help="trial objective (default last_evaluations: mean success of "
+                             "the last 3 evaluations; auc: area under the success curve)")
     parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, metavar="N",
                         help=f"finished trials the study should hold (default {DEFAULT_TRIALS})")
     parser.add_argument("--steps", dest="budget_env_steps", type=int,
@@ -697,6 +1078,10 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+PROTOCOL_ACTIONS = ("work", "spaces", "report")
+"""First words that run the tuning protocol's commands (``benchmark.tune_protocol``)
+instead of one study: ``railbench tune work|spaces|report --protocol ...``."""
+
 PROG = "python -m benchmark.tune"
 """The module's own command line (``railbench tune`` is the same parser)."""
 
@@ -713,6 +1098,10 @@ def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
     """``python -m benchmark.tune --method M --task T [--demos L] ...`` (or ``railbench
     tune ...``: ``prog``, recorded as the command with ``argv``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PROTOCOL_ACTIONS:
+        from benchmark import tune_protocol
+
+        return tune_protocol.main(argv, prog)
     args = build_parser(prog).parse_args(argv)
     args.command_line = [*prog.split(), *argv]
     return run(args)

@@ -90,14 +90,17 @@ class BCConfig:
 
 # ----- tuning (benchmark.tune) ---------------------------------------------------------------
 def search_space(trial: optuna.Trial) -> dict[str, object]:
-    """Config overrides of one Optuna trial: the Adam learning rate, the width of the hidden
-    layers (at the default depth, so the policy stays the DDPG actor's shape) and the
-    minibatch size. Early stopping on held-out episodes already sets the epochs."""
+    """Config overrides of one Optuna trial: the Adam learning rate (the reach of the other
+    methods'), the width of the hidden layers (at the default depth, so the policy stays
+    the DDPG actor's shape), the minibatch, and the epochs: the early-stopping patience and
+    the cap on passes."""
     width = trial.suggest_categorical("hidden_width", [64, 128, 256, 512])
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
         "hidden_sizes": [width] * len(BCConfig().hidden_sizes),
-        "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256]),
+        "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256, 512]),
+        "patience": trial.suggest_categorical("patience", [10, 20, 40]),
+        "max_epochs": trial.suggest_categorical("max_epochs", [250, 500, 1000]),
     }
 
 

@@ -24,18 +24,26 @@ DDPGHERConfig = DDPGConfig
 
 
 # ----- tuning (benchmark.tune) ---------------------------------------------------------------
-def search_space(trial: optuna.Trial) -> dict[str, object]:
-    """Config overrides of one Optuna trial: the two Adam learning rates (searched alike for
-    every DDPG-based method, so none is favoured by a better-tuned core) and, since this
-    method has no demonstrations to steer it, its exploration: the Gaussian noise and the
-    probability of a random action (baselines HER: 0.2 and 0.3)."""
+def search_space_core(trial: optuna.Trial) -> dict[str, object]:
+    """The DDPG core's knobs, searched alike by every DDPG-based method (so none is favoured
+    by a better-tuned core): the two Adam learning rates, the batch, the Polyak factor and
+    exploration (Gaussian noise, random-action probability; baselines HER: 0.2 and 0.3).
+    Every range holds the reference value (docs/design.md section 4)."""
     return {
         "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
         "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
+        "batch_size": trial.suggest_categorical("batch_size", [128, 256, 512]),
+        "polyak": trial.suggest_float("polyak", 0.9, 0.99),
         "noise_std": trial.suggest_float("noise_std", 0.05, 0.4),
         "random_action_probability": trial.suggest_float("random_action_probability",
                                                          0.0, 0.5),
     }
+
+
+def search_space(trial: optuna.Trial) -> dict[str, object]:
+    """Config overrides of one Optuna trial: the DDPG core (:func:`search_space_core`),
+    nothing else (the method adds nothing to it)."""
+    return search_space_core(trial)
 
 
 # ----- train loop ----------------------------------------------------------------------------

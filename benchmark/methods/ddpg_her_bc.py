@@ -68,14 +68,17 @@ class DDPGHERBCConfig(DDPGConfig):
 
 # ----- tuning (benchmark.tune) ---------------------------------------------------------------
 def search_space(trial: optuna.Trial) -> dict[str, object]:
-    """Config overrides of one Optuna trial: the Adam learning rates (as ddpg-her's), the
-    weight of the cloning loss around baselines' 0.0078 (the primary weight stays 0.001:
-    Adam is nearly invariant to the scale of the actor loss, so the ratio is what counts)
-    and the demo rows per batch."""
+    """Config overrides of one Optuna trial: the DDPG core as every DDPG-based method
+    (``ddpg_her.search_space_core``), the weight of the cloning loss around baselines'
+    0.0078 (the primary weight stays 0.001: Adam is nearly invariant to the scale of the
+    actor loss, so the ratio is what counts), the Q-filter on or off, and the demo rows per
+    batch."""
+    from benchmark.methods.ddpg_her import search_space_core
+
     return {
-        "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
-        "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
+        **search_space_core(trial),
         "bc_loss_weight": trial.suggest_float("bc_loss_weight", 1e-3, 1e-1, log=True),
+        "q_filter": trial.suggest_categorical("q_filter", [True, False]),
         "demo_batch_size": trial.suggest_categorical("demo_batch_size", [32, 64, 128, 256]),
     }
 

@@ -409,15 +409,25 @@ class GAIL:
     supports_checkpointing = True
 
     def search_space(self, trial: Any) -> dict[str, object]:
-        """Optuna space (benchmark.tune): PPO's learning rate, ratio clip and entropy bonus
-        (CleanRL: 3e-4, 0.2, 0), and D's learning rate as RAIL's."""
+        """Optuna space (benchmark.tune): PPO's learning rate, ratio clip, epochs, minibatch,
+        entropy bonus and initial action noise (log-std), D's learning rate and
+        gradient-penalty weight and its updates per rollout; each range holds this method's
+        reference value (CleanRL's PPO where not stated) with the reach of the DDPG-based
+        methods' (learning rates x0.1 to x3, penalty /5 to x5)."""
         discriminator = dataclasses.replace(
             self.config_type().discriminator,
-            lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True))
+            lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True),
+            gradient_penalty_coef=trial.suggest_float("discriminator.gradient_penalty_coef",
+                                                      0.2, 5.0, log=True))
         return {
             "learning_rate": trial.suggest_float("learning_rate", 3e-5, 1e-3, log=True),
             "clip_coef": trial.suggest_float("clip_coef", 0.1, 0.3),
+            "update_epochs": trial.suggest_categorical("update_epochs", [5, 10, 20]),
+            "minibatch_size": trial.suggest_categorical("minibatch_size", [125, 250, 500]),
             "entropy_coef": trial.suggest_float("entropy_coef", 0.0, 0.01),
+            "initial_log_std": trial.suggest_float("initial_log_std", -1.5, 0.0),
+            "discriminator_updates_per_rollout": trial.suggest_categorical(
+                "discriminator_updates_per_rollout", [5, 10, 20]),
             # The whole table, with this method's own D defaults.
             "discriminator": config_to_dict(discriminator),
         }

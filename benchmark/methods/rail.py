@@ -139,20 +139,22 @@ class RAILConfig(DDPGConfig):
 def search_space(trial: optuna.Trial, *, variable_reward: bool = True,
                  hindsight_copy: bool = True, weight_schedule: bool = True,
                  adversarial: bool = True) -> dict[str, object]:
-    """Config overrides of one Optuna trial: the Adam learning rates (as ddpg-her's), D's
-    learning rate, and what RAIL adds: the weight of r_D (VR with its schedule: the
-    schedule's two ends, ``imitation_weight_min <= 0.3 <= imitation_weight_max`` so every
-    draw is valid; otherwise the fixed weight) and, with HC, the original demo rows per
-    critic batch. A variant searches only the fields its switches leave in use (no D: no
-    discriminator or weight fields)."""
-    overrides: dict[str, object] = {
-        "actor_lr": trial.suggest_float("actor_lr", 1e-4, 3e-3, log=True),
-        "critic_lr": trial.suggest_float("critic_lr", 1e-4, 3e-3, log=True),
-    }
+    """Config overrides of one Optuna trial: the DDPG core as every DDPG-based method
+    (``ddpg_her.search_space_core``), D's learning rate and gradient-penalty weight, and
+    what RAIL adds: the weight of r_D (VR with its schedule: the schedule's two ends,
+    ``imitation_weight_min <= 0.3 <= imitation_weight_max`` so every draw is valid;
+    otherwise the fixed weight) and, with HC, the original demo rows per critic batch. A
+    variant searches only the fields its switches leave in use (no D: no discriminator or
+    weight fields)."""
+    from benchmark.methods.ddpg_her import search_space_core
+
+    overrides: dict[str, object] = search_space_core(trial)
     if adversarial:
         discriminator = dataclasses.replace(
             RAILConfig().discriminator,
-            lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True))
+            lr=trial.suggest_float("discriminator.lr", 1e-4, 3e-3, log=True),
+            gradient_penalty_coef=trial.suggest_float("discriminator.gradient_penalty_coef",
+                                                      2.0, 50.0, log=True))
         # The whole table: RunSpec merges overrides one top-level field at a time.
         overrides["discriminator"] = config_to_dict(discriminator)
         if variable_reward and weight_schedule:
