@@ -99,6 +99,20 @@ def _format_axis(axis: Any) -> None:
     axis.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
 
 
+def _save_with_legend_below(plt: Any, figure: Any, legend: Mapping[str, Any], out_stem: Path,
+                            *, columns: int, row_height: float) -> list[Path]:
+    """One legend for the whole figure under its panels, the panels laid out above it, the
+    figure saved and closed."""
+    if legend:
+        figure.legend(list(legend.values()), list(legend), loc="lower center",
+                      ncol=min(len(legend), columns), frameon=False)
+    rows_of_legend = -(-len(legend) // columns)
+    figure.tight_layout(rect=(0, min(0.3, row_height * rows_of_legend + 0.01), 1, 1))
+    paths = save_figure(figure, out_stem)
+    plt.close(figure)
+    return paths
+
+
 # --- learning curves ---------------------------------------------------------------------
 
 
@@ -174,13 +188,8 @@ def learning_curves_figure(task: str, results: pd.DataFrame, cells: Mapping[Cell
                 axis.set_title(f"{task}, {demos}, {_steps_formatter(budget, 0)} env steps")
                 axis.set_xlabel("env steps")
                 axis.set_ylabel("success rate, IQM over seeds")
-        if legend:
-            figure.legend(list(legend.values()), list(legend), loc="lower center",
-                          ncol=min(len(legend), 4), frameon=False)
-        rows_of_legend = -(-len(legend) // 4)
-        figure.tight_layout(rect=(0, min(0.3, 0.035 * rows_of_legend + 0.01), 1, 1))
-        paths = save_figure(figure, out_stem)
-        plt.close(figure)
+        paths = _save_with_legend_below(plt, figure, legend, out_stem, columns=4,
+                                        row_height=0.035)
     return paths
 
 
@@ -250,12 +259,8 @@ def sample_efficiency_figure(task: str, results: pd.DataFrame, cells: Mapping[Ce
                 axis.set_title(f"{task}, {level} demos: {label}")
                 axis.set_xlabel("env steps")
                 axis.set_ylabel("success, IQM over seeds (95% CI)")
-        figure.legend(list(legend.values()), list(legend), loc="lower center",
-                      ncol=min(len(legend), 5), frameon=False)
-        rows_of_legend = -(-len(legend) // 5)
-        figure.tight_layout(rect=(0, min(0.3, 0.03 * rows_of_legend + 0.01), 1, 1))
-        paths = save_figure(figure, out_stem)
-        plt.close(figure)
+        paths = _save_with_legend_below(plt, figure, legend, out_stem, columns=5,
+                                        row_height=0.03)
     return paths
 
 
