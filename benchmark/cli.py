@@ -174,11 +174,7 @@ def _add_demos(commands: argparse._SubParsersAction) -> argparse._SubParsersActi
 def _demos_export(args: argparse.Namespace) -> int:
     from benchmark.demos import minari_export
 
-    try:
-        minari_export.require_minari()
-    except minari_export.MissingExtraError as missing:
-        print(f"railbench {missing}", file=sys.stderr)
-        return 2
+    minari_export.require_minari()  # a missing extra: one line, exit 2 (main's handler)
     for exported in minari_export.export_datasets(args.tasks, args.demo_levels, args.out,
                                                   episodes=args.episodes, seed=args.seed,
                                                   progress=not args.quiet):

@@ -23,7 +23,6 @@ The hdf5 backend (Minari's default) needs the ``minari`` extra:
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import os
 import shutil
@@ -35,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from benchmark.common.extras import require_extra
+
 NAMESPACE = "railbench"
 """The Minari namespace of every exported dataset."""
 DEFAULT_EPISODES = 100
@@ -42,26 +43,16 @@ DEFAULT_SEED = 0
 """The studies' datasets (``demo_episodes``, ``demo_seed`` of ablations/*.toml): their
 Minari ids carry no size or seed."""
 EXTRA = "minari"
-INSTALL = 'pip install -c constraints.txt -e ".[minari]"'
 METADATA_PREFIX = "railbench_"
 """The prefix of the metadata keys this module adds to Minari's own."""
 
 
-class MissingExtraError(RuntimeError):
-    """An optional dependency is not installed; the message says which extra installs it."""
-
-
 def require_minari() -> Any:
-    """The ``minari`` module, or :class:`MissingExtraError` naming the extra and its install
-    command: both Minari and h5py (its hdf5 backend), checked before anything runs, so a
-    missing one never surfaces as a traceback from deep inside Minari."""
-    for module in ("minari", "h5py"):
-        if importlib.util.find_spec(module) is None:
-            raise MissingExtraError(f"demos export --format minari needs the {EXTRA} extra "
-                               f"({module} is not installed): {INSTALL}")
-    import minari
-
-    return minari
+    """The ``minari`` module, or :class:`benchmark.common.extras.MissingExtraError` naming
+    the extra and its install command: h5py (its hdf5 backend) and Minari are both checked
+    before anything runs, so a missing one never surfaces deep inside Minari."""
+    require_extra("h5py", EXTRA, "the hdf5 backend of the Minari export")
+    return require_extra("minari", EXTRA)
 
 
 def dataset_id(task: str, level: str, episodes: int = DEFAULT_EPISODES,

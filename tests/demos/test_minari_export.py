@@ -5,6 +5,7 @@ id in the metadata; without the extra, one line naming it and exit status 2."""
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -81,13 +82,12 @@ def test_the_command_exports_each_task_and_level(tmp_path: Path, monkeypatch, ca
 
 
 def test_without_the_extra_one_line_names_it(monkeypatch, capsys, tmp_path: Path) -> None:
-    real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec",
-                        lambda name, *a: None if name == "h5py" else real(name, *a))
+    monkeypatch.setitem(sys.modules, "h5py", None)  # `import h5py` fails as if absent
     assert cli.main(["demos", "export", "--format", "minari", "--out",
                      str(tmp_path / "m")]) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and not (tmp_path / "m").exists()
-    assert captured.err.splitlines() == [
-        "railbench demos export --format minari needs the minari extra (h5py is not "
-        "installed): pip install -c constraints.txt -e \".[minari]\""]
+    (line,) = captured.err.splitlines()
+    assert line.startswith("railbench demos export: error: this needs the optional extra "
+                           "'minari'") and "no module 'h5py'" in line
+    assert line.endswith('pip install -c constraints.txt -e ".[minari]"')
