@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from benchmark.report import metrics
@@ -103,5 +104,161 @@ def test_the_registry_holds_the_named_metrics_and_rejects_unknown_ones():
     ([], [], "no evaluation"), ([0, 1], [0.5], "2 env steps"), ([0], [math.nan], "non-finite"),
 ])
 def test_bad_curves_are_refused(steps, success, message):
+    with pytest.raises(ValueError, match=message):
+        make_curve(steps, success, budget=1)
+
+
+# --- the edges a wrong comparison, index or dtype would move (each value by hand) ----------
+
+
+def test_a_curve_whose_first_evaluation_is_after_step_zero_starts_at_that_value():
+    # (10, 0.2) (20, 0.6), budget 20: taken back as (0, 0.2); area 10*0.2 + 10*0.4 = 6, / 20.
+    # Starting from the second value instead gives 8 / 20; not going back, 4 / 20.
+    assert metrics.auc(make_curve([10, 20], [0.2, 0.6], budget=20)) == pytest.approx(0.3)
+    # a first evaluation at step 1 is taken back too: 11 * 0.4 / 11 (not 10 * 0.4 / 11)
+    assert metrics.auc(make_curve([1, 11], [0.4, 0.4], budget=11)) == pytest.approx(0.4)
+
+
+def test_a_single_late_evaluation_at_the_budget_is_its_own_auc():
+    # one point (10, 0.5), budget 10: taken back to (0, 0.5), so the area is 10 * 0.5 / 10
+    assert metrics.auc(make_curve([10], [0.5], budget=10)) == pytest.approx(0.5)
+
+
+def test_an_unfinished_curve_names_its_last_evaluation_and_budget():
+    with pytest.raises(ValueError, match=r"^curve: last evaluation at 10 env steps, before its "
+                                         r"budget 20 \(an unfinished run\)$"):
+        metrics.auc(make_curve([0, 5, 10], [0.0, 0.5, 1.0], budget=20))
+
+
+def test_a_curve_with_nothing_within_its_budget_is_refused_by_name():
+    curve = make_curve([10, 20], [0.5, 1.0], budget=5)
+    for score in (metrics.auc, lambda c: metrics.steps_to(c, 0.5),
+                  lambda c: metrics.reached(c, 0.5)):
+        with pytest.raises(ValueError,
+                           match=r"^curve: no evaluation at or before its budget 5$"):
+            score(curve)
+
+
+def test_success_at_before_the_first_evaluation_names_the_steps():
+    with pytest.raises(ValueError, match=r"^curve: no evaluation at or before 5 env steps$"):
+        metrics.success_at(make_curve([10], [0.5], budget=10), 5)
+
+
+def test_a_threshold_reached_exactly_counts_as_reached():
+    curve = make_curve([0, 10, 20], [0.0, 0.5, 0.4], budget=20)
+    assert metrics.reached(curve, 0.5)
+    assert metrics.steps_to(curve, 0.5) == 10
+    assert not metrics.reached(curve, 0.51)
+    assert get_metric("steps_to_0.5").reached(curve)
+
+
+def test_an_uncensored_metric_counts_every_run_as_reached():
+    curve = make_curve([0, 10], [0.0, 0.1], budget=10)
+    for name in ("auc", "final_success", "success_at_50k"):
+        metric = get_metric(name)
+        assert metric.reached(curve) is True
+        assert not metric.censored and metric.threshold is None
+        assert metric.sign_note == "higher is better"
+
+
+def test_parametric_steps_to_resolves_its_threshold():
+    # 0.3 is reached first at 10, 0.5 at 20, 1.0 never (censored at the budget 30)
+    curve = make_curve([0, 10, 20, 30], [0.0, 0.3, 0.5, 0.9], budget=30)
+    metric = get_metric("steps_to_0.3")
+    assert metric.name == "steps_to_0.3" and metric.threshold == 0.3
+    assert metric(curve) == 10.0
+    assert metric.reached(curve)
+    assert not metric.higher_is_better and metric.censored
+    assert metric.sign_note == "lower is better"
+    assert metric.description == ("env steps of the first evaluation with success >= 0.3, "
+                                  "min(T, budget) (censored at the budget)")
+    assert get_metric("steps_to_.3").name == "steps_to_0.3"  # one name for one threshold
+    full = get_metric("steps_to_1")
+    assert full.name == "steps_to_1" and full.threshold == 1.0
+    assert full(curve) == 30.0 and not full.reached(curve)
+
+
+def test_parametric_success_at_reads_exactly_n_thousand_steps():
+    # an evaluation at 30_000 and one just after it (30_010): 30k reads the first
+    curve = make_curve([0, 30_000, 30_010, 40_000], [0.0, 0.4, 0.9, 1.0], budget=40_000)
+    metric = get_metric("success_at_30k")
+    assert metric.name == "success_at_30k" and metric.threshold is None
+    assert metric(curve) == 0.4
+    assert metric.higher_is_better is True and not metric.censored
+    assert metric.description == "success of the last evaluation at or before 30k env steps"
+
+
+def test_the_unknown_metric_message_lists_the_registered_and_parametric_names():
+    with pytest.raises(ValueError) as error:
+        get_metric("speed")
+    message = str(error.value)
+    assert message.startswith("unknown metric 'speed': registered are "
+                              + ", ".join(metrics.metric_names()) + " ")
+    assert message.endswith("(and steps_to_<x>, success_at_<n>k)")
+    assert "final_success, auc, steps_to_0.5" in message
+
+
+def test_a_registered_metric_is_found_by_its_name(monkeypatch):
+    monkeypatch.setattr(metrics, "_REGISTRY", dict(metrics._REGISTRY))
+    metric = metrics.Metric("best_success", lambda curve: float(curve.success.max()), True,
+                            "the best evaluation")
+    assert metrics.register(metric) is metric
+    assert get_metric("best_success") is metric
+    assert metrics.metric_names()[-1] == "best_success"
+    assert get_metric("best_success")(make_curve([0, 10], [0.7, 0.2], budget=10)) == 0.7
+
+
+def test_repeated_steps_keep_the_later_record_among_many():
+    # 200 records over 20 steps in a shuffled order, each record's value its own index: the
+    # curve keeps, per step, the value of the step's last record (a non-stable sort of this
+    # many elements reorders equal steps, numpy's default among them)
+    steps = np.random.default_rng(0).integers(0, 20, size=200) * 10
+    values = np.arange(200) / 200
+    curve = make_curve(steps, values, budget=190)
+    assert list(curve.env_steps) == list(range(0, 200, 10))
+    last = {int(step): value for step, value in zip(steps, values, strict=True)}
+    assert list(curve.success) == [last[step] for step in range(0, 200, 10)]
+
+
+def test_boolean_success_flags_are_read_as_zero_and_one():
+    # success recorded as flags: auc 1.0 (True + True must not be True, i.e. 0.5 after / 2)
+    curve = make_curve([0, 10, 20], [True, True, True], budget=20)
+    assert metrics.auc(curve) == pytest.approx(1.0)
+    curve = make_curve([0, 10, 20], [False, True, False], budget=15)
+    assert metrics.auc(curve) == pytest.approx((5.0 + 3.75) / 15)
+
+
+def test_a_missing_success_value_is_refused_as_non_finite():
+    with pytest.raises(ValueError, match=r"^curve: non-finite success value$"):
+        make_curve([0, 10], [0.5, None], budget=10)
+
+
+def test_env_steps_read_from_a_float_column_are_integers():
+    # a pandas column holding a NaN elsewhere is float: the curve's steps are int64 all the same
+    curve = make_curve(np.array([0.0, 10.0, 20.0]), [0.0, 0.5, 1.0], budget=20)
+    assert curve.env_steps.dtype == np.int64
+    assert curve.success.dtype == np.float64
+    assert list(curve.env_steps) == [0, 10, 20]
+
+
+def test_scalars_and_nested_lists_are_one_curve():
+    curve = make_curve(0, 0.7, budget=0)  # an offline method's one point, given as scalars
+    assert list(curve.env_steps) == [0] and list(curve.success) == [0.7]
+    assert metrics.auc(curve) == pytest.approx(0.7)
+    curve = make_curve([[0, 10, 20]], [[0.0, 0.5, 1.0]], budget=20)
+    assert list(curve.env_steps) == [0, 10, 20]
+    assert metrics.auc(curve) == pytest.approx(0.5)
+
+
+def test_a_negative_budget_is_refused_by_value():
+    with pytest.raises(ValueError, match=r"^curve: budget -1 < 0$"):
+        make_curve([0], [0.5], budget=-1)
+
+
+@pytest.mark.parametrize(("steps", "success", "message"), [
+    ([], [], r"^curve: no evaluation points$"),
+    ([0, 1], [0.5], r"^curve: 2 env steps but 1 success values$"),
+])
+def test_bad_curve_messages_name_the_curve(steps, success, message):
     with pytest.raises(ValueError, match=message):
         make_curve(steps, success, budget=1)
