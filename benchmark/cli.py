@@ -396,7 +396,8 @@ def _paper(args: argparse.Namespace) -> int:
     from benchmark.report.paper import read_inputs, write_paper
     from benchmark.report.stats import DEFAULT_REPS
 
-    inputs = read_inputs(args.results, spec=args.spec, study=args.study)
+    inputs = read_inputs(args.results, spec=args.spec, study=args.study,
+                         crosscheck=args.crosscheck)
     out = args.out or DEFAULT_PAPER_OUT
     for path in write_paper(inputs, out, seed=args.seed, reps=args.reps or DEFAULT_REPS):
         print(path)
@@ -454,8 +455,12 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
                             help="bootstrap resamples per interval (default: 50000)")
     paper.add_argument("--readme", type=Path, action="append", default=None,
                        help="also fill this Markdown file's generated blocks (claims, "
-                            "final success, ablation summary, leaderboard) from the new "
-                            "tables; repeat for several files")
+                            "final success, ablation summary, leaderboard, crosscheck) from "
+                            "the new tables; repeat for several files")
+    paper.add_argument("--crosscheck", type=Path, default=None,
+                       help="the Fetch cross-check's results table (default: "
+                            "results/studies/fetch-crosscheck/results.parquet if committed; "
+                            "else its table prints 'no runs')")
     leaderboard.add_argument("--method", default=None,
                              help="first run this registered method under the protocol "
                                   "(resumable) into ENTRIES/<method>/, then rank it")

@@ -52,6 +52,8 @@ MIN_SEEDS = 2
 """Fewer finished seeds on a side than this: no interval to judge, no verdict."""
 TRANSFERS, DIFFERS, INCONCLUSIVE = "transfers", "differs", "inconclusive"
 TOO_FEW_SEEDS = "too few seeds"
+SUMMARY_START = "Cross-check result:"
+"""How the table's one-sentence summary begins (the README's generated block quotes it)."""
 RULE_NOTE = (f"Verdict (fixed before the runs, ablations/fetch-crosscheck.toml): "
              f"\"{TRANSFERS}\" if the 95% interval of the difference (ours - Fetch) lies "
              f"within +-{MARGIN:.2f} on both final_success and auc, \"{DIFFERS}\" if it lies "
@@ -79,6 +81,21 @@ def cell_scores(results: pd.DataFrame, task: str, method: str, level: str,
     curves = [run_curve(run) for _, run in rows.groupby(keys, sort=True)]
     return {metric: np.asarray([get_metric(metric).function(curve) for curve in curves],
                                dtype=float) for metric in metrics}
+
+
+def summary_sentence(verdicts: Sequence[str]) -> str:
+    """The table in one sentence: how many cells transfer, differ, are inconclusive, and
+    how many cannot be judged yet (a side with no runs or too few seeds)."""
+    counts = {name: sum(v == name for v in verdicts)
+              for name in (TRANSFERS, DIFFERS, INCONCLUSIVE)}
+    pending = len(verdicts) - sum(counts.values())
+    judged = (f"{counts[TRANSFERS]} transfer (both metrics' differences within "
+              f"+-{MARGIN:.2f}), {counts[DIFFERS]} differ, {counts[INCONCLUSIVE]} "
+              "inconclusive")
+    tail = (f"; {pending} not judged yet (fewer than {MIN_SEEDS} finished seeds on a side)"
+            if pending else "")
+    return (f"{SUMMARY_START} of the {len(verdicts)} cells run on Gymnasium-Robotics Fetch, "
+            f"{judged}{tail}.")
 
 
 def _side_text(scores: np.ndarray, interval: Interval | None) -> str:
@@ -134,6 +151,7 @@ def crosscheck_table(reduced: pd.DataFrame, fetch: pd.DataFrame, seed: int,
             judged = verdict(differences)
         rows.append((f"{ours_task} v {fetch_task}", method, level, *texts, judged))
     notes = (
+        summary_sentence([row[-1] for row in rows]),
         "IQM over seeds [95% stratified-bootstrap interval] (seeds); the difference's "
         "interval resamples both sides' seeds independently. Ours: the reduced study "
         "(results/studies/reduced); Fetch: the cross-check study, the same protocol, "

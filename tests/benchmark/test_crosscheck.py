@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pandas as pd
 import pytest
 
@@ -109,3 +111,46 @@ def test_a_table_without_the_columns_is_refused() -> None:
     ours, fetch = _tables()
     with pytest.raises(ValueError, match="missing column"):
         crosscheck.crosscheck_table(ours.drop(columns=["run_state"]), fetch, seed=0, reps=10)
+
+
+def test_the_summary_sentence_counts_each_verdict() -> None:
+    sentence = crosscheck.summary_sentence(
+        ["transfers", "differs", "differs", "inconclusive", "no runs", "too few seeds"])
+    assert sentence.startswith(crosscheck.SUMMARY_START)
+    assert "of the 6 cells" in sentence
+    assert "1 transfer" in sentence and "2 differ," in sentence
+    assert "1 inconclusive" in sentence and "2 not judged yet" in sentence
+    assert "not judged" not in crosscheck.summary_sentence(["transfers", "differs"])
+
+
+def test_the_table_opens_its_notes_with_the_summary() -> None:
+    ours, fetch = _tables()
+    table = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=REPS)
+    verdicts = [row[-1] for row in table.rows]
+    assert table.notes[0] == crosscheck.summary_sentence(verdicts)
+
+
+def test_paper_writes_the_crosscheck_table_and_the_readme_sentence(tmp_path) -> None:
+    from benchmark.report.paper import block_markers, prepare, splice_readme, write_paper
+
+    ours, fetch = _tables()
+    ours["git_commit"], ours["git_dirty"] = "0123456", False
+    inputs = prepare(ours, source="ours", study="reduced")
+    # No Fetch record: every cell is printed and none is judged.
+    write_paper(inputs, tmp_path / "none", reps=200, figures=False)
+    text = (tmp_path / "none" / "tables" / "crosscheck.md").read_text()
+    assert "no cross-check record yet" in text
+    assert "0 transfer" in text and "6 not judged yet" in text
+    with_fetch = dataclasses.replace(inputs, crosscheck=fetch, crosscheck_source="`fetch`")
+    write_paper(with_fetch, tmp_path / "fetch", reps=REPS, figures=False)
+    tables = tmp_path / "fetch" / "tables"
+    text = (tables / "crosscheck.md").read_text()
+    assert "Fetch side: `fetch`, 13 finished runs of 14 in the table." in text
+    begin, end = block_markers("crosscheck")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"top\n{begin}\nold\n{end}\n")
+    splice_readme(readme, tables)
+    block = readme.read_text().split(begin)[1].split(end)[0]
+    table = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=REPS)
+    assert crosscheck.summary_sentence([row[-1] for row in table.rows]) in block
+    assert "crosscheck.md" in block and "old" not in block
