@@ -168,7 +168,7 @@ def test_parametric_steps_to_resolves_its_threshold():
     assert metric.name == "steps_to_0.3" and metric.threshold == 0.3
     assert metric(curve) == 10.0
     assert metric.reached(curve)
-    assert not metric.higher_is_better and metric.censored
+    assert metric.higher_is_better is False and metric.censored
     assert metric.sign_note == "lower is better"
     assert metric.description == ("env steps of the first evaluation with success >= 0.3, "
                                   "min(T, budget) (censored at the budget)")
