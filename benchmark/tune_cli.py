@@ -1,6 +1,8 @@
 """``railbench tune``: one Optuna study (benchmark.tune), or the tuning protocol's commands
-(benchmark.tune_protocol, benchmark.tune_report): ``work`` (one worker), ``spaces`` (the
-search-space table) and ``report`` (tuned files, table and figures from the storage)."""
+(benchmark.tune_protocol, benchmark.tune_report, benchmark.tune_state): ``work`` (one
+worker), ``spaces`` (the search-space table), ``report`` (tuned files, table and figures from
+the storage), ``snapshot`` and ``restore`` (carry the storage and finished runs to another
+machine)."""
 
 from __future__ import annotations
 
@@ -9,10 +11,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmark import tune, tune_protocol, tune_report
+from benchmark import tune, tune_protocol, tune_report, tune_state
 from benchmark.common.fileio import atomic_write_text
 
-PROTOCOL_ACTIONS = ("work", "spaces", "report")
+PROTOCOL_ACTIONS = ("work", "spaces", "report", "snapshot", "restore")
 """First words that run the tuning protocol's commands instead of one study."""
 
 
@@ -24,8 +26,20 @@ def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentPars
     spaces = actions.add_parser("spaces", help="write the search-space table")
     report = actions.add_parser("report", help="tuned files, table and figures from the "
                                                "studies' storage (benchmark.tune_report)")
+    snap = actions.add_parser("snapshot", help="copy the storage and the finished runs' "
+                                               "records into a folder to commit")
+    back = actions.add_parser("restore", help="put a snapshot back under a new runs folder")
     for sub in (work_parser, spaces, report):
         sub.add_argument("--protocol", type=Path, default=tune_protocol.DEFAULT_PROTOCOL)
+    snap.add_argument("--storage", required=True, help="the workers' SQLite storage URL")
+    snap.add_argument("--runs", type=Path, required=True, help="the workers' --out")
+    for sub in (snap, back):
+        sub.add_argument("--state", type=Path, default=Path("runs/tuning/state"),
+                         help="the snapshot folder (default runs/tuning/state; the committed "
+                              "one: results/tuning/state)")
+    back.add_argument("--runs", type=Path, required=True,
+                      help="the new runs folder (the workers' --out; storage "
+                           "sqlite:///RUNS/tuning.db)")
     report.add_argument("--storage", required=True, help="the workers' storage")
     report.add_argument("--runs", type=Path, required=True,
                         help="the workers' --out (trial run directories, for core-hours)")
@@ -70,6 +84,17 @@ def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int
     if not argv_list or argv_list[0] not in PROTOCOL_ACTIONS:
         return tune.main(argv_list, prog)
     args = build_protocol_parser(prog).parse_args(argv_list)
+    if args.action in ("snapshot", "restore"):
+        try:
+            if args.action == "snapshot":
+                path, runs = tune_state.snapshot(args.storage, args.runs, args.state)
+            else:
+                path, runs = tune_state.restore(args.state, args.runs)
+        except tune_state.TuneStateError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        print(f"{args.action}: {path} and {runs} finished runs' records")
+        return 0
     try:
         protocol = tune_protocol.load_protocol(args.protocol)
     except tune_protocol.ProtocolError as error:

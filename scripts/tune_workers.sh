@@ -10,6 +10,11 @@
 #       scripts/tune_workers.sh
 #
 # TREE is a clean checkout (git worktree) of the commit to run, so every run records it.
+# On a fresh machine, first put the committed state back:
+#   railbench tune restore --state results/tuning/state --runs "$RUNS"
+# and before a session ends, commit it again:
+#   railbench tune snapshot --storage "sqlite:///$RUNS/tuning.db" --runs "$RUNS" \
+#       --state results/tuning/state
 set -euo pipefail
 TREE=${TREE:-/work/tune-tree}
 PY=${PY:-/work/tune-venv/bin/python}

@@ -1,0 +1,75 @@
+"""Carrying a tuning protocol's state across machines (benchmark.tune_state): a snapshot
+holds the storage and the finished runs only, and a restore puts them back without
+overwriting live state."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import optuna
+import pytest
+
+from benchmark import tune_state
+from benchmark.tune_cli import main
+
+
+def _run(directory: Path, state: str, curve: str) -> None:
+    directory.mkdir(parents=True)
+    (directory / "status.json").write_text(json.dumps({"state": state}))
+    (directory / "curve.jsonl").write_text(curve)
+    (directory / "run.json").write_text("{}")
+    (directory / "checkpoint.pt").write_bytes(b"weights")
+
+
+def _workers_out(root: Path) -> str:
+    root.mkdir()
+    storage = f"sqlite:///{root / 'tuning.db'}"
+    study = optuna.create_study(study_name="rail-Push", storage=storage)
+    study.add_trial(optuna.trial.create_trial(params={"x": 1.0}, value=0.5,
+                                              distributions={"x": optuna.distributions
+                                                             .FloatDistribution(0, 2)}))
+    _run(root / "rail-Push" / "trial-0000" / "expert-seed10000", "done", "finished\n")
+    _run(root / "rail-Push" / "trial-0001" / "expert-seed10000", "done", "also\n")
+    _run(root / "rail-Push" / "trial-0001" / "poor-seed10000", "running", "half\n")
+    return storage
+
+
+def test_snapshot_then_restore_carries_the_study_and_the_finished_runs(tmp_path) -> None:
+    storage = _workers_out(tmp_path / "old")
+    state = tmp_path / "state"
+    path, copied = tune_state.snapshot(storage, tmp_path / "old", state)
+    assert path == state / "tuning.db" and copied == 2
+    assert sorted(p.relative_to(state).as_posix() for p in state.rglob("*") if p.is_file()) \
+        == ["rail-Push/trial-0000/expert-seed10000/curve.jsonl",
+            "rail-Push/trial-0000/expert-seed10000/run.json",
+            "rail-Push/trial-0000/expert-seed10000/status.json",
+            "rail-Push/trial-0001/expert-seed10000/curve.jsonl",
+            "rail-Push/trial-0001/expert-seed10000/run.json",
+            "rail-Push/trial-0001/expert-seed10000/status.json",
+            "tuning.db"]  # no checkpoint, no unfinished run
+    new = tmp_path / "new"
+    assert tune_state.restore(state, new) == (new / "tuning.db", 2)
+    study = optuna.load_study(study_name="rail-Push", storage=f"sqlite:///{new / 'tuning.db'}")
+    assert [(t.params, t.value) for t in study.trials] == [({"x": 1.0}, 0.5)]
+    assert (new / "rail-Push/trial-0001/expert-seed10000/curve.jsonl").read_text() == "also\n"
+    with pytest.raises(tune_state.TuneStateError, match="a storage is already there"):
+        tune_state.restore(state, new)
+
+
+def test_bad_input_is_named(tmp_path, capsys) -> None:
+    with pytest.raises(tune_state.TuneStateError, match="copies a SQLite storage"):
+        tune_state.snapshot("postgresql://host/db", tmp_path, tmp_path / "state")
+    with pytest.raises(tune_state.TuneStateError, match="no SQLite storage there"):
+        tune_state.snapshot(f"sqlite:///{tmp_path / 'absent.db'}", tmp_path, tmp_path / "s")
+    assert main(["restore", "--state", str(tmp_path / "empty"), "--runs",
+                 str(tmp_path / "runs")]) == 2
+    assert "no tuning.db" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_cli_snapshots(tmp_path, capsys) -> None:
+    storage = _workers_out(tmp_path / "old")
+    assert main(["snapshot", "--storage", storage, "--runs", str(tmp_path / "old"),
+                 "--state", str(tmp_path / "state")]) == 0
+    assert "and 2 finished runs' records" in capsys.readouterr().out
