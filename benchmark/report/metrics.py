@@ -49,7 +49,11 @@ class Curve:
 def make_curve(env_steps: ArrayLike, success: ArrayLike, budget: int) -> Curve:
     """A :class:`Curve` from raw evaluation records: sorted by env step, the later record of
     a repeated step kept. Raises ``ValueError`` on an empty, ragged or non-finite curve."""
-    steps = np.asarray(env_steps, dtype=np.int64).reshape(-1)
+    steps = np.asarray(env_steps)
+    # before the int cast, which turns a NaN (a gap in a float column) into -2**63 silently
+    if steps.dtype.kind == "f" and not np.all(np.isfinite(steps)):
+        raise ValueError("curve: non-finite env step")
+    steps = steps.astype(np.int64).reshape(-1)
     values = np.asarray(success, dtype=float).reshape(-1)
     if steps.size == 0:
         raise ValueError("curve: no evaluation points")

@@ -262,3 +262,10 @@ def test_a_negative_budget_is_refused_by_value():
 def test_bad_curve_messages_name_the_curve(steps, success, message):
     with pytest.raises(ValueError, match=message):
         make_curve(steps, success, budget=1)
+
+
+@pytest.mark.parametrize("steps", [np.array([0.0, np.nan, 20.0]), [0.0, math.inf, 20.0]])
+def test_a_missing_env_step_is_refused_not_cast(steps):
+    # a float column with a gap: cast to int64, the NaN would become -2**63 (auc ~ -7e16)
+    with pytest.raises(ValueError, match=r"^curve: non-finite env step$"):
+        make_curve(steps, [0.1, 0.2, 0.3], budget=20)
