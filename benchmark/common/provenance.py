@@ -50,7 +50,9 @@ def _git(*args: str) -> str | None:
         )
     except (OSError, subprocess.SubprocessError):
         return None
-    return result.stdout.strip()
+    # Trailing whitespace only: `git status --porcelain` lines start with a status
+    # column that may be a space (" M path").
+    return result.stdout.rstrip()
 
 
 def railbench_version() -> str:

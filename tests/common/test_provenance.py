@@ -63,3 +63,24 @@ def test_code_version_is_the_package_version_and_git_state() -> None:
     assert set(version) == {"railbench", "git_commit", "git_dirty"}
     assert version["railbench"] == provenance.railbench_version() != ""
     assert version["git_commit"] == provenance.git_state()["commit"]
+
+
+def test_uncommitted_code_names_a_modified_file_whole(tmp_path, monkeypatch) -> None:
+    """A file modified in the work tree (porcelain " M path") is named in full."""
+    import subprocess
+
+    from benchmark.common import provenance
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "benchmark").mkdir()
+    (tmp_path / "benchmark" / "core.py").write_text("x = 1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
+    (tmp_path / "benchmark" / "core.py").write_text("x = 2\n")
+    (tmp_path / "benchmark" / "new.py").write_text("y = 1\n")
+    monkeypatch.setattr(provenance, "REPO_ROOT", tmp_path)
+    assert provenance.uncommitted_code() == ["benchmark/core.py", "benchmark/new.py"]
+    assert provenance.git_state()["dirty"] is True
