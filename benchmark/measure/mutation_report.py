@@ -66,6 +66,9 @@ class Target:
     makes their mutants, which cost nothing while no selected test runs them)."""
     scope: str = "the whole module"
     """What of the module is mutated, as the report says it."""
+    deselect: tuple[str, ...] = ()
+    """Tests of those files left out (pytest node ids): slow ones that reach the module
+    only through a whole pipeline, run once per mutant otherwise (the scope says which)."""
 
     @property
     def dotted(self) -> str:
@@ -116,7 +119,12 @@ TARGETS: tuple[Target, ...] = (
            scope="the reward and GAE path: rollout_advantages, standardize, "
                  "explained_variance"),
     Target("report/claims", "benchmark/report/claims.py",
-           (TESTS + "test_claims_qbound.py", TESTS + "test_paper.py")),
+           (TESTS + "test_claims_rules.py", TESTS + "test_claims_qbound.py",
+            TESTS + "test_paper.py"),
+           deselect=(TESTS + "test_paper.py::test_same_results_give_byte_identical_outputs",
+                     TESTS + "test_paper.py::test_cli_paper_and_leaderboard"),
+           scope="the whole module; of test_paper.py all but the two tests that write the "
+                 "whole paper (a minute each)"),
     Target("report/metrics", "benchmark/report/metrics.py", (TESTS + "test_metrics.py",)),
 )
 """The modules, in the order they are tested and reported."""
@@ -141,7 +149,9 @@ def mutmut_config(target: Target) -> str:
         "[tool.mutmut]",
         'source_paths = ["benchmark"]',
         f"only_mutate = {array([target.path])}",
-        f"pytest_add_cli_args_test_selection = {array(target.tests)}",
+        "pytest_add_cli_args_test_selection = "
+        + array([*target.tests, *(arg for test in target.deselect
+                                  for arg in ("--deselect", test))]),
         f"pytest_add_cli_args = {array(PYTEST_ARGS)}",
         "",
     ])

@@ -63,3 +63,13 @@ def test_report_marks_equivalent_unexplained_and_stale() -> None:
     assert "| `f: a -> b` | same value |" in text
     assert "`h: old -> new`" in text.split("## Stale")[1]
     assert f"| `{mr.TARGETS[1].path}` |" in text and "not run yet" in text
+
+
+def test_a_targets_deselected_tests_reach_mutmut_as_deselect_options() -> None:
+    target = mr.Target("m", "benchmark/m.py", ("tests/a.py", "tests/b.py"),
+                       deselect=("tests/b.py::test_slow",))
+    config = mr.mutmut_config(target)
+    assert ('pytest_add_cli_args_test_selection = ["tests/a.py", "tests/b.py", "--deselect", '
+            '"tests/b.py::test_slow"]') in config.splitlines()
+    plain = mr.mutmut_config(mr.Target("m", "benchmark/m.py", ("tests/a.py",)))
+    assert 'pytest_add_cli_args_test_selection = ["tests/a.py"]' in plain.splitlines()
