@@ -397,7 +397,7 @@ def _paper(args: argparse.Namespace) -> int:
     from benchmark.report.stats import DEFAULT_REPS
 
     inputs = read_inputs(args.results, spec=args.spec, study=args.study,
-                         crosscheck=args.crosscheck)
+                         crosscheck=args.crosscheck, tuned=args.tuned)
     out = args.out or DEFAULT_PAPER_OUT
     for path in write_paper(inputs, out, seed=args.seed, reps=args.reps or DEFAULT_REPS):
         print(path)
@@ -455,12 +455,16 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
                             help="bootstrap resamples per interval (default: 50000)")
     paper.add_argument("--readme", type=Path, action="append", default=None,
                        help="also fill this Markdown file's generated blocks (claims, "
-                            "final success, ablation summary, leaderboard, crosscheck) from "
+                            "final success, ablation summary, leaderboard, crosscheck, tuned) from "
                             "the new tables; repeat for several files")
     paper.add_argument("--crosscheck", type=Path, default=None,
                        help="the Fetch cross-check's results table (default: "
                             "results/studies/fetch-crosscheck/results.parquet if committed; "
                             "else its table prints 'no runs')")
+    paper.add_argument("--tuned", type=Path, default=None,
+                       help="the tuned study's results table, printed beside the reference "
+                            "(default: results/studies/tuned/results.parquet if committed; "
+                            "else every tuned cell prints 'no runs')")
     leaderboard.add_argument("--method", default=None,
                              help="first run this registered method under the protocol "
                                   "(resumable) into ENTRIES/<method>/, then rank it")

@@ -89,6 +89,10 @@ CLAIM_METRICS: dict[str, tuple[str, ...]] = {
 the tables were rebuilt on them)."""
 AT_RAILS_BUDGET = "success at rail's budget"
 """(e) at equal env steps: rail's final success against X's success at rail's budget."""
+GAIL_CLAIM = "beats GAIL (sample-efficiently: at equal env steps)"
+BC_CLAIM = "beats BC"
+"""The wording of claims (e) and (f), shared with the tuned study's table
+(:mod:`benchmark.report.tuned`), which judges them again."""
 
 
 def comparison_rule(metric: str = FINAL) -> str:
@@ -260,6 +264,16 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
         f"X in {', '.join(controls)}: " + SEVERAL_CONTROLS_RULE + "; comparison rule: " + rule)
     return ClaimResult(key, claim, ", ".join(controls), "; ".join(parts), rule, verdict,
                        metric=metric)
+
+
+def comparison_claims(key: str, claim: str, controls: Sequence[str],
+                      cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
+                      metrics: Sequence[str] | None = None) -> list[ClaimResult]:
+    """A comparison claim (rail against ``controls``) judged on each of ``metrics``
+    (default :data:`CLAIM_METRICS` of ``key``), a result per metric; public so that another
+    set of cells (the tuned study's) is judged by the same rule."""
+    return [_comparison_claim(key, claim, controls, cells, seed=seed, reps=reps, metric=metric)
+            for metric in (CLAIM_METRICS[key] if metrics is None else metrics)]
 
 
 def _reached_text(comparison: Comparison) -> str:
@@ -444,8 +458,7 @@ def evaluate_claims(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, see
 def _claims_on(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: int,
                reps: int) -> list[ClaimResult]:
     def comparison(key: str, claim: str, *controls: str) -> list[ClaimResult]:
-        return [_comparison_claim(key, claim, controls, cells, seed=seed, reps=reps,
-                                  metric=metric) for metric in CLAIM_METRICS[key]]
+        return comparison_claims(key, claim, controls, cells, seed=seed, reps=reps)
 
     return [
         *(robustness_claim(cells, seed=seed, reps=reps, metric=m) for m in CLAIM_METRICS["a"]),
@@ -454,8 +467,8 @@ def _claims_on(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: in
         *comparison("c2", "the discriminator's imitation reward helps (ours: the "
                     "'adversarial' part)", "rail-no-disc"),
         *comparison("d", "the hindsight copy (HC) helps (speeds up learning)", "rail-no-hc"),
-        *comparison("e", "beats GAIL (sample-efficiently: at equal env steps)", "gail"),
-        *comparison("f", "beats BC", "bc"),
+        *comparison("e", GAIL_CLAIM, "gail"),
+        *comparison("f", BC_CLAIM, "bc"),
         convergence_claim(results, cells, seed=seed, reps=reps),
     ]
 

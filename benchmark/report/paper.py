@@ -38,10 +38,15 @@ from benchmark.report.tables import (
     to_latex,
     to_markdown,
 )
+from benchmark.report.tuned import SUMMARY_START as TUNED_SUMMARY_START
+from benchmark.report.tuned import cells_of as tuned_cells_of
+from benchmark.report.tuned import check_study, tuned_tables
 
 DEFAULT_RESULTS = Path("results/studies/reduced/results.parquet")
 DEFAULT_CROSSCHECK = Path("results/studies/fetch-crosscheck/results.parquet")
 """The Fetch side of the cross-check (``ablations/fetch-crosscheck.toml``), when committed."""
+DEFAULT_TUNED = Path("results/studies/tuned/results.parquet")
+"""The tuned study (``ablations/tuned.toml``), when committed."""
 DEFAULT_OUT = Path("paper")
 DEFAULT_LEADERBOARD = Path("results/leaderboard.md")
 AUTO_SPEC = "auto"
@@ -68,6 +73,9 @@ class PaperInputs:
     crosscheck: pd.DataFrame | None = None
     """The cross-check study's results table (Fetch envs), if there is one."""
     crosscheck_source: str | None = None
+    tuned: pd.DataFrame | None = None
+    """The tuned study's results table (``ablations/tuned.toml``), if there is one."""
+    tuned_source: str | None = None
 
 
 def prepare(results: pd.DataFrame, *, source: str, study: str | None = None,
@@ -167,6 +175,10 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
     written += write_tables(tables_dir / "crosscheck", "Our tasks v Gymnasium-Robotics Fetch",
                             [*lines, _crosscheck_line(inputs)],
                             [_crosscheck(inputs, seed=seed, reps=reps)])
+    written += write_tables(tables_dir / "tuned", "Reference v tuned hyper-parameters",
+                            [*lines, *_tuned_lines(inputs)],
+                            tuned_tables(inputs.cells, tuned_cells_of(inputs.tuned),
+                                         seed=seed, reps=reps))
     if figures:
         from benchmark.report import figures as plots
 
@@ -241,10 +253,13 @@ BLOCKS = {
     "crosscheck": lambda d: (f"{_paragraph(d / 'crosscheck.md', SUMMARY_START)} "
                              f"Per cell: [`{(d / 'crosscheck.md').as_posix()}`]"
                              f"({(d / 'crosscheck.md').as_posix()})."),
+    "tuned": lambda d: (f"{_paragraph(d / 'tuned.md', TUNED_SUMMARY_START)} Per cell and "
+                        f"claim: [`{(d / 'tuned.md').as_posix()}`]"
+                        f"({(d / 'tuned.md').as_posix()})."),
 }
 """The generated blocks a Markdown file may hold, each built from the tables directory:
 the claims' verdict matrix, the final-success matrices, the ablation summary, the
-leaderboard of methods, the cross-check's one-sentence result."""
+leaderboard of methods, the cross-check's and the tuned study's one-sentence results."""
 
 
 def splice_readme(readme: Path | str, tables_dir: Path | str) -> Path:
@@ -316,16 +331,65 @@ def read_crosscheck(path: Path | str | None) -> tuple[pd.DataFrame | None, str |
     return table, f"`{path.as_posix()}` (sha256 {digest[:16]})"
 
 
+def _tuned_lines(inputs: PaperInputs) -> list[str]:
+    """Where each side of the tuned table comes from."""
+    reference = (f"Reference side: {inputs.source}, the study above, every method at its "
+                 "reference hyper-parameters.")
+    if inputs.tuned is None:
+        return [reference, f"Tuned side: no tuned record yet ({DEFAULT_TUNED.as_posix()}; "
+                "make it with `railbench study run tuned --out results/studies/tuned` once "
+                "ablations/tuned/ holds every method's tuned parameters, then `railbench "
+                "results build results/studies/tuned --out "
+                f"{DEFAULT_TUNED.as_posix()}`): every tuned cell prints no runs."]
+    tuned = inputs.tuned
+    runs = tuned.drop_duplicates([c for c in ("task", "method", "demo_level", "seed", "run_id")
+                                  if c in tuned.columns])
+    done = runs[runs["run_state"] == cells_module.DONE]
+    line = (f"Tuned side: {inputs.tuned_source}, study {tuned['study'].iloc[0]}: "
+            f"{len(done)} finished runs of {len(runs)} in the table.")
+    if "git_commit" in done.columns:
+        commits = sorted({str(c)[:7] for c in done["git_commit"].dropna()})
+        dirty = int(done["git_dirty"].fillna(False).astype(bool).sum()) if (
+            "git_dirty" in done.columns) else 0
+        line += (f" Code of its counted runs: {len(commits)} commit(s) "
+                 f"({', '.join(commits)}); {dirty} run(s) from a tree with uncommitted "
+                 "changes.")
+    return [reference, line]
+
+
+def read_tuned(path: Path | str | None) -> tuple[pd.DataFrame | None, str | None]:
+    """The tuned study's results table and its provenance text; ``None`` for ``path``: the
+    committed one (:data:`DEFAULT_TUNED`) if it exists, else no table (the paper then says
+    there is no tuned record). A table of another study is refused."""
+    from benchmark.results import read_results_table
+
+    if path is None:
+        if not DEFAULT_TUNED.exists():
+            return None, None
+        path = DEFAULT_TUNED
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no tuned results table; build one with "
+                                "`railbench results build DIR`")
+    table = read_results_table(path)
+    check_study(table, str(path))
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return table, f"`{path.as_posix()}` (sha256 {digest[:16]})"
+
+
 # --- from files (what the CLI calls) ------------------------------------------------------
 
 
 def read_inputs(results_path: Path | str | None = None, *, spec: str | None = AUTO_SPEC,
                 study: str | None = None,
-                crosscheck: Path | str | None = None) -> PaperInputs:
+                crosscheck: Path | str | None = None,
+                tuned: Path | str | None = None) -> PaperInputs:
     """:func:`prepare` of a Parquet results table (default :data:`DEFAULT_RESULTS`).
     ``spec``: a spec file or profile name
     whose planned cells join the grid; ``auto`` (default): the profile named like the
-    table's study, when ``ablations/`` has one; ``none`` or None: the table's cells only."""
+    table's study, when ``ablations/`` has one; ``none`` or None: the table's cells only.
+    ``crosscheck`` and ``tuned``: those studies' tables (default: the committed ones, if
+    any; :func:`read_crosscheck`, :func:`read_tuned`)."""
     from benchmark.results import read_results_table
 
     path = Path(results_path if results_path is not None else DEFAULT_RESULTS)
@@ -340,7 +404,9 @@ def read_inputs(results_path: Path | str | None = None, *, spec: str | None = AU
     inputs = prepare(selected, source=f"`{path.as_posix()}` (sha256 {digest[:16]})",
                      planned=planned, spec_label=label)
     fetch, fetch_source = read_crosscheck(crosscheck)
-    return dataclasses.replace(inputs, crosscheck=fetch, crosscheck_source=fetch_source)
+    tuned_table, tuned_source = read_tuned(tuned)
+    return dataclasses.replace(inputs, crosscheck=fetch, crosscheck_source=fetch_source,
+                               tuned=tuned_table, tuned_source=tuned_source)
 
 
 def planned_cells(spec: str | None, results: pd.DataFrame) -> tuple[list[CellKey], str | None]:
