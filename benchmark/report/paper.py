@@ -299,36 +299,28 @@ def _crosscheck(inputs: PaperInputs, *, seed: int, reps: int) -> Table:
     return crosscheck_table(inputs.results, fetch, seed=seed, reps=reps)
 
 
+def counted_runs(results: pd.DataFrame) -> str:
+    """How many of a table's runs are finished, and the commits of their code."""
+    runs = results.drop_duplicates([c for c in ("task", "method", "demo_level", "seed",
+                                                "run_id") if c in results.columns])
+    done = runs[runs["run_state"] == cells_module.DONE]
+    text = f"{len(done)} finished runs of {len(runs)} in the table."
+    if "git_commit" in done.columns:
+        commits = sorted({str(c)[:7] for c in done["git_commit"].dropna()})
+        dirty = int(done["git_dirty"].fillna(False).astype(bool).sum()) if (
+            "git_dirty" in done.columns) else 0
+        text += (f" Code of its counted runs: {len(commits)} commit(s) "
+                 f"({', '.join(commits)}); {dirty} run(s) from a tree with uncommitted "
+                 "changes.")
+    return text
+
+
 def _crosscheck_line(inputs: PaperInputs) -> str:
     if inputs.crosscheck is None:
         return (f"Fetch side: no cross-check record yet ({DEFAULT_CROSSCHECK.parent.as_posix()}"
                 "; `railbench study run ablations/fetch-crosscheck.toml`): every cell prints "
                 "no runs.")
-    runs = inputs.crosscheck.drop_duplicates([c for c in ("task", "method", "demo_level",
-                                                          "seed", "run_id")
-                                              if c in inputs.crosscheck.columns])
-    done = int((runs["run_state"] == cells_module.DONE).sum())
-    return (f"Fetch side: {inputs.crosscheck_source}, {done} finished runs of {len(runs)} in "
-            "the table.")
-
-
-def read_crosscheck(path: Path | str | None) -> tuple[pd.DataFrame | None, str | None]:
-    """The cross-check's results table and its provenance text; ``None`` for ``path``: the
-    committed one (:data:`DEFAULT_CROSSCHECK`) if it exists, else no table."""
-    from benchmark.results import read_results_table
-
-    if path is None:
-        if not DEFAULT_CROSSCHECK.exists():
-            return None, None
-        path = DEFAULT_CROSSCHECK
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no cross-check results table; build one with "
-                                "`railbench results build DIR`")
-    table = read_results_table(path)
-    cells_module.check_columns(table)
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return table, f"`{path.as_posix()}` (sha256 {digest[:16]})"
+    return f"Fetch side: {inputs.crosscheck_source}, {counted_runs(inputs.crosscheck)}"
 
 
 def _tuned_lines(inputs: PaperInputs) -> list[str]:
@@ -341,40 +333,44 @@ def _tuned_lines(inputs: PaperInputs) -> list[str]:
                 "ablations/tuned/ holds every method's tuned parameters, then `railbench "
                 "results build results/studies/tuned --out "
                 f"{DEFAULT_TUNED.as_posix()}`): every tuned cell prints no runs."]
-    tuned = inputs.tuned
-    runs = tuned.drop_duplicates([c for c in ("task", "method", "demo_level", "seed", "run_id")
-                                  if c in tuned.columns])
-    done = runs[runs["run_state"] == cells_module.DONE]
-    line = (f"Tuned side: {inputs.tuned_source}, study {tuned['study'].iloc[0]}: "
-            f"{len(done)} finished runs of {len(runs)} in the table.")
-    if "git_commit" in done.columns:
-        commits = sorted({str(c)[:7] for c in done["git_commit"].dropna()})
-        dirty = int(done["git_dirty"].fillna(False).astype(bool).sum()) if (
-            "git_dirty" in done.columns) else 0
-        line += (f" Code of its counted runs: {len(commits)} commit(s) "
-                 f"({', '.join(commits)}); {dirty} run(s) from a tree with uncommitted "
-                 "changes.")
-    return [reference, line]
+    return [reference, f"Tuned side: {inputs.tuned_source}, study "
+                       f"{inputs.tuned['study'].iloc[0]}: {counted_runs(inputs.tuned)}"]
+
+
+def _companion_table(path: Path | str | None, default: Path,
+                     what: str) -> tuple[pd.DataFrame | None, str | None]:
+    """A second results table beside the reference one, and its provenance text; ``None``
+    for ``path``: ``default`` if it exists, else no table."""
+    from benchmark.results import read_results_table
+
+    if path is None:
+        if not default.exists():
+            return None, None
+        path = default
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no {what} results table; build one with "
+                                "`railbench results build DIR`")
+    table = read_results_table(path)
+    cells_module.check_columns(table)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return table, f"`{path.as_posix()}` (sha256 {digest[:16]})"
+
+
+def read_crosscheck(path: Path | str | None) -> tuple[pd.DataFrame | None, str | None]:
+    """The cross-check's results table and its provenance text; ``None`` for ``path``: the
+    committed one (:data:`DEFAULT_CROSSCHECK`) if it exists, else no table."""
+    return _companion_table(path, DEFAULT_CROSSCHECK, "cross-check")
 
 
 def read_tuned(path: Path | str | None) -> tuple[pd.DataFrame | None, str | None]:
     """The tuned study's results table and its provenance text; ``None`` for ``path``: the
     committed one (:data:`DEFAULT_TUNED`) if it exists, else no table (the paper then says
     there is no tuned record). A table of another study is refused."""
-    from benchmark.results import read_results_table
-
-    if path is None:
-        if not DEFAULT_TUNED.exists():
-            return None, None
-        path = DEFAULT_TUNED
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no tuned results table; build one with "
-                                "`railbench results build DIR`")
-    table = read_results_table(path)
-    check_study(table, str(path))
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return table, f"`{path.as_posix()}` (sha256 {digest[:16]})"
+    table, source = _companion_table(path, DEFAULT_TUNED, "tuned")
+    if table is not None:
+        check_study(table, str(path if path is not None else DEFAULT_TUNED))
+    return table, source
 
 
 # --- from files (what the CLI calls) ------------------------------------------------------
