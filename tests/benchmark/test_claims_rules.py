@@ -5,6 +5,7 @@ benchmark.report.stats on the stream the rule names). Fast: no paper is written.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -33,6 +34,8 @@ from benchmark.report.stats import (
 from benchmark.report.tables import Comparison, with_interval
 
 REPS = 200
+STREAM_REPS = 50
+"""Few resamples: the keyed stream behind an interval shows in its two decimals."""
 S, N, I = SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE  # noqa: E741
 
 
@@ -162,6 +165,23 @@ def test_a_comparison_claim_by_hand():
     assert "IQM(rail) - IQM(bc) of final_success" in result.rule
 
 
+def test_comparison_claims_judges_each_metric_by_one_rule():
+    def flat(finals):
+        return [make_curve([0, 10], [f, f], 10) for f in finals]
+
+    cells = cells_of(cell("rail", "expert", [0.9] * 3, curves=flat([0.9] * 3)),
+                     cell("bc", "expert", [0.4] * 3, curves=flat([0.4] * 3)))
+    default = claims.comparison_claims("f", "beats BC", ["bc"], cells, seed=0, reps=REPS)
+    assert [c.metric for c in default] == list(claims.CLAIM_METRICS["f"])
+    assert default[0] == claims._comparison_claim("f", "beats BC", ["bc"], cells, seed=0,
+                                                  reps=REPS)
+    chosen = claims.comparison_claims("f", "beats BC", ["bc"], cells, seed=0, reps=REPS,
+                                      metrics=("auc", "final_success"))
+    assert [c.metric for c in chosen] == ["auc", "final_success"]
+    assert chosen[0].evidence.startswith("bc, cells Push/expert (3 v 3 seeds): IQM rail - bc "
+                                         "= +0.50 [+0.50, +0.50]")  # a flat curve's auc
+    assert [c.verdict for c in chosen] == [Verdict(S), Verdict(S)]
+
 def test_a_control_without_runs_or_common_cells():
     cells = cells_of(cell("rail", "expert", [0.9] * 3), cell("bc", "poor", [0.4] * 3))
     result = claims._comparison_claim("f", "beats BC", ["bc"], cells, seed=0, reps=REPS)
@@ -284,11 +304,13 @@ NOISY_POOR = [0.5, 0.9, 0.6, 0.8, 0.4]
 def test_robustness_on_its_keyed_stream():
     cells = cells_of(cell("rail", "expert", NOISY_EXPERT), cell("rail", "poor", NOISY_POOR),
                      cell("gail", "poor", [0.0] * 5))  # another method: not judged
-    result = claims.robustness_claim(cells, seed=0, reps=REPS)
+    result = claims.robustness_claim(cells, seed=0, reps=STREAM_REPS)
     expected = difference_interval([np.array(NOISY_POOR)], [np.array(NOISY_EXPERT)], "iqm",
-                                   reps=REPS, rng=keyed_generator(0, "robust", "Push", "poor"))
+                                   reps=STREAM_REPS,
+                                   rng=keyed_generator(0, "robust", "Push", "poor"))
     other = difference_interval([np.array(NOISY_POOR)], [np.array(NOISY_EXPERT)], "iqm",
-                                reps=REPS, rng=keyed_generator(0, "robust", "Push", "good"))
+                                reps=STREAM_REPS,
+                                rng=keyed_generator(0, "robust-final_success", "Push", "poor"))
     assert with_interval(expected, signed=True) != with_interval(other, signed=True)
     assert result.evidence == ("Push/poor - Push/expert (5 v 5 seeds): IQM difference "
                                + with_interval(expected, signed=True))
@@ -304,9 +326,9 @@ def test_robustness_on_auc_has_its_own_stream():
 
     cells = cells_of(cell("rail", "expert", NOISY_EXPERT, curves=curves(NOISY_EXPERT)),
                      cell("rail", "poor", NOISY_POOR, curves=curves(NOISY_POOR)))
-    result = claims.robustness_claim(cells, seed=0, reps=REPS, metric="auc")
+    result = claims.robustness_claim(cells, seed=0, reps=STREAM_REPS, metric="auc")
     expected = difference_interval([np.array(NOISY_POOR) / 2], [np.array(NOISY_EXPERT) / 2],
-                                   "iqm", reps=REPS,
+                                   "iqm", reps=STREAM_REPS,
                                    rng=keyed_generator(0, "robust-auc", "Push", "poor"))
     assert result.evidence.endswith("IQM difference " + with_interval(expected, signed=True))
     assert result.rule == claims.robustness_rule("auc") and result.metric == "auc"
@@ -351,14 +373,14 @@ def test_the_margin_on_its_keyed_stream():
                      cell("rail", "expert", [1.0] * 5, demo=1.0),  # expert: not judged
                      cell("rail", "none", [0.0] * 5),  # no demos: not judged
                      cell("gail", "poor", [0.0] * 5, demo=0.25))  # not rail
-    result = claims.margin_claim(cells, seed=0, reps=REPS)
-    own = interval_estimate([np.array(NOISY_POOR)], "iqm", reps=REPS,
+    result = claims.margin_claim(cells, seed=0, reps=STREAM_REPS)
+    own = interval_estimate([np.array(NOISY_POOR)], "iqm", reps=STREAM_REPS,
                             rng=keyed_generator(0, "final", "Push", "rail", "poor", "iqm"))
     margin = Interval(own.point - 0.25, own.low - 0.25, own.high - 0.25)
     verdict = claims._margin_verdict(margin, 0.20)
-    elsewhere = interval_estimate([np.array(NOISY_POOR)], "iqm", reps=REPS,
-                                  rng=keyed_generator(0, "final", "Push", "rail", "good", "iqm"))
-    assert (own.low, own.high) != (elsewhere.low, elsewhere.high)  # the stream shows
+    elsewhere = interval_estimate([np.array(NOISY_POOR)], "iqm", reps=STREAM_REPS,
+                                  rng=keyed_generator(0, "FINAL", "Push", "rail", "poor", "iqm"))
+    assert with_interval(own) != with_interval(elsewhere)  # the stream shows
     # IQM of 0.4 0.5 0.6 0.8 0.9: the mean of the middle three, 0.63
     assert result.evidence == (f"Push/poor (5 seeds): IQM 0.63 vs the demonstrations' 0.25, "
                                f"margin {with_interval(margin, signed=True)}: "
@@ -370,8 +392,8 @@ def test_the_margin_on_its_keyed_stream():
     on_auc = claims.margin_claim(
         cells_of(cell("rail", "poor", NOISY_POOR, demo=0.25,
                       curves=[make_curve([0], [f], 0) for f in NOISY_POOR])),
-        seed=0, reps=REPS, metric="auc")  # budget 0: auc is the one evaluation's success
-    own = interval_estimate([np.array(NOISY_POOR)], "iqm", reps=REPS,
+        seed=0, reps=STREAM_REPS, metric="auc")  # budget 0: auc is the one evaluation's
+    own = interval_estimate([np.array(NOISY_POOR)], "iqm", reps=STREAM_REPS,  # success
                             rng=keyed_generator(0, "auc", "Push", "rail", "poor", "iqm"))
     assert f"margin {number_interval(own, -0.25)}:" in on_auc.evidence
     assert on_auc.rule == claims.margin_rule("auc") and on_auc.metric == "auc"
@@ -626,3 +648,184 @@ def test_the_claims_table_and_the_verdict_matrix():
                            ("(f) beats BC", "final_success", "-", "not supported"))
     assert matrix.notes == ("The rules, the evidence and the reason for each inconclusive "
                             "verdict: `paper/tables/claims.md`.",)
+
+
+# --- several cells, controls and runs: orders, separators, and one few-seed cell -------------
+
+
+def test_every_control_is_reported_after_one_without_runs_or_a_single_budget():
+    cells = cells_of(cell("rail", "expert", [0.9] * 3), cell("rail-fixed-w", "expert", [0.4] * 3))
+    result = claims._comparison_claim("c", "VR helps", ["rail-no-vr", "rail-fixed-w"], cells,
+                                      seed=0, reps=REPS)
+    assert result.evidence == (
+        "rail-no-vr: no runs; rail-fixed-w, cells Push/expert (3 v 3 seeds): IQM rail - "
+        "rail-fixed-w = +0.50 [+0.50, +0.50]; P(rail > rail-fixed-w) = 1.00 [1.00, 1.00]")
+    assert result.verdict == Verdict(I, "no runs of rail-no-vr")
+    # gail beside rail cells of two budgets has no single one; gail-her beside one has
+    her = dataclasses.replace(gail_cell(), method="gail-her")
+    cells = cells_of(speed_cell("rail", 20_000),
+                     speed_cell("rail", 20_000, level="expert", budget=50_000),
+                     gail_cell(), gail_cell("expert"), her)
+    result = claims._comparison_claim("e", "beats GAIL", ["gail", "gail-her"], cells, seed=0,
+                                      reps=REPS, metric=AT_RAILS_BUDGET)
+    assert result.evidence.startswith(
+        "gail: no single rail budget; gail-her, cells Push/poor (3 v 3 seeds): IQM rail - "
+        "gail-her (X's success_at_100k) = +0.60 [+0.60, +0.60]")
+    assert result.verdict == Verdict(I, "no single rail budget on the cells of rail and gail")
+
+
+def test_the_reached_counts_are_out_of_each_sides_own_seeds():
+    cells = cells_of(speed_cell("rail", 20_000),
+                     speed_cell("rail-no-hc", 200_000, seeds=4))
+    result = claims._comparison_claim("d", "HC helps", ["rail-no-hc"], cells, seed=0,
+                                      reps=REPS, metric="steps_to_0.8")
+    assert "; reached 0.8: rail 3/3, rail-no-hc 0/4 seeds (the others" in result.evidence
+
+
+def test_one_few_seed_cell_among_several_leaves_a_verdict_inconclusive():
+    expert = cell("rail", "expert", [0.9] * 3)
+    robust = cells_of(expert, cell("rail", "poor", [0.9] * 2), cell("rail", "good", [0.9] * 3))
+    result = claims.robustness_claim(robust, seed=0, reps=REPS)
+    assert result.verdict == Verdict(I, "fewer than 3 seeds per cell")
+    assert result.evidence == (
+        "Push/poor - Push/expert (2 v 3 seeds): IQM difference +0.00 [+0.00, +0.00]; "
+        "Push/good - Push/expert (3 v 3 seeds): IQM difference +0.00 [+0.00, +0.00]")
+    margin = cells_of(cell("rail", "poor", [0.9] * 2, demo=0.25),
+                      cell("rail", "good", [0.9] * 3, demo=0.25))
+    assert claims.margin_claim(margin, seed=0, reps=REPS).verdict == Verdict(
+        I, "fewer than 3 seeds per cell")
+    result = convergence(*(run_rows(seed, FLAT) for seed in range(2)),
+                         *(run_rows(seed, FLAT, level="poor") for seed in range(3)))
+    assert result.verdict == Verdict(I, "fewer than 3 seeds per cell")
+
+
+def test_convergence_over_several_cells_lists_each_and_skips_the_short_and_the_others():
+    result = convergence(*(run_rows(seed, FLAT) for seed in range(3)),
+                         *(run_rows(seed, FLAT, level="poor") for seed in range(3)),
+                         *(run_rows(seed, window_curve(0.0, 0.9), level="poor", method="gail")
+                           for seed in range(3)))
+    assert result.evidence == (
+        "cells Push/expert (3 seeds), Push/poor (3 seeds): change of success over the last 5 "
+        "evaluations +0.00 [+0.00, +0.00]; steps_to_0.8 (mean of min(T, budget)): Push/expert "
+        "5k (3/3 reached), Push/poor 5k (3/3 reached); diagnostics finite throughout")
+    # a short rail cell first, then a long one: the long one is still judged
+    short_first = convergence(*(run_rows(seed, [0.5] * 9) for seed in range(3)),
+                              *(run_rows(seed, FLAT, level="poor") for seed in range(3)))
+    assert short_first.evidence.startswith("cells Push/poor (3 seeds): change")
+    assert short_first.verdict == Verdict(S)
+    # another method's cell first (Push/gail), then rail's (PickAndPlace/rail)
+    other_first = convergence(*(run_rows(seed, FLAT, method="gail") for seed in range(3)),
+                              *(run_rows(seed, FLAT, task="PickAndPlace") for seed in range(3)))
+    assert other_first.evidence.startswith("cells PickAndPlace/expert (3 seeds): change")
+
+
+def test_the_windows_are_the_last_five_and_the_five_before():
+    # 15 evaluations: 0 x5, 0.5 x5, 0.6 x5: 0.6 - 0.5 = +0.10 (the last ten: 0.55 - 0.5)
+    result = convergence(*(run_rows(seed, [0.0] * 5 + window_curve(0.5, 0.6))
+                           for seed in range(3)))
+    assert "last 5 evaluations +0.10 [+0.10, +0.10]" in result.evidence
+
+
+def raw_frame(*runs: list[dict]) -> pd.DataFrame:
+    return pd.DataFrame([row for rows in runs for row in rows])
+
+
+def test_diverged_runs_are_named_in_run_order_and_all_listed():
+    critic = [0.5] * 19 + [math.inf]
+    # seed 1's rows first in the table: the evidence still lists seed 0 first
+    frame = raw_frame(run_rows(1, FLAT, critic_loss=critic), run_rows(0, FLAT, critic_loss=critic))
+    result = claims.convergence_claim(frame, {}, seed=0, reps=REPS)
+    assert result.evidence.endswith("non-finite: diag_critic_loss of Push/expert seed 0, "
+                                    "diag_critic_loss of Push/expert seed 1")
+
+
+def test_a_run_without_a_run_id_is_still_checked():
+    rows = run_rows(0, FLAT, critic_loss=[0.5] * 19 + [math.inf])
+    for row in rows:
+        row["run_id"] = None
+    result = claims.convergence_claim(raw_frame(rows), {}, seed=0, reps=REPS)
+    assert result.verdict == Verdict(N)
+    assert "non-finite: diag_critic_loss of Push/expert seed 0" in result.evidence
+
+
+def test_two_runs_of_one_seed_are_told_apart_by_their_run_ids():
+    # one run records its critic from the start, a rerun of the seed from its 6th evaluation:
+    # each finite from its first record, but interleaved by env step they would alternate
+    first = run_rows(0, FLAT, critic_loss=[0.5] * 20)
+    rerun = run_rows(0, FLAT, critic_loss=[math.nan] * 5 + [0.5] * 15)
+    for row in rerun:
+        row["run_id"] = "rerun"
+    result = claims.convergence_claim(raw_frame(first, rerun), {}, seed=0, reps=REPS)
+    assert "diagnostics finite throughout" in result.evidence
+
+
+def test_a_repeated_step_keeps_its_record_order():
+    # a run resumed at its first evaluation records step 0 twice: before any update (critic
+    # missing), then after; in record order the critic is finite from its first record on.
+    # (numpy's default sort reorders equal steps in a table of this size.)
+    runs = []
+    for seed in range(3):
+        rows = run_rows(seed, [0.0] * 11, critic_loss=[math.nan] + [0.5] * 10)
+        for i, row in enumerate(rows):
+            row["env_steps"] = max(i - 1, 0) * 1000
+        runs.append(rows)
+    result = claims.convergence_claim(raw_frame(*runs), {}, seed=0, reps=REPS)
+    assert "diagnostics finite throughout" in result.evidence
+
+
+def test_diagnostics_held_as_objects_are_read_as_floats():
+    # a column pandas keeps as objects (None for a missing record, e.g. an all-None bound)
+    frame = raw_frame(*(run_rows(seed, FLAT) for seed in range(3)))
+    frame["diag_q_mean"] = pd.Series([None] + [1.0] * (len(frame) - 1), dtype=object)
+    frame["diag_q_upper_bound"] = pd.Series([None] * len(frame), dtype=object)
+    frame["diag_critic_loss"] = pd.Series([None] + [0.5] * (len(frame) - 1), dtype=object)
+    result = claims.convergence_claim(frame, {}, seed=0, reps=REPS)
+    assert result.evidence.endswith("diagnostics finite throughout")
+
+
+def test_an_infinite_q_is_divergence_once_not_also_beyond_its_bound():
+    q = [1.0] * 19 + [math.inf]
+    frame = raw_frame(run_rows(0, FLAT, q_mean=q, q_upper_bound=[10.0] * 20))
+    result = claims.convergence_claim(frame, {}, seed=0, reps=REPS)
+    assert result.evidence.endswith("non-finite: diag_q_mean of Push/expert seed 0")
+    assert "Q beyond" not in result.evidence
+
+
+def test_each_task_is_judged_on_its_own_results():
+    judged = evaluate(*(run_rows(seed, FLAT, task="PickAndPlace") for seed in range(3)),
+                      *(run_rows(seed, window_curve(0.2, 0.9)) for seed in range(3)))
+    pooled, push, pick = judged[-3:]  # (g)
+    assert (pooled.tasks, push.tasks, pick.tasks) == ("Push + PickAndPlace", "Push",
+                                                      "PickAndPlace")
+    assert push.evidence.startswith("cells Push/expert (3 seeds): change of success over the "
+                                    "last 5 evaluations +0.70 [+0.70, +0.70]")
+    assert push.verdict == Verdict(N)
+    assert pick.evidence.startswith("cells PickAndPlace/expert (3 seeds): change of success "
+                                    "over the last 5 evaluations +0.00 [+0.00, +0.00]")
+    assert pick.verdict == Verdict(S)
+
+
+def test_the_claims_are_judged_on_the_seed_given():
+    # ten noisy seeds a cell and few resamples: another stream prints other intervals (of
+    # seeds 1-100, none prints (a)'s or (b)'s evidence of seed 0, and two (g)'s)
+    def curve(d: float) -> list[float]:
+        return [0.0] * 5 + window_curve(0.4, 0.4 + d)
+
+    expert = [0.53, -0.23, 0.31, -0.02, 0.15, 0.44, -0.35, 0.08, 0.26, -0.12]
+    poor = [0.21, -0.38, 0.47, 0.02, -0.16, 0.33, -0.27, 0.12, 0.58, -0.05]
+    frame = pd.DataFrame([row for seed, d in enumerate(expert) for row in run_rows(seed, curve(d))]
+                         + [row for seed, d in enumerate(poor)
+                            for row in run_rows(seed, curve(d), level="poor")])
+    frame.loc[frame["demo_level"] == "poor", "demo_success_rate"] = 0.25
+    frame["demo_level"] = frame["demo_level"].astype("string")
+    inputs = prepare(frame, source="a synthetic table")
+    judged = {(c.key, c.metric): c for c in claims.evaluate_claims(
+        inputs.results, inputs.cells, seed=0, reps=STREAM_REPS)}
+    for key, direct in (
+            ("a", claims.robustness_claim(inputs.cells, seed=0, reps=STREAM_REPS)),
+            ("b", claims.margin_claim(inputs.cells, seed=0, reps=STREAM_REPS)),
+            ("g", claims.convergence_claim(inputs.results, inputs.cells, seed=0,
+                                           reps=STREAM_REPS))):
+        assert judged[(key, "final_success")] == dataclasses.replace(direct, tasks="Push")
+    other = claims.robustness_claim(inputs.cells, seed=1, reps=STREAM_REPS)
+    assert other.evidence != judged[("a", "final_success")].evidence  # the seed shows
