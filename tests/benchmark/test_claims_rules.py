@@ -167,20 +167,31 @@ def test_a_comparison_claim_by_hand():
 
 def test_comparison_claims_judges_each_metric_by_one_rule():
     def flat(finals):
-        return [make_curve([0, 10], [f, f], 10) for f in finals]
+        return [make_curve([0, 10], [f, f], 10) for f in finals]  # auc = final success
 
     cells = cells_of(cell("rail", "expert", [0.9] * 3, curves=flat([0.9] * 3)),
                      cell("bc", "expert", [0.4] * 3, curves=flat([0.4] * 3)))
-    default = claims.comparison_claims("f", "beats BC", ["bc"], cells, seed=0, reps=REPS)
-    assert [c.metric for c in default] == list(claims.CLAIM_METRICS["f"])
-    assert default[0] == claims._comparison_claim("f", "beats BC", ["bc"], cells, seed=0,
-                                                  reps=REPS)
     chosen = claims.comparison_claims("f", "beats BC", ["bc"], cells, seed=0, reps=REPS,
                                       metrics=("auc", "final_success"))
     assert [c.metric for c in chosen] == ["auc", "final_success"]
     assert chosen[0].evidence.startswith("bc, cells Push/expert (3 v 3 seeds): IQM rail - bc "
-                                         "= +0.50 [+0.50, +0.50]")  # a flat curve's auc
+                                         "= +0.50 [+0.50, +0.50]")
     assert [c.verdict for c in chosen] == [Verdict(S), Verdict(S)]
+    # by default on the claim's metrics, each on the stream of the seed given (ten noisy
+    # seeds a side and few resamples: another seed prints another interval)
+    rail = [0.93, 0.17, 0.71, 0.38, 0.55, 0.02, 0.84, 0.29, 0.62, 0.46]
+    bc = [0.81, 0.23, 0.57, 0.95, 0.34, 0.68, 0.12, 0.46, 0.05, 0.77]
+    noisy = cells_of(cell("rail", "expert", rail, curves=flat(rail)),
+                     cell("bc", "expert", bc, curves=flat(bc)))
+    default = claims.comparison_claims("d", "HC helps", ["bc"], noisy, seed=0, reps=STREAM_REPS)
+    assert [c.metric for c in default] == list(claims.CLAIM_METRICS["d"])
+    assert default == [claims._comparison_claim("d", "HC helps", ["bc"], noisy, seed=0,
+                                                reps=STREAM_REPS, metric=metric)
+                       for metric in claims.CLAIM_METRICS["d"]]
+    other = claims._comparison_claim("d", "HC helps", ["bc"], noisy, seed=1, reps=STREAM_REPS,
+                                     metric="auc")
+    assert other.evidence != default[0].evidence
+
 
 def test_a_control_without_runs_or_common_cells():
     cells = cells_of(cell("rail", "expert", [0.9] * 3), cell("bc", "poor", [0.4] * 3))
