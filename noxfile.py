@@ -28,7 +28,11 @@ def tests(session: nox.Session) -> None:
     """The pytest suite (what CI runs); with Gymnasium-Robotics, so the tests that compare
     with FetchPush-v4 and train on it run too, and Minari, so the export's round trip runs."""
     install_project(session, "dev", "fetch", "ray", "tune", "minari")
-    session.run("pytest", *session.posargs, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    # One pytest-xdist worker per CPU (the suite's heavy tests are single-threaded trainings
+    # and subprocesses that wait); --dist loadgroup keeps an xdist_group on one worker (the
+    # Ray tests share one Ray instance). `-- -n 0` runs it in this process.
+    session.run("pytest", "-n", "auto", "--dist", "loadgroup", "--durations=15",
+                *session.posargs, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
 
 
 @nox.session(python=PYTHON)

@@ -263,7 +263,8 @@ def test_bad_config_fields_name_themselves() -> None:
 
 @pytest.mark.slow
 def test_rail_learns_reach_from_ten_expert_demos() -> None:
-    """Learning check: measured 0.95 success after 2000 env steps (10 demos, seed 0)."""
+    """Learning check: measured 1.0 success after 2000 env steps (10 demos, seed 0; 0.15 at
+    1000, imitation weight 0.81 at 2000 and 0.47 at 3000)."""
     env = tasks.make("Reach")
     policy = expert_policy("Reach")
     demos = [run_episode(env, policy, seed=1000 + i) for i in range(10)]
@@ -271,6 +272,7 @@ def test_rail_learns_reach_from_ten_expert_demos() -> None:
     records = get_method("rail").train(
         lambda: tasks.make("Reach"), demos, 3000, 0,
         evaluation=EvaluationConfig(every_env_steps=1000, episodes=20),
+        recorder=lambda record: record.success_rate >= 0.8,  # stop once solved
     )
     assert records[0].success_rate < 0.5
     assert max(r.success_rate for r in records[-2:]) >= 0.8

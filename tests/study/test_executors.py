@@ -15,6 +15,9 @@ from tests.study.test_study import curves, fake_spec
 
 ray = pytest.importorskip("ray")
 
+# One worker runs both tests, so they share the module's Ray instance (about 15 s to start).
+pytestmark = pytest.mark.xdist_group("ray")
+
 TIMING_COLUMNS = ("wall_s", "run_directory", "host", "cpu")
 """Columns that differ between executions by nature (time, place)."""
 

@@ -354,7 +354,9 @@ def _env() -> dict[str, str]:
 
 def test_two_runners_on_one_study_train_each_run_once(tmp_path: Path) -> None:
     log = tmp_path / "trains.log"
-    spec = fake_spec(tmp_path, seeds=(0, 1, 2, 3), sleep_per_cycle_s=0.1, log_file=str(log))
+    # 4 s a run: one runner alone would need 16 s for the four, so both get work even when
+    # one starts seconds after the other (its imports and worker spawn on a busy machine).
+    spec = fake_spec(tmp_path, seeds=(0, 1, 2, 3), sleep_per_cycle_s=1.0, log_file=str(log))
     out = tmp_path / "study"
     runners = [subprocess.Popen(_study_command(spec, out, "--workers", "1"), cwd=REPO,
                                 env=_env()) for _ in range(2)]
