@@ -13,12 +13,13 @@ finished runs and trains the rest from the start.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sqlite3
-import tempfile
 from collections.abc import Iterator
+from contextlib import closing
 from pathlib import Path
+
+from benchmark.common.fileio import atomic_output
 
 STORAGE_FILE = "tuning.db"
 """The storage's file name in a state folder and in a runs folder."""
@@ -55,27 +56,18 @@ def _backup(source: Path, target: Path) -> None:
     """A consistent copy of the SQLite file ``source`` at ``target``, written atomically."""
     if not source.is_file():
         raise TuneStateError(f"{source}: no SQLite storage there")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
-    os.close(handle)
-    try:
-        with sqlite3.connect(f"file:{source}?mode=ro", uri=True, timeout=60) as reader, \
-                sqlite3.connect(temporary) as writer:
-            reader.backup(writer)
-        os.replace(temporary, target)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    # closing(): a connection's own context manager commits but leaves it open
+    with atomic_output(target) as temporary, \
+            closing(sqlite3.connect(f"file:{source}?mode=ro", uri=True, timeout=60)) as reader, \
+            closing(sqlite3.connect(temporary)) as writer:
+        reader.backup(writer)
 
 
 def _copy_record(run: Path, target: Path) -> None:
-    target.mkdir(parents=True, exist_ok=True)
     for name in RECORD_FILES:
         if (run / name).exists():
-            handle, temporary = tempfile.mkstemp(dir=target, prefix=f".{name}.")
-            os.close(handle)
-            shutil.copyfile(run / name, temporary)
-            os.replace(temporary, target / name)
+            with atomic_output(target / name) as temporary:
+                shutil.copyfile(run / name, temporary)
 
 
 def snapshot(storage: str, runs_dir: Path | str, state_dir: Path | str) -> tuple[Path, int]:
