@@ -393,11 +393,11 @@ DEFAULT_LEADERBOARD_OUT = SCRATCH / "leaderboard.md"
 
 
 def _paper(args: argparse.Namespace) -> int:
-    from benchmark.report.paper import read_inputs, write_paper
+    from benchmark.report.paper import read_inputs, with_companions, write_paper
     from benchmark.report.stats import DEFAULT_REPS
 
-    inputs = read_inputs(args.results, spec=args.spec, study=args.study,
-                         crosscheck=args.crosscheck, tuned=args.tuned)
+    inputs = with_companions(read_inputs(args.results, spec=args.spec, study=args.study),
+                             crosscheck=args.crosscheck, tuned=args.tuned)
     out = args.out or DEFAULT_PAPER_OUT
     for path in write_paper(inputs, out, seed=args.seed, reps=args.reps or DEFAULT_REPS):
         print(path)
