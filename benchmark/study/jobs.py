@@ -56,6 +56,9 @@ class RunOutcome:
     reason: str | None = None
     host: str = ""
     seconds: float = 0.0
+    trained: bool = False
+    """Whether this attempt trained (a run another runner finished meanwhile is "done" too,
+    but not trained by this one)."""
 
 
 @contextlib.contextmanager
@@ -122,4 +125,4 @@ def execute_run(job: RunJob) -> RunOutcome:
                               host, time.perf_counter() - start)
         state = "stopped" if result.stopped_early else "done"
         return RunOutcome(job.spec.run_id, state, host=host,
-                          seconds=time.perf_counter() - start)
+                          seconds=time.perf_counter() - start, trained=True)

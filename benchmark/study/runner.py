@@ -478,8 +478,9 @@ class StudyReport:
 
     @property
     def trained_now(self) -> int:
-        """Runs this invocation trained to the end."""
-        return sum(1 for outcome in self.outcomes if outcome.state == "done")
+        """Runs this invocation trained to the end (not those it found finished by another
+        runner)."""
+        return sum(1 for outcome in self.outcomes if outcome.state == "done" and outcome.trained)
 
     @property
     def trained(self) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -359,12 +360,17 @@ def test_two_runners_on_one_study_train_each_run_once(tmp_path: Path) -> None:
     spec = fake_spec(tmp_path, seeds=(0, 1, 2, 3), sleep_per_cycle_s=1.0, log_file=str(log))
     out = tmp_path / "study"
     runners = [subprocess.Popen(_study_command(spec, out, "--workers", "1"), cwd=REPO,
-                                env=_env()) for _ in range(2)]
-    assert [runner.wait(timeout=120) for runner in runners] == [0, 0]
+                                env=_env(), stdout=subprocess.PIPE, text=True)
+               for _ in range(2)]
+    printed = [runner.communicate(timeout=120)[0] for runner in runners]
+    assert [runner.returncode for runner in runners] == [0, 0]
     trained = sorted(line.split()[0] for line in log.read_text().splitlines())
     assert trained == ["0", "1", "2", "3"]  # each seed trained exactly once, by one runner
     assert len({line.split()[2] for line in log.read_text().splitlines()}) == 2  # both worked
     assert study_status(out).counts["done"] == 4
+    # Each runner counts only what it trained, not the runs it waited on and found done.
+    by_runner = [int(re.search(r"\((\d+) this time\)", text).group(1)) for text in printed]
+    assert sum(by_runner) == 4 and min(by_runner) >= 1
 
 
 def test_sigkill_mid_run_then_rerun_finishes_every_run_once(tmp_path: Path) -> None:
