@@ -944,8 +944,9 @@ def load_tuned_params(task: str, method: str, demo_level: str | None = None,
     path = tried[-1]
     if not path.exists():
         demos = f" --demos {demo_level}" if demo_level else ""
-        raise FileNotFoundError(f"{' nor '.join(map(str, tried))}: no tuned parameters for "
-                                f"{method} on {task}; make them with `nox -s tune -- --method "
+        looked = " or ".join(map(str, tried))
+        raise FileNotFoundError(f"no tuned parameters for {method} on {task} (no file {looked}); "
+                                f"make them with `nox -s tune -- --method "
                                 f"{method} --task {task}{demos}` (or the tuning protocol: "
                                 "`railbench tune report`, ablations/tuning.toml)")
     try:

@@ -310,7 +310,7 @@ def test_tuned_files_round_trip_and_bad_ones_name_the_file_and_field(tmp_path: P
     assert tune.load_tuned_params("Push", "rail", "poor", root=tmp_path) == params
 
     with pytest.raises(FileNotFoundError,
-                       match=r"rail-expert\.toml nor .*/rail\.toml.*nox -s tune"):
+                       match=r"no file .*rail-expert\.toml or .*/rail\.toml.*nox -s tune"):
         tune.load_tuned_params("Push", "rail", "expert", root=tmp_path)
     with pytest.raises(ValueError, match=r"tuning\.demo_levels.*'poor'"):
         _write(tmp_path, "rail-good.toml", text)

@@ -161,8 +161,8 @@ def test_tuned_parameters_join_the_overrides_which_win(tmp_path: Path, monkeypat
             "methods": {"rail": {"tuned": True, "demo_levels": ["poor"],
                                  "overrides": {"actor_lr": 5e-4,
                                                "discriminator": {"batch_size": 64}}}}}
-    with pytest.raises(FileNotFoundError,
-                       match=r"Push/rail-poor\.toml nor .*Push/rail\.toml: no tuned parameters"):
+    with pytest.raises(FileNotFoundError, match=r"no tuned parameters for rail on Push "
+                       r"\(no file .*Push/rail-poor\.toml or .*Push/rail\.toml\)"):
         expand_runs(parse_study_spec(data))
     (tmp_path / "Push").mkdir()
     (tmp_path / "Push" / "rail-poor.toml").write_text(textwrap.dedent("""\
