@@ -554,7 +554,8 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     actions = study.add_subparsers(dest="study_command", required=True)
     run = actions.add_parser("run", help="run every run of SPEC not yet done into --out "
                                          "(rerun to resume)")
-    run.add_argument("spec", help="a spec file, or a profile name: smoke, reduced, paper")
+    run.add_argument("spec", help="a spec file, or a profile name: ablations/<name>.toml "
+                                 "(smoke, reduced, paper, tuned, fetch-crosscheck, ...)")
     run.add_argument("--out", type=Path, default=None,
                      help="study directory (default: runs/studies/<study name>, outside the "
                           "committed record; give results/studies/<name> to add to it; every "
@@ -619,7 +620,8 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
 
     # Commands with their own module's parser, dispatched by main() (their imports are
     # heavy, so they are not built for every command); listed here for --help.
-    commands.add_parser("tune", help="Optuna tuning of one method (`railbench tune --help`)")
+    commands.add_parser("tune", help="Optuna tuning: one study, or the tuning protocol "
+                                     "(`railbench tune --help`)")
     commands.add_parser("verify", help="the quick reproduction check: replay a few committed "
                                        "runs' first env steps at their commits "
                                        "(`railbench verify --help`)")

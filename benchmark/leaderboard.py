@@ -1,10 +1,11 @@
 """Join the leaderboard: run a registered method under the standard protocol, then rebuild
 ``results/leaderboard.md`` from every results table that shares that protocol.
 
-The protocol is a profile's (``reduced`` by default: Push, 200k env steps, 3 seeds, the
-expert and poor demonstrations, the same evaluation), so a new method is ranked on the
-runs the reference methods were ranked on. Its study lives in
-``results/studies/leaderboard/<method>/`` with the spec it ran (the profile's, with only
+The protocol is a profile's (``reduced`` by default: Push at 200k env steps and
+PickAndPlace at 150k, 3 seeds, the expert and poor demonstrations, the same evaluation),
+so a new method is ranked on the runs the reference methods were ranked on. Its study
+lives in ``runs/leaderboard/<method>/`` (``--entries``; the committed entries:
+``results/studies/leaderboard/<method>/``) with the spec it ran (the profile's, with only
 this method), resumable like any study::
 
     railbench leaderboard --method my-method [--plugin my_package.methods]

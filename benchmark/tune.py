@@ -1123,11 +1123,13 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None, prog: str = PROG) -> int:
+def main(argv: Sequence[str] | None = None, prog: str = PROG,
+         parser: argparse.ArgumentParser | None = None) -> int:
     """``python -m benchmark.tune --method M --task T [--demos L] ...`` (or ``railbench
-    tune ...``: ``prog``, recorded as the command with ``argv``)."""
+    tune ...``: ``prog``, recorded as the command with ``argv``; ``parser``: the caller's,
+    built on :func:`build_parser`, for its help text)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser(prog).parse_args(argv)
+    args = (parser or build_parser(prog)).parse_args(argv)
     args.command_line = [*prog.split(), *argv]
     return run(args)
 

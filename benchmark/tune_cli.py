@@ -19,7 +19,7 @@ PROTOCOL_ACTIONS = ("work", "spaces", "report", "snapshot", "restore")
 
 
 def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
-    """The parser of the protocol's commands (work, spaces, report)."""
+    """The parser of the protocol's commands (work, spaces, report, snapshot, restore)."""
     parser = argparse.ArgumentParser(prog=prog, description="The tuning protocol's commands.")
     actions = parser.add_subparsers(dest="action", required=True)
     work_parser = actions.add_parser("work", help="one worker of the protocol's studies")
@@ -30,7 +30,8 @@ def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentPars
                                                "records into a folder to commit")
     back = actions.add_parser("restore", help="put a snapshot back under a new runs folder")
     for sub in (work_parser, spaces, report):
-        sub.add_argument("--protocol", type=Path, default=tune_protocol.DEFAULT_PROTOCOL)
+        sub.add_argument("--protocol", type=Path, default=tune_protocol.DEFAULT_PROTOCOL,
+                         help="the tuning protocol file (default: %(default)s)")
     snap.add_argument("--storage", required=True, help="the workers' SQLite storage URL")
     snap.add_argument("--runs", type=Path, required=True, help="the workers' --out")
     for sub in (snap, back):
@@ -82,7 +83,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int
     (``benchmark.tune.main``)."""
     argv_list = list(sys.argv[1:] if argv is None else argv)
     if not argv_list or argv_list[0] not in PROTOCOL_ACTIONS:
-        return tune.main(argv_list, prog)
+        return tune.main(argv_list, prog, build_parser(prog))
     args = build_protocol_parser(prog).parse_args(argv_list)
     if args.action in ("snapshot", "restore"):
         try:

@@ -303,8 +303,8 @@ def load_study_spec(path: Path | str) -> StudySpec:
 
 
 def resolve_spec_path(spec: str | Path) -> Path:
-    """A spec file path, or a profile name (``smoke``, ``reduced``, ``paper``) of
-    ``ablations/<name>.toml``."""
+    """A spec file path, or a profile name: any ``ablations/<name>.toml`` (``smoke``,
+    ``reduced``, ``paper``, ``tuned``, ``fetch-crosscheck``, ...)."""
     path = Path(spec)
     if path.suffix == ".toml" or path.is_file():
         return path
