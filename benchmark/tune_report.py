@@ -2,10 +2,12 @@
 
 Writes, each file atomically:
 
-- ``<tuned>/<task>/<method>.toml`` per method (``benchmark.tune.write_tuned``: the best
-  trial's parameters, with the protocol recorded in ``[tuning.protocol]``) and its
-  importance plot; for each task in the method's ``transfer_to``, ``<tuned>/<task2>/
-  <method>.toml``, the same parameters marked ``applied_to_task`` (tuned on ``task``);
+- ``<tuned>/<task>/<method>.toml`` per method whose study is done (the protocol's trial
+  count complete or pruned, none running; until then the table says how far it is and no
+  file is written): the best trial's parameters (``benchmark.tune.write_tuned``), with the
+  protocol recorded in ``[tuning.protocol]``, and its importance plot; for each task in
+  the method's ``transfer_to``, ``<tuned>/<task2>/<method>.toml``, the same parameters
+  marked ``applied_to_task`` (tuned on ``task``);
 - ``<out>/tuning.md``: method | trials complete/pruned/failed | core-hours | the reference
   parameters' objective | the best objective | the chosen parameters;
 - ``<out>/history.png``: the best objective so far against the trial number, every method
@@ -60,6 +62,16 @@ class MethodSummary:
     code: list[str]
     """The trials' runs' code: ``<commit>`` (``+dirty`` when not from a clean tree), each
     segment of every run counted."""
+
+    def unfinished(self, trials: int) -> str | None:
+        """Why the study is not done with the protocol's ``trials`` (None once it is):
+        fewer complete or pruned trials than that, or a trial still running."""
+        finished = self.complete + self.pruned
+        if finished < trials:
+            return f"{finished} of {trials} trials finished"
+        if self.running:
+            return f"{self.running} trial(s) still running"
+        return None
 
 
 def run_core_hours(trial_directory: Path) -> float:
@@ -147,10 +159,15 @@ def table_markdown(protocol: TuningProtocol, rows: Sequence[MethodSummary],
         budget = protocol.budgets[row.method].budget_env_steps
         running = f" (+{row.running} running)" if row.running else ""
         best = "–" if row.best_value is None else f"{row.best_value:.3f} ({row.best_trial})"
+        why = row.unfinished(protocol.trials)
+        chosen = (_params(row.best_params) if why is None
+                  else f"none yet (tuning unfinished: {why}; best so far {best})")
+        if why is not None:
+            best = "–"
         lines.append(f"| {row.method} | {budget if budget else 'offline (epochs)'} | "
                      f"{row.complete}/{row.pruned}/{row.failed}{running} | "
                      f"{row.core_hours:.2f} | {_number(row.reference_value)} | {best} | "
-                     f"{_params(row.best_params)} |")
+                     f"{chosen} |")
     code = sorted(set().union(*(row.code for row in rows)))
     lines += ["", f"Trial runs' code (commit of every run segment): "
                   f"{', '.join(f'`{c}`' for c in code) if code else 'none yet'}."]
@@ -216,7 +233,12 @@ def report(protocol: TuningProtocol, *, storage: str, runs_dir: Path | str,
             print(f"{method}: no study {config.resolved_study_name!r} in "
                   f"{describe_storage(storage)} yet", file=sys.stderr)
             continue
-        rows.append(summarize(study, config))
+        row = summarize(study, config)
+        rows.append(row)
+        why = row.unfinished(protocol.trials)
+        if why is not None:  # a tuned file from part of the budget would read as the result
+            print(f"{method}: no tuned file yet ({why})", file=sys.stderr)
+            continue
         result = write_tuned(study, config, command, protocol_record=protocol.record())
         if result.tuned_file is None:
             continue

@@ -232,3 +232,26 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     assert "| ddpg-her | `polyak` | [0.9, 0.99] | linear | 0.95 |" in \
         (tmp_path / "out" / "search-spaces.md").read_text()
     assert tmp_path / "tuned" / "Push" / "ddpg-her.toml" in written
+
+
+def test_the_report_writes_no_tuned_file_before_the_trial_count(tmp_path: Path) -> None:
+    from benchmark import tune_report
+
+    path = _protocol(tmp_path, trials=1, seeds=(10000,))
+    storage = str(tmp_path / "journal.log")
+    runs_dir = tmp_path / "runs"
+    tune_protocol.work(tune_protocol.load_protocol(path), storage=storage, out_dir=runs_dir,
+                       log=lambda text: None)
+    path.write_text(path.read_text().replace("trials = 1", "trials = 2"))  # one more due
+    written = tune_report.report(tune_protocol.load_protocol(path), storage=storage,
+                                 runs_dir=runs_dir, out_dir=tmp_path / "out",
+                                 tuned_root=tmp_path / "tuned")
+    assert not (tmp_path / "tuned").exists()
+    assert written == [tmp_path / "out" / name
+                       for name in ("tuning.md", "history.png", "search-spaces.md")]
+    row = next(line for line in (tmp_path / "out" / "tuning.md").read_text().splitlines()
+               if line.startswith("| ddpg-her |"))
+    cells = [cell.strip() for cell in row.split("|")[1:-1]]
+    assert cells[2] == "1/0/0" and cells[5] == "–"
+    assert cells[6].startswith("none yet (tuning unfinished: 1 of 2 trials finished; "
+                               "best so far ")
