@@ -155,8 +155,14 @@ def table_markdown(protocol: TuningProtocol, rows: Sequence[MethodSummary],
         "| method | trial budget (env steps) | trials complete/pruned/failed | core-hours "
         "| reference objective | best objective (trial) | chosen parameters |",
         "|---|---|---|---|---|---|---|"]
-    for row in rows:
-        budget = protocol.budgets[row.method].budget_env_steps
+    started = {row.method: row for row in rows}
+    for method in protocol.methods:
+        steps = protocol.budgets[method].budget_env_steps
+        budget = str(steps) if steps else "offline (epochs)"
+        if method not in started:
+            lines.append(f"| {method} | {budget} | not started | 0.00 | – | – | none yet |")
+            continue
+        row = started[method]
         running = f" (+{row.running} running)" if row.running else ""
         best = "–" if row.best_value is None else f"{row.best_value:.3f} ({row.best_trial})"
         why = row.unfinished(protocol.trials)
@@ -164,7 +170,7 @@ def table_markdown(protocol: TuningProtocol, rows: Sequence[MethodSummary],
                   else f"none yet (tuning unfinished: {why}; best so far {best})")
         if why is not None:
             best = "–"
-        lines.append(f"| {row.method} | {budget if budget else 'offline (epochs)'} | "
+        lines.append(f"| {row.method} | {budget} | "
                      f"{row.complete}/{row.pruned}/{row.failed}{running} | "
                      f"{row.core_hours:.2f} | {_number(row.reference_value)} | {best} | "
                      f"{chosen} |")

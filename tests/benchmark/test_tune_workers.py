@@ -255,3 +255,6 @@ def test_the_report_writes_no_tuned_file_before_the_trial_count(tmp_path: Path) 
     assert cells[2] == "1/0/0" and cells[5] == "–"
     assert cells[6].startswith("none yet (tuning unfinished: 1 of 2 trials finished; "
                                "best so far ")
+    protocol = tune_protocol.load_protocol(path)
+    assert "| ddpg-her | 300 | not started | 0.00 | – | – | none yet |" in \
+        tune_report.table_markdown(protocol, [], storage).splitlines()
