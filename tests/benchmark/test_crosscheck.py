@@ -154,3 +154,36 @@ def test_paper_writes_the_crosscheck_table_and_the_readme_sentence(tmp_path) -> 
     table = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=REPS)
     assert crosscheck.summary_sentence([row[-1] for row in table.rows]) in block
     assert "crosscheck.md" in block and "old" not in block
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="defect: the verdict compares float-rounded ends with the margin, so "
+                          "an interval exactly at +-0.10 transfers or differs by rounding "
+                          "(0.30 - 0.20 transfers, 0.40 - 0.30 differs); drop this mark with "
+                          "the fix")
+def test_an_interval_exactly_at_the_margin_gets_one_verdict_whatever_the_rounding() -> None:
+    # Every pair's final-success difference is exactly 0.10 (or -0.10) at every resample, an
+    # interval touching the band, so within it: "transfers", as verdict() rules for exact
+    # ends. The auc differences are 0.10 / 2 * 0.75 = 0.075, well inside.
+    verdicts = {}
+    for ours_final, fetch_final in ((0.3, 0.2), (0.4, 0.3), (0.5, 0.4), (0.3, 0.4)):
+        ours = pd.DataFrame(_runs("reduced", "Push", "rail", "expert",
+                                  [[0.0, ours_final, ours_final]] * 3))
+        fetch = pd.DataFrame(_runs("fetch-crosscheck", "FetchPush-v4", "rail", "expert",
+                                   [[0.0, fetch_final, fetch_final]] * 3))
+        row = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=200).rows[0]
+        assert row[5] in ("+0.10 [+0.10, +0.10]", "-0.10 [-0.10, -0.10]")
+        verdicts[(ours_final, fetch_final)] = row[-1]
+    assert set(verdicts.values()) == {"transfers"}, verdicts
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="defect (latent: crosscheck_table guards it): verdict() of no "
+                          "intervals, all() of nothing, is 'transfers'; drop this mark with "
+                          "the fix")
+def test_the_verdict_of_no_intervals_is_not_transfers() -> None:
+    try:
+        judged = crosscheck.verdict([])
+    except ValueError:
+        judged = None
+    assert judged != "transfers"
