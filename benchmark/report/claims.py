@@ -45,6 +45,7 @@ from benchmark.report.stats import (
     difference_interval,
     interval_estimate,
     keyed_generator,
+    settled,
 )
 from benchmark.report.tables import (
     METRIC_NOTE,
@@ -174,7 +175,9 @@ class ClaimResult:
 
 
 def interval_verdict(interval: Interval, threshold: float = 0.0) -> Verdict:
-    """Supported if the interval lies above ``threshold``, not supported if below it."""
+    """Supported if the interval lies above ``threshold``, not supported if below it (ends
+    :func:`~benchmark.report.stats.settled`)."""
+    interval = settled(interval)
     if interval.low > threshold:
         return Verdict(SUPPORTED)
     if interval.high < threshold:
@@ -326,6 +329,7 @@ def robustness_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
 
 
 def _margin_verdict(interval: Interval, margin: float) -> Verdict:
+    interval = settled(interval)
     if interval.low > margin:
         return Verdict(SUPPORTED)
     if interval.high < margin:
@@ -408,8 +412,8 @@ def convergence_claim(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, s
         few |= cell.runs < MIN_SEEDS
     parts = []
     if strata:
-        change = interval_estimate(strata, "mean", reps=reps,
-                                   rng=keyed_generator(seed, "plateau", *labels))
+        change = settled(interval_estimate(strata, "mean", reps=reps,
+                                           rng=keyed_generator(seed, "plateau", *labels)))
         parts.append(f"cells {', '.join(labels)}: change of success over the last "
                      f"{PLATEAU_WINDOW} evaluations {with_interval(change, signed=True)}")
     steps = [f"{key[0]}/{key[2]} {metric_number(STEPS, float(np.mean(cell.values(STEPS))))} "

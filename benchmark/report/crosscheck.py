@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 import tasks
+from benchmark.report import claims
 from benchmark.report.cells import check_columns, run_curve
 from benchmark.report.metrics import get_metric
 from benchmark.report.stats import (
@@ -28,6 +29,7 @@ from benchmark.report.stats import (
     difference_interval,
     interval_estimate,
     keyed_generator,
+    settled,
 )
 from benchmark.report.tables import NO_RUNS, Table, cell_interval, with_interval
 
@@ -48,8 +50,9 @@ METRICS: tuple[str, ...] = ("final_success", "auc")
 """The metrics compared; the verdict needs both."""
 MARGIN = 0.10
 """Half width of the band a difference must lie in to count as transferring."""
-MIN_SEEDS = 2
-"""Fewer finished seeds on a side than this: no interval to judge, no verdict."""
+MIN_SEEDS = claims.MIN_SEEDS
+"""Fewer finished seeds on a side than this: no verdict (the claims' minimum: the issue's 3
+seeds a cell; a bootstrap over two seeds knows little of the spread)."""
 TRANSFERS, DIFFERS, INCONCLUSIVE = "transfers", "differs", "inconclusive"
 TOO_FEW_SEEDS = "too few seeds"
 SUMMARY_START = "Cross-check result:"
@@ -61,7 +64,12 @@ RULE_NOTE = (f"Verdict (fixed before the runs, ablations/fetch-crosscheck.toml):
 
 
 def verdict(differences: Sequence[Interval], margin: float = MARGIN) -> str:
-    """The pre-registered rule over the differences' intervals (one per metric)."""
+    """The pre-registered rule over the differences' intervals, one per metric of
+    :data:`METRICS` (the rule needs both), each :func:`~benchmark.report.stats.settled`."""
+    if len(differences) != len(METRICS):
+        raise ValueError(f"verdict: needs one interval per metric ({', '.join(METRICS)}); "
+                         f"got {len(differences)}")
+    differences = [settled(d) for d in differences]
     if any(d.low > margin or d.high < -margin for d in differences):
         return DIFFERS
     if all(-margin <= d.low and d.high <= margin for d in differences):
@@ -105,11 +113,16 @@ def _side_text(scores: np.ndarray, interval: Interval | None) -> str:
                                                     else "")
 
 
-def crosscheck_table(reduced: pd.DataFrame, fetch: pd.DataFrame, seed: int,
+def crosscheck_table(ours: pd.DataFrame, fetch: pd.DataFrame, seed: int,
                      reps: int) -> Table:
-    """The side-by-side table of the cross-check: ``reduced`` is the reduced study's results
-    table (our tasks), ``fetch`` the cross-check study's; ``seed`` and ``reps`` set the
-    bootstrap. A cell missing on either side prints "no runs"."""
+    """The side-by-side table of the cross-check: ``ours`` is one study's results table on
+    our tasks (the paper's: the reduced study), ``fetch`` the cross-check study's; ``seed``
+    and ``reps`` set the bootstrap. A cell missing on either side prints "no runs"."""
+    studies = sorted(ours["study"].astype(str).unique()) if "study" in ours.columns else []
+    if len(studies) > 1:
+        raise ValueError(f"crosscheck: our side holds several studies ({', '.join(studies)}); "
+                         "give one (railbench paper --study NAME)")
+    ours_name = (f"the {studies[0]} study" if studies else "the given results table")
     header = ("cell (ours v Fetch)", "method", "demos",
               *(f"{metric} {side}" for metric in METRICS
                 for side in ("ours", "Fetch", "ours - Fetch")), "verdict")
@@ -121,7 +134,7 @@ def crosscheck_table(reduced: pd.DataFrame, fetch: pd.DataFrame, seed: int,
         texts: list[str] = []
         differences: list[Interval] = []
         enough = True
-        scored = {"ours": cell_scores(reduced, ours_task, method, level),
+        scored = {"ours": cell_scores(ours, ours_task, method, level),
                   "Fetch": cell_scores(fetch, fetch_task, method, level)}
         for metric in METRICS:
             key = (fetch_task, method, level, metric)
@@ -153,8 +166,8 @@ def crosscheck_table(reduced: pd.DataFrame, fetch: pd.DataFrame, seed: int,
     notes = (
         summary_sentence([row[-1] for row in rows]),
         "IQM over seeds [95% stratified-bootstrap interval] (seeds); the difference's "
-        "interval resamples both sides' seeds independently. Ours: the reduced study "
-        "(results/studies/reduced); Fetch: the cross-check study, the same protocol, "
+        f"interval resamples both sides' seeds independently. Ours: {ours_name}; Fetch: "
+        "the cross-check study, the same protocol, "
         "budgets, demonstrations' levels and method configs on Gymnasium-Robotics "
         "FetchPush-v4 / FetchPickAndPlace-v4.",
         RULE_NOTE,

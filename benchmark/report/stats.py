@@ -39,6 +39,8 @@ DEFAULT_REPS = 50_000
 DEFAULT_PROFILE_REPS = 2_000
 """Bootstrap resamples of a performance profile's band (rliable's default)."""
 DEFAULT_CONFIDENCE = 0.95
+SETTLED_DECIMALS = 9
+"""Decimals an interval keeps when a rule compares it with a threshold (:func:`settled`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +51,18 @@ class Interval:
     low: float
     high: float
     confidence: float = DEFAULT_CONFIDENCE
+
+
+def settled(interval: Interval) -> Interval:
+    """The interval with its point and ends rounded to :data:`SETTLED_DECIMALS`, for a rule
+    that compares them with a threshold. Success rates and the statistics built from them
+    are fractions with small denominators, but their float values land a few ulps either
+    side of an exact threshold (``0.4 - 0.3`` is ``0.10000000000000003``, ``0.3 - 0.2`` is
+    ``0.09999999999999998``); a verdict must not turn on that. A real difference from a
+    threshold is far larger than the rounding."""
+    return dataclasses.replace(interval, point=round(interval.point, SETTLED_DECIMALS),
+                               low=round(interval.low, SETTLED_DECIMALS),
+                               high=round(interval.high, SETTLED_DECIMALS))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -97,6 +97,10 @@ def test_a_verdict_prints_its_reason_in_brackets():
     (-0.9, 0.0, 0.0, Verdict(I, "the CI contains 0.00")),  # nor below it
     (0.21, 0.3, 0.2, Verdict(S)), (0.1, 0.19, 0.2, Verdict(N)),
     (0.1, 0.3, 0.2, Verdict(I, "the CI contains 0.20")),
+    # Ends a few ulps off the threshold are on it: 0.3 - 0.1 - 0.2 is -2.8e-17,
+    # 0.4 - 0.3 - 0.1 is +2.8e-17.
+    (-0.9, 0.3 - 0.1 - 0.2, 0.0, Verdict(I, "the CI contains 0.00")),
+    (0.4 - 0.3 - 0.1, 0.9, 0.0, Verdict(I, "the CI contains 0.00")),
 ])
 def test_interval_verdict_against_its_threshold(low, high, threshold, expected):
     assert claims.interval_verdict(Interval((low + high) / 2, low, high), threshold) == expected
@@ -108,6 +112,8 @@ def test_interval_verdict_against_its_threshold(low, high, threshold, expected):
     (-0.3, -0.1, -0.1, Verdict(I, "a CI contains -0.10")),
     (0.3, 0.5, 0.2, Verdict(S)), (0.05, 0.15, 0.2, Verdict(N)),
     (0.1, 0.3, 0.2, Verdict(I, "a CI contains 0.20")),  # unsigned for a positive margin
+    (0.4 - 0.3, 0.5, 0.1, Verdict(I, "a CI contains 0.10")),  # 0.10000000000000003
+    (0.0, 0.3 - 0.2, 0.1, Verdict(I, "a CI contains 0.10")),  # 0.09999999999999998
 ])
 def test_margin_verdict_against_its_margin(low, high, margin, expected):
     assert claims._margin_verdict(Interval((low + high) / 2, low, high), margin) == expected

@@ -156,11 +156,6 @@ def test_paper_writes_the_crosscheck_table_and_the_readme_sentence(tmp_path) -> 
     assert "crosscheck.md" in block and "old" not in block
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="defect: the verdict compares float-rounded ends with the margin, so "
-                          "an interval exactly at +-0.10 transfers or differs by rounding "
-                          "(0.30 - 0.20 transfers, 0.40 - 0.30 differs); drop this mark with "
-                          "the fix")
 def test_an_interval_exactly_at_the_margin_gets_one_verdict_whatever_the_rounding() -> None:
     # Every pair's final-success difference is exactly 0.10 (or -0.10) at every resample, an
     # interval touching the band, so within it: "transfers", as verdict() rules for exact
@@ -177,13 +172,16 @@ def test_an_interval_exactly_at_the_margin_gets_one_verdict_whatever_the_roundin
     assert set(verdicts.values()) == {"transfers"}, verdicts
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="defect (latent: crosscheck_table guards it): verdict() of no "
-                          "intervals, all() of nothing, is 'transfers'; drop this mark with "
-                          "the fix")
-def test_the_verdict_of_no_intervals_is_not_transfers() -> None:
-    try:
-        judged = crosscheck.verdict([])
-    except ValueError:
-        judged = None
-    assert judged != "transfers"
+def test_the_verdict_needs_one_interval_per_metric() -> None:
+    inside = Interval(0.0, -0.05, 0.05)
+    for differences in ([], [inside], [inside] * 3):
+        with pytest.raises(ValueError, match="needs one interval per metric"):
+            crosscheck.verdict(differences)
+    assert crosscheck.verdict([inside, inside]) == "transfers"
+
+
+def test_a_side_of_several_studies_is_refused() -> None:
+    ours = pd.DataFrame(_runs("reduced", "Push", "rail", "expert", [[0.0, 0.5, 0.5]] * 3)
+                        + _runs("paper", "Push", "rail", "expert", [[0.0, 0.5, 0.5]] * 3))
+    with pytest.raises(ValueError, match=r"several studies \(paper, reduced\)"):
+        crosscheck.crosscheck_table(ours, ours.iloc[0:0], seed=0, reps=10)
