@@ -54,14 +54,13 @@ class Interval:
 
 
 def settled(interval: Interval) -> Interval:
-    """The interval with its point and ends rounded to :data:`SETTLED_DECIMALS`, for a rule
+    """The interval with its ends rounded to :data:`SETTLED_DECIMALS`, for a rule
     that compares them with a threshold. Success rates and the statistics built from them
     are fractions with small denominators, but their float values land a few ulps either
     side of an exact threshold (``0.4 - 0.3`` is ``0.10000000000000003``, ``0.3 - 0.2`` is
     ``0.09999999999999998``); a verdict must not turn on that. A real difference from a
     threshold is far larger than the rounding."""
-    return dataclasses.replace(interval, point=round(interval.point, SETTLED_DECIMALS),
-                               low=round(interval.low, SETTLED_DECIMALS),
+    return dataclasses.replace(interval, low=round(interval.low, SETTLED_DECIMALS),
                                high=round(interval.high, SETTLED_DECIMALS))
 
 
