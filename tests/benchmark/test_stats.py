@@ -386,3 +386,12 @@ def test_object_columns_are_read_as_floats():
     for given in (curves, [curves]):
         band = stats.curve_interval(given, "mean", rng=0, reps=20)
         np.testing.assert_allclose(band.point, [0.25, 1.0])
+
+
+def test_settled_rounds_the_ends_to_nine_decimals_and_keeps_the_rest() -> None:
+    interval = stats.Interval(0.123456789123, 0.4 - 0.3, 0.3 - 0.1 - 0.2, confidence=0.9)
+    assert (interval.low, interval.high) == (0.10000000000000003, -2.7755575615628914e-17)
+    assert stats.settled(interval) == stats.Interval(0.123456789123, 0.1, 0.0, 0.9)
+    kept = stats.settled(stats.Interval(0.5, 0.1234567894, 0.1234567896))
+    assert (kept.low, kept.high) == (0.123456789, 0.12345679)  # nine decimals, not fewer
+    assert stats.SETTLED_DECIMALS == 9
