@@ -513,6 +513,14 @@ def test_a_rising_or_falling_curve_does_not_converge():
     assert late.verdict == Verdict(S)
 
 
+def test_each_run_is_compared_with_its_own_earlier_window():
+    # Three flat runs at different levels: each run's change is 0, though the runs' before
+    # windows differ (pooling them would give changes -0.3, 0, +0.3).
+    result = convergence(*(run_rows(seed, window_curve(level, level))
+                           for seed, level in enumerate((0.2, 0.5, 0.8))))
+    assert "+0.00 [+0.00, +0.00]" in result.evidence and result.verdict == Verdict(S)
+
+
 def test_the_plateau_interval_is_on_its_keyed_stream():
     changes = [0.37, -0.23, 0.01, 0.19, -0.11, 0.29]
     result = convergence(*(run_rows(seed, window_curve(0.4, 0.4 + d))
