@@ -126,6 +126,15 @@ TARGETS: tuple[Target, ...] = (
            scope="the whole module; of test_paper.py all but the two tests that write the "
                  "whole paper (a minute each)"),
     Target("report/metrics", "benchmark/report/metrics.py", (TESTS + "test_metrics.py",)),
+    Target("report/crosscheck", "benchmark/report/crosscheck.py",
+           (TESTS + "test_crosscheck.py",),
+           scope="the whole module (our tasks v Fetch: the cells, the verdict rule)"),
+    Target("report/tuned", "benchmark/report/tuned.py", (TESTS + "test_tuned_report.py",),
+           deselect=(TESTS + "test_tuned_report.py::test_the_spec_plans_exactly_the_compared_"
+                     "cells",),
+           scope="the whole module (reference v tuned: the cells, the claims on both); of "
+                 "its tests all but the spec's (it reads ablations/, not in the scratch "
+                 "copy, and checks constants, which mutmut does not mutate)"),
 )
 """The modules, in the order they are tested and reported."""
 

@@ -185,3 +185,139 @@ def test_a_side_of_several_studies_is_refused() -> None:
                         + _runs("paper", "Push", "rail", "expert", [[0.0, 0.5, 0.5]] * 3))
     with pytest.raises(ValueError, match=r"several studies \(paper, reduced\)"):
         crosscheck.crosscheck_table(ours, ours.iloc[0:0], seed=0, reps=10)
+
+
+def test_the_header_title_and_notes_say_what_is_compared() -> None:
+    ours, fetch = _tables()
+    table = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=REPS)
+    assert table.title == "Cross-check: our tasks v Gymnasium-Robotics Fetch"
+    assert table.header == (
+        "cell (ours v Fetch)", "method", "demos",
+        "final_success ours", "final_success Fetch", "final_success ours - Fetch",
+        "auc ours", "auc Fetch", "auc ours - Fetch", "verdict")
+    assert table.notes[1:] == (
+        "IQM over seeds [95% stratified-bootstrap interval] (seeds); the difference's "
+        "interval resamples both sides' seeds independently. Ours: the reduced study; Fetch: "
+        "the cross-check study, the same protocol, budgets, demonstrations' levels and method "
+        "configs on Gymnasium-Robotics FetchPush-v4 / FetchPickAndPlace-v4.",
+        crosscheck.RULE_NOTE,
+        f"A verdict needs at least 3 finished seeds on each side; bootstrap: {REPS} "
+        "resamples, root seed 0.")
+
+
+def test_an_empty_side_prints_no_runs_and_names_no_study() -> None:
+    ours, fetch = _tables()
+    table = crosscheck.crosscheck_table(ours.iloc[0:0], fetch, seed=0, reps=10)
+    assert all(row[3] == row[6] == "no runs" and row[-1] == "no runs" for row in table.rows)
+    assert "Ours: the given results table; Fetch:" in table.notes[1]
+
+
+def test_a_table_without_the_study_column_gets_the_missing_column_error() -> None:
+    ours, fetch = _tables()
+    with pytest.raises(ValueError, match=r"missing column\(s\) study"):
+        crosscheck.crosscheck_table(ours.drop(columns=["study"]), fetch, seed=0, reps=10)
+
+
+def test_the_several_studies_error_says_how_to_choose_one() -> None:
+    ours = pd.DataFrame(_runs("a", "Push", "rail", "expert", [[0.0, 0.5, 0.5]])
+                        + _runs("b", "Push", "rail", "expert", [[0.0, 0.5, 0.5]]))
+    with pytest.raises(ValueError, match=r"\(a, b\); give one \(railbench paper --study "
+                                         r"NAME\)$"):
+        crosscheck.crosscheck_table(ours, ours.iloc[0:0], seed=0, reps=10)
+
+
+def test_the_verdict_error_names_the_metrics() -> None:
+    with pytest.raises(ValueError, match=r"one interval per metric \(final_success, auc\); "
+                                         r"got 1$"):
+        crosscheck.verdict([Interval(0.0, -0.05, 0.05)])
+
+
+def test_a_cell_without_a_counterpart_task_is_refused(monkeypatch) -> None:
+    ours, fetch = _tables()
+    # Push is one of our tasks: its registration names no counterpart
+    monkeypatch.setattr(crosscheck, "CELLS", (("Push", "rail", "expert"),))
+    with pytest.raises(ValueError, match=r"^Push: its registration names no counterpart task$"):
+        crosscheck.crosscheck_table(ours, fetch, seed=0, reps=10)
+
+
+def test_a_side_of_two_seeds_prints_its_seed_count() -> None:
+    ours = pd.DataFrame(_runs("reduced", "Push", "rail", "expert", [[0.0, 1.0, 1.0]] * 2))
+    fetch = pd.DataFrame(_runs("fetch-crosscheck", "FetchPush-v4", "rail", "expert",
+                               [[0.0, 1.0, 1.0]] * 2))
+    row = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=10).rows[0]
+    assert row[3:5] == ("1.00 [1.00, 1.00] (2)", "1.00 [1.00, 1.00] (2)")
+    assert row[-1] == "too few seeds"
+
+
+def test_cell_scores_are_one_per_run_in_seed_order() -> None:
+    # seeds recorded 2, 0, 1 with finals 0.8, 0.2, 0.5 (auc 0.75 of each): seed order is
+    # 0.2, 0.5, 0.8
+    rows = []
+    for seed, final in ((2, 0.8), (0, 0.2), (1, 0.5)):
+        rows += [{**row, "seed": seed, "run_id": f"run-{seed}"}
+                 for row in _runs("x", "Push", "rail", "poor", [[0.0, final, final]])]
+    scores = crosscheck.cell_scores(pd.DataFrame(rows), "Push", "rail", "poor")
+    assert scores["final_success"].tolist() == pytest.approx([0.2, 0.5, 0.8])
+    assert scores["auc"].tolist() == pytest.approx([0.15, 0.375, 0.6])
+    # Two finished runs of one seed (a rerun kept beside the first) are two runs...
+    twice = pd.DataFrame(_runs("x", "Push", "rail", "poor", [[0.0, 0.2, 0.2]])
+                         + [{**row, "run_id": "rerun"}
+                            for row in _runs("x", "Push", "rail", "poor", [[0.0, 0.6, 0.6]])])
+    assert crosscheck.cell_scores(twice, "Push", "rail", "poor")["final_success"].tolist() \
+        == pytest.approx([0.2, 0.6])
+    # ...and a table without run ids is grouped by seed alone.
+    by_seed = pd.DataFrame(rows).drop(columns=["run_id"])
+    assert crosscheck.cell_scores(by_seed, "Push", "rail", "poor")["final_success"].tolist() \
+        == pytest.approx([0.2, 0.5, 0.8])
+    empty = crosscheck.cell_scores(by_seed, "Push", "rail", "expert")
+    assert empty["final_success"].shape == (0,) and empty["auc"].dtype == float
+
+
+def test_each_interval_draws_from_the_generator_of_its_cell_metric_and_side() -> None:
+    # Five spread seeds a side and few resamples, so another generator's interval differs.
+    from benchmark.report.metrics import get_metric, make_curve
+    from benchmark.report.stats import difference_interval, interval_estimate, keyed_generator
+    from benchmark.report.tables import cell_interval, with_interval
+
+    ours_finals, fetch_finals = [0.1, 0.3, 0.4, 0.7, 0.9], [0.2, 0.25, 0.5, 0.6, 0.95]
+    ours = pd.DataFrame(_runs("reduced", "Push", "rail", "poor",
+                              [[0.0, f, f] for f in ours_finals]))
+    fetch = pd.DataFrame(_runs("fetch-crosscheck", "FetchPush-v4", "rail", "poor",
+                               [[0.0, f, f] for f in fetch_finals]))
+    seed, reps = 7, 50
+    row = next(r for r in crosscheck.crosscheck_table(ours, fetch, seed=seed, reps=reps).rows
+               if r[1:3] == ("rail", "poor"))
+    # auc of [0, a, a] at steps 0, 5, 10 (budget 10) is 0.75 a, as metrics.auc computes it
+    def auc(finals: list[float]) -> list[float]:
+        return [get_metric("auc").function(make_curve([0, 5, 10], [0.0, f, f], BUDGET))
+                for f in finals]
+
+    assert auc([0.4]) == pytest.approx([0.3])
+    scores = {"final_success": {"ours": ours_finals, "Fetch": fetch_finals},
+              "auc": {"ours": auc(ours_finals), "Fetch": auc(fetch_finals)}}
+    expected = []
+    for metric in crosscheck.METRICS:
+        key = ("FetchPush-v4", "rail", "poor", metric)
+        for side in ("ours", "Fetch"):
+            interval = interval_estimate([scores[metric][side]], "iqm", reps=reps,
+                                         rng=keyed_generator(seed, *key, side))
+            expected.append(cell_interval(interval, 5) + " (5)")
+        difference = difference_interval([scores[metric]["ours"]], [scores[metric]["Fetch"]],
+                                         "iqm", reps=reps,
+                                         rng=keyed_generator(seed, *key, "difference"))
+        expected.append(with_interval(difference, signed=True))
+    assert row[3:9] == tuple(expected)
+    # the draws differ between the sides, the metrics and the root seeds
+    assert len({row[3], row[4]}) == 2
+    assert crosscheck.crosscheck_table(ours, fetch, seed=seed + 1, reps=reps).rows[1][3:9] \
+        != row[3:9]
+
+
+def test_the_summary_sentence_word_for_word() -> None:
+    assert crosscheck.summary_sentence(["transfers", "differs"]) == (
+        "Cross-check result: of the 2 cells run on Gymnasium-Robotics Fetch, 1 transfer "
+        "(both metrics' differences within +-0.10), 1 differ, 0 inconclusive.")
+    assert crosscheck.summary_sentence(["inconclusive", "no runs"]) == (
+        "Cross-check result: of the 2 cells run on Gymnasium-Robotics Fetch, 0 transfer "
+        "(both metrics' differences within +-0.10), 0 differ, 1 inconclusive; 1 not judged "
+        "yet (fewer than 3 finished seeds on a side).")

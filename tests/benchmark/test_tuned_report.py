@@ -289,3 +289,148 @@ def test_cli_paper_passes_the_tuned_table(tmp_path, monkeypatch) -> None:
                  "none", "--out", str(tmp_path / "out")]) == 0
     assert seen["inputs"].tuned_source.startswith(f"`{tuned_path.as_posix()}`")
     assert len(seen["inputs"].tuned) == len(tuned_table())
+
+
+def test_the_titles_headers_and_notes_say_what_is_compared() -> None:
+    from benchmark.report.claims import comparison_rule
+
+    cells_table, claims_table = _tables(tuned_rows=tuned_table())
+    assert cells_table.title == "Reference v tuned hyper-parameters: the compared cells"
+    assert cells_table.header[:3] == ("method", "task", "demos")
+    assert cells_table.notes[1:] == (
+        "IQM over seeds [95% stratified-bootstrap interval] (seeds); the difference tuned - "
+        "reference resamples both sides' seeds independently, and a positive difference "
+        "means the tuned parameters did better. Reference: the reference study (the "
+        "provenance's first lines), every method at its reference hyper-parameters.",
+        tuned.PARAMETERS_NOTE,
+        f"Bootstrap: {REPS} resamples, root seed 0, a generator per cell, metric and side.")
+    assert claims_table.title == "Claims against the baselines: reference v tuned"
+    assert claims_table.header == (
+        "claim", "tasks", "metric", "against", "reference verdict", "tuned verdict",
+        "changed?", "reference evidence", "tuned evidence")
+    # each rule once, in the order of the claims' metrics: final, at rail's budget, auc
+    rules = "; ".join(comparison_rule(m) for m in
+                      ("final_success", "success at rail's budget", "auc"))
+    assert claims_table.notes == (
+        f"Both verdicts by the rule of paper/tables/claims.md, with X the control: {rules}. "
+        "Each study is judged on its runs of the tuned study's cells (rail and the control "
+        "at the levels both are planned at), so a changed verdict is the tuning's, not a "
+        "change of cells ((f) at expert and poor, the levels rail is planned at here; "
+        "claims.md judges it at every level both ran). (h) is ours: rail against DDPG + HER "
+        "+ behaviour cloning with the Q-filter on the same demonstrations. `no runs`: the "
+        "study has no finished run in the claim's cells.",
+        "changed?: `yes` or `no` compares the verdict words; `pending`: a cell the claim "
+        "compares has fewer than 3 finished seeds in one of the studies, so neither verdict "
+        "is final.",
+        tuned.PARAMETERS_NOTE)
+
+
+def test_a_side_of_one_seed_prints_no_interval_and_no_seed_count() -> None:
+    one = _frame(_runs("tuned", "PickAndPlace", "rail", "expert", [SOLVED]))
+    cells_table, _ = _tables(tuned_rows=one)
+    row = _rows_by_cell(cells_table)[("PickAndPlace", "rail", "expert")]
+    assert row[3:5] == ("1.00 [1.00, 1.00] (3)", "1.00 (1 seed: no CI)")
+    assert row[6:8] == ("0.75 [0.75, 0.75] (3)", "0.75 (1 seed: no CI)")
+
+
+def test_each_interval_draws_from_the_generator_of_its_cell_metric_and_side() -> None:
+    # Five spread seeds a side and few resamples, so another generator's interval differs.
+    from benchmark.report.metrics import get_metric, make_curve
+    from benchmark.report.stats import difference_interval, interval_estimate, keyed_generator
+    from benchmark.report.tables import cell_interval, with_interval
+
+    finals = {"reference": [0.1, 0.3, 0.4, 0.7, 0.9], "tuned": [0.2, 0.25, 0.5, 0.6, 0.95]}
+    reference = _frame(_runs("reduced", "Push", "rail", "poor",
+                             [[0.0, f, f] for f in finals["reference"]]))
+    tuned_rows = _frame(_runs("tuned", "Push", "rail", "poor",
+                              [[0.0, f, f] for f in finals["tuned"]]))
+    seed, reps = 7, 50
+    row = tuned.cell_row(("Push", "rail", "poor"), tuned.cells_of(reference),
+                         tuned.cells_of(tuned_rows), seed=seed, reps=reps)
+
+    def auc(values: list[float]) -> list[float]:  # 0.75 a for [0, a, a] (budget 10k)
+        return [get_metric("auc").function(make_curve([0, 5_000, 10_000], [0.0, f, f],
+                                                      10_000)) for f in values]
+
+    assert auc([0.4]) == pytest.approx([0.3])
+    scores = {"final_success": finals, "auc": {side: auc(v) for side, v in finals.items()}}
+    expected = []
+    for metric in tuned.METRICS:
+        key = ("tuned-v-reference", "Push", "rail", "poor", metric)
+        for side in ("reference", "tuned"):
+            interval = interval_estimate([scores[metric][side]], "iqm", reps=reps,
+                                         rng=keyed_generator(seed, *key, side))
+            expected.append(cell_interval(interval, 5) + " (5)")
+        difference = difference_interval([scores[metric]["tuned"]],
+                                         [scores[metric]["reference"]], "iqm", reps=reps,
+                                         rng=keyed_generator(seed, *key, "difference"))
+        expected.append(with_interval(difference, signed=True))
+    assert row == ("rail", "Push", "poor", *expected)
+    assert len({row[3], row[4]}) == 2  # the sides' draws differ
+
+
+def test_check_study_names_what_the_table_holds() -> None:
+    both = pd.concat([reference_table(), tuned_table()], ignore_index=True)
+    with pytest.raises(ValueError, match=r"^where: expected the runs of study 'tuned' "
+                                         r"\(ablations/tuned.toml\); the table holds "
+                                         r"'reduced', 'tuned'$"):
+        tuned.check_study(both, "where")
+    with pytest.raises(ValueError, match=r"the table holds no study$"):
+        tuned.check_study(tuned_table().iloc[0:0], "where")
+    tuned.check_study(tuned_table(), "where")  # the tuned study's own table passes
+
+
+def test_with_every_cell_complete_nothing_waits_for_runs() -> None:
+    # tuned_table() completed: PickAndPlace rail/expert's third seed and ddpg-her-bc/poor's
+    # three (0.60 final, as in the reference). PickAndPlace then reads as in the reference,
+    # and pooled, rail's 1.00 beats ddpg-her-bc's IQM of six 1.00 and six 0.60 (0.80) on
+    # constant cells: supported, unchanged. Only the three Push verdicts change.
+    complete = pd.concat([tuned_table(), _frame(
+        _runs("tuned", "PickAndPlace", "rail", "expert", [SOLVED], first_seed=2)
+        + _runs("tuned", "PickAndPlace", "ddpg-her-bc", "poor", [[0.0, 0.4, 0.6]] * 3))],
+        ignore_index=True)
+    cells_table, claims_table = _tables(tuned_rows=complete)
+    assert cells_table.notes[0] == (
+        "Tuned v reference: 14 of the 14 compared cells have finished tuned runs; of the 9 "
+        "claim verdicts judged on both studies, 3 changed, 6 did not; (e) Push "
+        "final_success: supported -> inconclusive; (h) Push final_success: supported -> "
+        "inconclusive; (h) Push auc: supported -> inconclusive.")
+    assert [row[6] for row in claims_table.rows] == [
+        "yes", "no", "no", "no", "yes", "no", "no", "yes", "no"]
+
+
+def test_each_verdict_records_the_scope_it_was_judged_on() -> None:
+    pairs = tuned.verdict_pairs(tuned.cells_of(reference_table()),
+                                tuned.cells_of(tuned_table()), seed=0, reps=REPS)
+    assert [p.tasks for p in pairs if p.claim.key == "h"] == [
+        "Push + PickAndPlace", "Push", "PickAndPlace"] * 2
+    for pair in pairs:
+        assert pair.reference is not None and pair.reference.tasks == pair.tasks
+        assert pair.tuned is not None and pair.tuned.tasks == pair.tasks
+
+
+def test_the_claims_draw_from_the_root_seed_as_claims_md_does() -> None:
+    # Spread seeds (gail's finals 0.3 to 0.9 against rail's 0.5 to 1.0) and few resamples,
+    # so the evidence's interval depends on the draws: the tuned verdicts of (e) are
+    # claims.py's rule on the same cells at the same root seed.
+    from benchmark.report.claims import GAIL_CLAIM, comparison_claims
+
+    rows = []
+    for level in ("expert", "poor"):
+        rows += _runs("tuned", "Push", "rail", level,
+                      [[0.0, f, f] for f in (0.5, 0.6, 0.8, 0.9, 1.0)])
+        rows += _runs("tuned", "Push", "gail", level,
+                      [[0.0, f / 2, f] for f in (0.3, 0.4, 0.6, 0.8, 0.9)])
+    cells = tuned.cells_of(_frame(rows))
+    reference = tuned.cells_of(reference_table())
+    claim = tuned.CLAIMS[0]
+    assert claim.key == "e"
+
+    def tuned_e(seed: int) -> list:
+        return [p.tuned for p in tuned.verdict_pairs(reference, cells, seed=seed, reps=20)
+                if p.claim.key == "e"]
+
+    expected = [dataclasses.replace(result, tasks="Push") for result in comparison_claims(
+        "e", GAIL_CLAIM, ("gail",), cells, seed=7, reps=20, metrics=claim.metrics)]
+    assert tuned_e(7) == expected
+    assert [r.evidence for r in tuned_e(8)] != [r.evidence for r in expected]
