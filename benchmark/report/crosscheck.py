@@ -31,7 +31,7 @@ from benchmark.report.stats import (
     keyed_generator,
     settled,
 )
-from benchmark.report.tables import NO_RUNS, Table, cell_interval, with_interval
+from benchmark.report.tables import NO_RUNS, Table, cell_interval, difference_text
 
 CrossCell = tuple[str, str, str]
 """(Fetch env, method, demonstration level)."""
@@ -154,7 +154,8 @@ def crosscheck_table(ours: pd.DataFrame, fetch: pd.DataFrame, seed: int,
                                              rng=keyed_generator(seed, *key, "difference"),
                                              reps=reps)
             differences.append(difference)
-            texts.append(with_interval(difference, signed=True))
+            texts.append(difference_text(difference, sides["ours"].size,
+                                         sides["Fetch"].size))
             enough = enough and min(sides["ours"].size, sides["Fetch"].size) >= MIN_SEEDS
         if len(differences) < len(METRICS):
             judged = NO_RUNS

@@ -109,6 +109,15 @@ def cell_interval(interval: Interval, runs: int) -> str:
     return with_interval(interval) if runs > 1 else f"{number(interval.point)} (1 seed: no CI)"
 
 
+def difference_text(interval: Interval, runs_a: int, runs_b: int) -> str:
+    """A signed difference with its interval, except where a side has a single seed: its
+    resamples hold that seed fixed, so the interval would show only the other side's spread
+    (with one seed on each, zero width), which reads as certainty."""
+    if min(runs_a, runs_b) > 1:
+        return with_interval(interval, signed=True)
+    return f"{number(interval.point, signed=True)} (1 seed on a side: no CI)"
+
+
 def _as_metric(metric: str | Metric) -> Metric:
     return get_metric(metric) if isinstance(metric, str) else metric
 

@@ -42,7 +42,7 @@ from benchmark.report.stats import (
     interval_estimate,
     keyed_generator,
 )
-from benchmark.report.tables import NO_RUNS, Table, cell_interval, with_interval
+from benchmark.report.tables import NO_RUNS, Table, cell_interval, difference_text
 
 STUDY = "tuned"
 """The tuned study's name (``ablations/tuned.toml``); a tuned table of another study is
@@ -142,7 +142,8 @@ def cell_row(key: CellKey, reference: Mapping[CellKey, Cell], tuned: Mapping[Cel
         difference = difference_interval(
             [values[TUNED_SIDE]], [values[REFERENCE]], "iqm", reps=reps,
             rng=keyed_generator(seed, "tuned-v-reference", *key, metric, "difference"))
-        texts.append(with_interval(difference, signed=True))
+        texts.append(difference_text(difference, values[TUNED_SIDE].size,
+                                     values[REFERENCE].size))
     return (method, task, level, *texts)
 
 
@@ -284,13 +285,14 @@ def tuned_tables(reference: Mapping[CellKey, Cell], tuned: Mapping[CellKey, Cell
         (f"({p.claim.key}) {p.claim.claim}", p.tasks, p.metric, p.claim.control,
          _verdict_text(p.reference), _verdict_text(p.tuned), p.changed,
          _evidence(p.reference), _evidence(p.tuned)) for p in pairs)
-    rules = dict.fromkeys(comparison_rule(m) for c in CLAIMS for m in c.metrics)
+    rules = {m: comparison_rule(m) for c in CLAIMS for m in c.metrics}
     claims_table = Table(
         "Claims against the baselines: reference v tuned",
         ("claim", "tasks", "metric", "against", "reference verdict", "tuned verdict",
          "changed?", "reference evidence", "tuned evidence"), claim_rows,
-        ("Both verdicts by the rule of paper/tables/claims.md, with X the control: "
-         + "; ".join(rules) + ". Each study is judged on its runs of the tuned study's cells "
+        ("Both verdicts by the rule of paper/tables/claims.md, one per metric, with X the "
+         "control. " + " ".join(f"On {metric}: {rule}." for metric, rule in rules.items())
+         + " Each study is judged on its runs of the tuned study's cells "
          "(rail and the control at the levels both are planned at), so a changed verdict "
          "is the tuning's, not a change of cells ((f) at expert and poor, the levels rail is "
          "planned at here; claims.md judges it at every level both ran). (h) is ours: rail "

@@ -249,6 +249,21 @@ def test_a_side_of_two_seeds_prints_its_seed_count() -> None:
     assert row[-1] == "too few seeds"
 
 
+def test_a_difference_with_one_seed_on_a_side_prints_no_interval() -> None:
+    # Ours: finals 0.2, 0.5, 0.8 (IQM of three: their mean, 0.5); Fetch: one seed at 0.9.
+    # The resamples would hold Fetch's seed fixed, so the interval would show ours' spread
+    # alone: the point difference is printed, and no interval.
+    ours = pd.DataFrame(_runs("reduced", "Push", "rail", "expert",
+                              [[0.0, f, f] for f in (0.2, 0.5, 0.8)]))
+    fetch = pd.DataFrame(_runs("fetch-crosscheck", "FetchPush-v4", "rail", "expert",
+                               [[0.0, 0.9, 0.9]]))
+    row = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=10).rows[0]
+    assert row[4] == "0.90 (1 seed: no CI)"
+    assert row[5] == "-0.40 (1 seed on a side: no CI)"
+    assert row[8].endswith(" (1 seed on a side: no CI)")
+    assert row[-1] == "too few seeds"
+
+
 def test_cell_scores_are_one_per_run_in_seed_order() -> None:
     # seeds recorded 2, 0, 1 with finals 0.8, 0.2, 0.5 (auc 0.75 of each): seed order is
     # 0.2, 0.5, 0.8

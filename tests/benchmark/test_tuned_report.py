@@ -309,10 +309,11 @@ def test_the_titles_headers_and_notes_say_what_is_compared() -> None:
         "claim", "tasks", "metric", "against", "reference verdict", "tuned verdict",
         "changed?", "reference evidence", "tuned evidence")
     # each rule once, in the order of the claims' metrics: final, at rail's budget, auc
-    rules = "; ".join(comparison_rule(m) for m in
-                      ("final_success", "success at rail's budget", "auc"))
+    rules = " ".join(f"On {m}: {comparison_rule(m)}." for m in
+                     ("final_success", "success at rail's budget", "auc"))
     assert claims_table.notes == (
-        f"Both verdicts by the rule of paper/tables/claims.md, with X the control: {rules}. "
+        "Both verdicts by the rule of paper/tables/claims.md, one per metric, with X the "
+        f"control. {rules} "
         "Each study is judged on its runs of the tuned study's cells (rail and the control "
         "at the levels both are planned at), so a changed verdict is the tuning's, not a "
         "change of cells ((f) at expert and poor, the levels rail is planned at here; "
@@ -331,6 +332,8 @@ def test_a_side_of_one_seed_prints_no_interval_and_no_seed_count() -> None:
     row = _rows_by_cell(cells_table)[("PickAndPlace", "rail", "expert")]
     assert row[3:5] == ("1.00 [1.00, 1.00] (3)", "1.00 (1 seed: no CI)")
     assert row[6:8] == ("0.75 [0.75, 0.75] (3)", "0.75 (1 seed: no CI)")
+    # The difference would resample the reference's seeds only: no interval either.
+    assert row[5] == row[8] == "+0.00 (1 seed on a side: no CI)"
 
 
 def test_each_interval_draws_from_the_generator_of_its_cell_metric_and_side() -> None:
