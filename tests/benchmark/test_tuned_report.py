@@ -437,3 +437,9 @@ def test_the_claims_draw_from_the_root_seed_as_claims_md_does() -> None:
         "e", GAIL_CLAIM, ("gail",), cells, seed=7, reps=20, metrics=claim.metrics)]
     assert tuned_e(7) == expected
     assert [r.evidence for r in tuned_e(8)] != [r.evidence for r in expected]
+    # The claims table draws from the same root seed: its evidence is verdict_pairs' at 7.
+    claims_table = tuned.tuned_tables(reference, cells, seed=7, reps=20)[1]
+    at_seed = [(p.reference, p.tuned)
+               for p in tuned.verdict_pairs(reference, cells, seed=7, reps=20)]
+    assert [row[7:9] for row in claims_table.rows] == [
+        (tuned._evidence(ref), tuned._evidence(new)) for ref, new in at_seed]
