@@ -38,6 +38,7 @@ from benchmark.report.stats import (
     interval_estimate,
     keyed_generator,
 )
+from benchmark.report.tables import cell_interval, difference_text
 
 DEFAULT_METRICS = ("final_success", "auc")
 STATISTIC = "iqm"
@@ -201,11 +202,14 @@ def compare_studies(rerun: StudyRuns, record: StudyRuns,
     return comparisons
 
 
-def _interval(interval: Interval | None, signed: bool = False) -> str:
+def _interval(interval: Interval | None, seeds: Sequence[int]) -> str:
+    return "-" if interval is None else cell_interval(interval, len(seeds))
+
+
+def _difference(interval: Interval | None, comparison: CellComparison) -> str:
     if interval is None:
         return "-"
-    form = "+.2f" if signed else ".2f"
-    return (f"{interval.point:{form}} [{interval.low:{form}}, {interval.high:{form}}]")
+    return difference_text(interval, len(comparison.rerun_seeds), len(comparison.record_seeds))
 
 
 def _seeds(seeds: Sequence[int]) -> str:
@@ -238,9 +242,10 @@ def render(comparisons: Sequence[CellComparison], rerun: StudyRuns, record: Stud
             result = next(m for m in comparison.metrics if m.metric == name)
             task, method, level = comparison.key
             lines.append(f"| {task} | {method} | {level} | {_seeds(comparison.rerun_seeds)}; "
-                         f"{_seeds(comparison.record_seeds)} | {_interval(result.rerun)} | "
-                         f"{_interval(result.record)} | "
-                         f"{_interval(result.difference, signed=True)} | {result.verdict} |")
+                         f"{_seeds(comparison.record_seeds)} | "
+                         f"{_interval(result.rerun, comparison.rerun_seeds)} | "
+                         f"{_interval(result.record, comparison.record_seeds)} | "
+                         f"{_difference(result.difference, comparison)} | {result.verdict} |")
         lines.append("")
     lines += ["## Seed by seed", "",
               "Final success of each seed both sides ran, and whether its curve (success at "
@@ -264,8 +269,10 @@ def summary_lines(comparisons: Sequence[CellComparison],
         parts = []
         for result in comparison.metrics:
             if result.metric in metrics:
-                parts.append(f"{result.metric} {_interval(result.rerun)} v "
-                             f"{_interval(result.record)}: {result.verdict}")
+                parts.append(f"{result.metric} "
+                             f"{_interval(result.rerun, comparison.rerun_seeds)} v "
+                             f"{_interval(result.record, comparison.record_seeds)}: "
+                             f"{result.verdict}")
         identical = sum(pair.identical for pair in comparison.pairs)
         same = (f"; {identical}/{len(comparison.pairs)} common seeds identical"
                 if comparison.pairs else "")

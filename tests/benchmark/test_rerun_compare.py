@@ -81,6 +81,11 @@ def test_a_spread_that_holds_zero_is_consistent_and_one_seed_gets_no_verdict(
     _run(single, 0, [0.0, 0.5, 0.9])
     (one,) = rerun.compare_studies(rerun.read_runs(single), rerun.read_runs(record), reps=2000)
     assert one.metrics[0].verdict == "no verdict (< 2 seeds on a side)"
+    # Its difference's resamples would hold the single seed fixed: no interval printed.
+    path, _ = rerun.write_comparison(single, record, tmp_path / "one.md", reps=2000)
+    assert ("| Push | rail | poor | 0; 0,1,2 | 0.90 (1 seed: no CI) | 0.50 [0.50, 0.50] | "
+            "+0.40 (1 seed on a side: no CI) | no verdict (< 2 seeds on a side) |"
+            in path.read_text())
 
 
 def test_a_rerun_of_copies_only_is_refused_and_the_cli_names_the_record(
