@@ -276,6 +276,9 @@ def _study_run(args: argparse.Namespace) -> int:
                              f"train again; give another --out (default: "
                              f"{SCRATCH / 'studies' / (name + '-retrain')})")
     args.resume_in = out  # for the message if interrupted
+    if args.fit and args.max_hours is None:
+        raise ValueError("--fit needs --max-hours: the time left that a run's price must "
+                         "fit in")
     existing = [str(source) for source in reuse if Path(source).exists()]
     print(f"study directory: {out}; " + (
         f"reusing the finished runs of {', '.join(existing)} (copied, not written)" if existing
@@ -287,7 +290,8 @@ def _study_run(args: argparse.Namespace) -> int:
                        retry_failed=args.retry_failed, progress=not args.quiet,
                        command=sys.argv, methods=args.methods,
                        demo_levels=args.demo_levels, tasks=args.tasks, seeds=args.seeds,
-                       reuse=reuse)
+                       reuse=reuse, fit=args.fit,
+                       speeds_from=args.speeds_from or [COMMITTED_RECORD])
     if args.build_results:
         from benchmark.results import build_results_table
 
@@ -299,6 +303,9 @@ def _study_run(args: argparse.Namespace) -> int:
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")
+    if report.not_fitting:
+        print(f"not started: {len(report.not_fitting)} runs priced over the time left "
+              f"(--fit): {', '.join(report.not_fitting)}")
     for line in reuse_lines(args.spec, name, report, reuse, record):
         print(line)
     return 1 if report.status.counts["failed"] else 0
@@ -329,6 +336,16 @@ def reuse_lines(spec: str, name: str, report, reuse: Sequence[Path],
         lines.append(f"  compare them with the record: railbench compare {report.out_dir} "
                      f"{record}")
     return lines
+
+
+def _add_speeds_from(parser: argparse.ArgumentParser, purpose: str = "") -> None:
+    """The ``--speeds-from`` option of the commands that price runs."""
+    parser.add_argument("--speeds-from", type=Path, action="append", default=None,
+                        metavar="DIR",
+                        help=f"{purpose}price runs of a task and method this study has not "
+                             "finished yet at the speed of finished runs under DIR (repeatable; "
+                             f"default: {COMMITTED_RECORD}/, the committed record, where it "
+                             "exists)")
 
 
 def _print_status(out_dir: Path, status) -> None:
@@ -577,6 +594,11 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     run.add_argument("--max-hours", type=float, default=None,
                      help="start nothing after this long; running runs stop at their next "
                           "evaluation, resumable")
+    run.add_argument("--fit", action="store_true",
+                     help="with --max-hours: start a run only if its price (as `railbench "
+                          "study status` prices it) fits in the time left, taking the next "
+                          "run in order that does; the others wait for a later invocation")
+    _add_speeds_from(run, "--fit: ")
     run.add_argument("--retry-failed", action="store_true", help="run failed runs again")
     run.add_argument("--allow-dirty", action="store_true",
                      help="record runs even though the code differs from the commit (each "
@@ -599,11 +621,7 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     status.add_argument("out", type=Path, help="study directory")
     status.add_argument("--workers", type=int, default=None,
                         help="workers of the time estimate (default: the usable CPUs)")
-    status.add_argument("--speeds-from", type=Path, action="append", default=None,
-                        metavar="DIR",
-                        help="price runs of a task and method this study has not finished yet "
-                             "at the speed of finished runs under DIR (repeatable; default: "
-                             f"{COMMITTED_RECORD}/, the committed record, where it exists)")
+    _add_speeds_from(status)
     status.add_argument("--no-speeds-from", action="store_true",
                         help="price only at the speed of this study's own finished runs")
     status.add_argument("--by-method", action="store_true",

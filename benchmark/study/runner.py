@@ -265,6 +265,24 @@ def _finished_speeds(roots: Sequence[Path | str]) -> MeasuredSpeeds:
     return speeds
 
 
+def price_run(own: MeasuredSpeeds, reference: MeasuredSpeeds, reference_label: str,
+              task: str, method: str, budget_env_steps: int,
+              steps_done: int) -> tuple[float, str] | None:
+    """Seconds left of an unfinished run and where its speed was measured: at the speed
+    of ``own`` (the study's finished runs, 'this study'), else of ``reference`` (labelled
+    ``reference_label``), else by analogy (:meth:`MeasuredSpeeds.price_by_analogy` over
+    both); None where neither measured the method."""
+    for speeds, source in ((own, "this study"), (reference, reference_label)):
+        seconds = speeds.price(task, method, budget_env_steps, steps_done)
+        if seconds is not None:
+            return seconds, source
+    analogy = own.merged(reference).price_by_analogy(task, method, budget_env_steps,
+                                                     steps_done)
+    if analogy is not None:
+        return analogy[0], PRICED_BY_ANALOGY + analogy[1]
+    return None
+
+
 def estimate_remaining(out_dir: Path | str,
                        reference_roots: Sequence[Path | str] = ()) -> RemainingEstimate:
     """Price every unfinished run of the study at the wall seconds per env step of the
@@ -291,31 +309,20 @@ def estimate_remaining(out_dir: Path | str,
         elif status["state"] != "done":
             unfinished.append((run, int(status.get("env_steps", 0))))
     reference = _finished_speeds(reference_roots) if unfinished else MeasuredSpeeds()
-    both = own.merged(reference)  # for runs priced by analogy
     core_s = 0.0
     unmeasured: collections.Counter[str] = collections.Counter()
     priced_from: dict[str, str] = {}
     for run, steps_done in unfinished:
         label = f"{run['task']}/{run['method']}"
-        for speeds, source in ((own, "this study"),
-                               (reference, ", ".join(map(str, reference_roots)))):
-            seconds = speeds.price(run["task"], run["method"], run["budget_env_steps"],
-                                   steps_done)
-            if seconds is not None:
-                core_s += seconds
-                by_method[label].remaining_core_hours += seconds / 3600.0
-                priced_from.setdefault(label, source)
-                break
-        else:
-            analogy = both.price_by_analogy(
-                run["task"], run["method"], run["budget_env_steps"], steps_done)
-            if analogy is not None:
-                core_s += analogy[0]
-                by_method[label].remaining_core_hours += analogy[0] / 3600.0
-                priced_from.setdefault(label, PRICED_BY_ANALOGY + analogy[1])
-                continue
+        priced = price_run(own, reference, ", ".join(map(str, reference_roots)), run["task"],
+                           run["method"], run["budget_env_steps"], steps_done)
+        if priced is None:
             unmeasured[run["method"]] += 1
             by_method[label].unpriced += 1
+            continue
+        core_s += priced[0]
+        by_method[label].remaining_core_hours += priced[0] / 3600.0
+        priced_from.setdefault(label, priced[1])
     return RemainingEstimate(core_s / 3600.0, done_s / 3600.0, dict(unmeasured), priced_from,
                              dict(by_method))
 
@@ -475,6 +482,9 @@ class StudyReport:
     record's, by default), whenever they were copied (:func:`copied_runs`)."""
     reused_now: int = 0
     """Of those, the ones copied in by this invocation."""
+    not_fitting: tuple[str, ...] = ()
+    """``fit``: the run directories not started because their price was over the time
+    left of ``max_hours`` (a later invocation with more time runs them)."""
 
     @property
     def trained_now(self) -> int:
@@ -546,7 +556,8 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
               tasks: Sequence[str] | None = None,
               seeds: Sequence[int] | None = None,
               reuse: Sequence[Path | str] = (),
-              label: str | None = None) -> StudyReport:
+              label: str | None = None, fit: bool = False,
+              speeds_from: Sequence[Path | str] = ()) -> StudyReport:
     """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
 
     ``executor``: "local" (a process pool of ``workers`` processes, default: the usable
@@ -558,9 +569,16 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     demonstrations); ``tasks``: only the runs on these tasks; ``seeds``: only the runs of
     these seeds. ``reuse``: study directories (e.g. the committed record) whose finished
     runs of this grid are copied in (:func:`adopt_from`) instead of trained again; they are
-    only read. ``label``: the grid progress bar's label (default ``study <name>``)."""
+    only read. ``label``: the grid progress bar's label (default ``study <name>``).
+    ``fit`` (with ``max_hours``): start a run only if its price (:func:`price_run`, at the
+    speeds of the study's finished runs, else of those under ``speeds_from``) fits in the
+    time left, taking the next one in order that does; an unpriced run is started. Runs
+    that do not fit are left for a later invocation (:attr:`StudyReport.not_fitting`), so
+    a time-limited allocation ends with finished runs rather than half-trained ones."""
     from benchmark.study.executors import make_executor
 
+    if fit and max_hours is None:
+        raise ValueError("fit needs max_hours: the time left that a run's price must fit in")
     spec_path = resolve_spec_path(spec_file)
     spec = load_study_spec(spec_path)
     check_code_committed()  # before any run starts (each worker checks again)
@@ -619,6 +637,8 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     waiting: list[tuple[float, RunJob]] = []  # claimed elsewhere: look again later
     active: dict[str, RunJob] = {}
     stopped_by_time = False
+    not_fitting: list[str] = []
+    reference_speeds = _finished_speeds(speeds_from) if fit else MeasuredSpeeds()
     try:
         while jobs or active or waiting:
             now = time.time()
@@ -629,7 +649,15 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
             jobs.extend(job for retry_at, job in waiting if retry_at <= now)
             waiting = [(retry_at, job) for retry_at, job in waiting if retry_at > now]
             while jobs and len(active) < pool.workers:
-                job = jobs.popleft()
+                if fit:
+                    job = _take_fitting(jobs, deadline - time.time(), out_dir,
+                                        reference_speeds, speeds_from)
+                    if job is None:  # none fits now, nor later (time only runs out)
+                        not_fitting += [Path(j.directory).name for j in jobs]
+                        jobs.clear()
+                        break
+                else:
+                    job = jobs.popleft()
                 active[job.spec.run_id] = job
                 pool.submit(job)
                 bars.start(job)
@@ -654,7 +682,26 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
         grid.close()
         pool.close()
     return StudyReport(out_dir, outcomes, study_status(out_dir), stopped_by_time,
-                       reused=len(copied_runs(out_dir, reuse)), reused_now=reused_now)
+                       reused=len(copied_runs(out_dir, reuse)), reused_now=reused_now,
+                       not_fitting=tuple(not_fitting))
+
+
+def _take_fitting(jobs: collections.deque[RunJob], left_s: float, out_dir: Path,
+                  reference: MeasuredSpeeds,
+                  reference_roots: Sequence[Path | str]) -> RunJob | None:
+    """Remove and return the first job whose price fits in ``left_s`` seconds (or that
+    cannot be priced), at the speeds of the study's runs finished so far, else of
+    ``reference``; None if none fits."""
+    own = _finished_speeds([out_dir])
+    label = ", ".join(map(str, reference_roots))
+    for job in jobs:
+        steps_done = int(read_status(Path(job.directory)).get("env_steps", 0))
+        priced = price_run(own, reference, label, job.spec.task, job.spec.method,
+                           job.spec.budget_env_steps, steps_done)
+        if priced is None or priced[0] <= left_s:
+            jobs.remove(job)
+            return job
+    return None
 
 
 __all__ = [
@@ -672,6 +719,7 @@ __all__ = [
     "estimate_remaining",
     "execute_run",
     "is_claimed",
+    "price_run",
     "read_index",
     "run_state",
     "run_study",

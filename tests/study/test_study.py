@@ -611,6 +611,39 @@ def test_remaining_time_is_priced_at_the_measured_speed(tmp_path: Path) -> None:
     assert alone.by_method[label].unpriced == 3
 
 
+def test_fit_starts_only_the_runs_whose_price_fits_in_the_time_left(tmp_path: Path) -> None:
+    spec = fake_spec(tmp_path, seeds=(0, 1, 2))
+    spec.write_text(spec.read_text() + "[methods.fake-steps-b]\n")
+    reference = tmp_path / "reference"
+    run_study(spec, reference, workers=1, progress=False, seeds=[0])
+    for run in read_index(reference)["runs"]:  # measured: fake-steps 2 h a run, -b 10 min
+        status_file = reference / run["directory"] / "status.json"
+        if run["seed"] == 0:
+            status = json.loads(status_file.read_text())
+            status["wall_s"] = 7200.0 if run["method"] == "fake-steps" else 600.0
+            status_file.write_text(json.dumps(status))
+    out = tmp_path / "study"
+    report = run_study(spec, out, workers=1, progress=False, seeds=[1, 2], max_hours=0.5,
+                       fit=True, speeds_from=[reference], methods=["fake-steps", "fake-steps-b"])
+    methods = {run["run_id"]: run["method"] for run in read_index(out)["runs"]}
+    # fake-steps (priced 2 h) is first in order but does not fit in 30 minutes: skipped.
+    assert [methods[o.run_id] for o in report.outcomes] == ["fake-steps-b"] * 2
+    assert all(o.state == "done" for o in report.outcomes)
+    assert sorted(name.rsplit("-", 1)[0] for name in report.not_fitting) == [
+        "Reach-fake-steps-s1", "Reach-fake-steps-s2"]
+    assert report.status.counts["pending"] == 4  # seed 0 of both, seeds 1-2 of fake-steps
+    assert not report.stopped_by_time
+    # With the time it needs, the rest runs; a method nothing measured is started unpriced.
+    report = run_study(spec, out, workers=1, progress=False, seeds=[1, 2], max_hours=4.5,
+                       fit=True, speeds_from=[reference])
+    assert report.not_fitting == () and len(report.outcomes) == 2
+    report = run_study(spec, tmp_path / "unpriced", workers=1, progress=False, seeds=[1],
+                       max_hours=0.01, fit=True)
+    assert report.not_fitting == () and [o.state for o in report.outcomes] == ["done"] * 2
+    with pytest.raises(ValueError, match="fit needs max_hours"):
+        run_study(spec, out, workers=1, progress=False, fit=True)
+
+
 def test_a_method_measured_on_another_task_is_priced_by_the_tasks_speed_ratio() -> None:
     from benchmark.study.runner import MeasuredSpeeds
 
