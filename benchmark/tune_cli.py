@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -59,6 +60,13 @@ def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentPars
                              help="worker index (offsets the sampler seed)")
     work_parser.add_argument("--methods", nargs="+", default=None,
                              help="the order to work the methods in (default: the file's)")
+    work_parser.add_argument("--max-hours", type=float, default=None,
+                             help="start a trial only if its price (the mean wall time of "
+                                  "the method's completed trials) fits in what is left of "
+                                  "this many hours, else try the next method; a running "
+                                  "trial runs to its end (a snapshot keeps finished runs "
+                                  "only: a trial cut short trains its unfinished run again "
+                                  "on the next machine)")
     work_parser.add_argument("--heartbeat-interval", type=int, default=60, metavar="S",
                              help="RDB storages: seconds between heartbeats (default 60)")
     work_parser.add_argument("--heartbeat-grace", type=int, default=300, metavar="S",
@@ -114,7 +122,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int
 
         tune_protocol.work(protocol, storage=args.storage, out_dir=args.out, worker=args.worker,
              methods=args.methods, log=log, heartbeat_interval_s=args.heartbeat_interval,
-             heartbeat_grace_s=args.heartbeat_grace)
+             heartbeat_grace_s=args.heartbeat_grace,
+             deadline=None if args.max_hours is None else time.time() + args.max_hours * 3600)
         return 0
     if args.action == "spaces":
         table = tune_protocol.search_space_table(protocol)

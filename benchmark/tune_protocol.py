@@ -240,11 +240,29 @@ def tune_config(protocol: TuningProtocol, method: str, *, storage: str | None = 
 
 
 # ----- workers -------------------------------------------------------------------------------
+def trial_price_s(study: Any) -> float | None:
+    """Seconds a trial of ``study`` takes: the mean wall time of its completed trials (a
+    pruned one stops early, so this is what a trial may need); None before any completed."""
+    from optuna.trial import TrialState
+
+    seconds = [(t.datetime_complete - t.datetime_start).total_seconds()
+               for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+               if t.datetime_start and t.datetime_complete and not t.user_attrs.get("surplus")]
+    return sum(seconds) / len(seconds) if seconds else None
+
+
 def work(protocol: TuningProtocol, *, storage: str, out_dir: Path | str, worker: int = 0,
          methods: Sequence[str] | None = None, log: Any = print,
-         heartbeat_interval_s: int = 60, heartbeat_grace_s: int = 300) -> None:
+         heartbeat_interval_s: int = 60, heartbeat_grace_s: int = 300,
+         deadline: float | None = None) -> None:
     """One worker (module docstring): the methods in order, each until its study holds the
-    trial count, then one more round for trials failed meanwhile."""
+    trial count, then one more round for trials failed meanwhile.
+
+    ``deadline`` (a ``time.time()``): start a trial only if its price
+    (:func:`trial_price_s`; unpriced before the study's first completed trial) fits in the
+    time left, else go on to the next method; a running trial runs to its end, so the
+    worker ends with no trial half-run (``tune snapshot`` keeps finished runs only: a trial
+    cut short would train its unfinished run again on the next machine)."""
     import optuna
 
     from benchmark.tune import make_objective, open_study, run_one_trial
@@ -264,10 +282,36 @@ def work(protocol: TuningProtocol, *, storage: str, out_dir: Path | str, worker:
             objective = make_objective(config, search_space_for(method),
                                      _LogBar(log, f"worker {worker}: {method}"), None)
             log(f"worker {worker}: {method} (round {round_number})")
-            while (trial := run_one_trial(study, config, objective)) is not None:
+            while not _out_of_time(study, config.trials, deadline, log,
+                                   f"worker {worker}: {method}") and (
+                    trial := run_one_trial(study, config, objective)) is not None:
                 log(f"worker {worker}: {method}: trial {trial.number} "
                     f"{trial.state.name.lower()}, value {trial.value}")
     log(f"worker {worker}: nothing left to run")
+
+
+def _out_of_time(study: Any, trials: int, deadline: float | None, log: Any,
+                 prefix: str) -> bool:
+    """Whether a trial of ``study`` is left to start but would not finish before
+    ``deadline`` (said in the log)."""
+    if deadline is None:
+        return False
+    import time
+
+    from optuna.trial import TrialState
+
+    live = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
+    if len(study.get_trials(deepcopy=False, states=live)) >= trials:
+        return False  # nothing to start (run_one_trial says so)
+
+    left_s = deadline - time.time()
+    price_s = trial_price_s(study)
+    if left_s <= 0 or (price_s is not None and price_s > left_s):
+        priced = "unpriced" if price_s is None else f"priced {price_s / 3600:.2f} h"
+        log(f"{prefix}: no trial started: {priced}, {max(0.0, left_s) / 3600:.2f} h left "
+            "(--max-hours)")
+        return True
+    return False
 
 
 class _LogBar:

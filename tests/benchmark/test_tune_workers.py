@@ -168,6 +168,59 @@ def test_a_killed_worker_trial_is_failed_and_retried_and_nothing_finished_is_los
     assert "nothing left to run" in _log(out, 1)
 
 
+def test_max_hours_starts_only_trials_whose_price_fits(tmp_path: Path, monkeypatch) -> None:
+    from optuna.trial import TrialState
+
+    monkeypatch.setenv("MUJOCO_GL", "disable")
+    monkeypatch.setenv("RAILBENCH_ALLOW_DIRTY", "1")
+    protocol = tune_protocol.load_protocol(_protocol(tmp_path, trials=2, seeds=(10000,)))
+    storage = f"sqlite:///{tmp_path / 'tuning.db'}"
+    out = tmp_path / "out"
+    lines: list[str] = []
+
+    def work(deadline: float) -> None:
+        lines.clear()
+        tune_protocol.work(protocol, storage=storage, out_dir=out, log=lines.append,
+                           deadline=deadline)
+
+    def finished() -> list:
+        return _study(protocol.path, storage).get_trials(
+            states=(TrialState.COMPLETE, TrialState.PRUNED))
+
+    work(time.time() - 1)  # out of time: nothing starts, even unpriced
+    assert finished() == [] and any("no trial started: unpriced, 0.00 h left" in line
+                                    for line in lines)
+    work(time.time() + 3600)  # unpriced at first, then priced at the first trial's time
+    assert len(finished()) == 2 and not any("no trial started" in line for line in lines)
+    study = _study(protocol.path, storage)
+    price = tune_protocol.trial_price_s(study)
+    walls = [(t.datetime_complete - t.datetime_start).total_seconds() for t in finished()]
+    assert price == pytest.approx(sum(walls) / 2)
+    # A study holding its trials starts nothing and says nothing of time.
+    work(time.time() + price / 2)
+    assert len(study.trials) == 2 and not any("no trial started" in line for line in lines)
+
+
+def test_a_trial_priced_over_the_time_left_is_not_started(tmp_path: Path,
+                                                          monkeypatch) -> None:
+    from optuna.trial import TrialState
+
+    monkeypatch.setenv("MUJOCO_GL", "disable")
+    monkeypatch.setenv("RAILBENCH_ALLOW_DIRTY", "1")
+    small = tune_protocol.load_protocol(_protocol(tmp_path, trials=1, seeds=(10000,)))
+    storage = f"sqlite:///{tmp_path / 'tuning.db'}"
+    tune_protocol.work(small, storage=storage, out_dir=tmp_path / "out", log=lambda _: None)
+    # The same study with one trial more (the count is not part of the study's identity).
+    larger = tune_protocol.load_protocol(_protocol(tmp_path, trials=2, seeds=(10000,)))
+    price = tune_protocol.trial_price_s(_study(larger.path, storage))
+    assert price is not None and price > 0
+    lines: list[str] = []
+    tune_protocol.work(larger, storage=storage, out_dir=tmp_path / "out", log=lines.append,
+                       deadline=time.time() + price / 2)
+    assert [t.state for t in _study(larger.path, storage).trials] == [TrialState.COMPLETE]
+    assert any(f"no trial started: priced {price / 3600:.2f} h" in line for line in lines)
+
+
 # ----- objective and report ------------------------------------------------------------------
 def test_run_auc_is_the_metric_and_grows_to_it_as_the_run_trains() -> None:
     steps, success = [0, 100, 200, 300], [0.0, 0.5, 1.0, 1.0]
