@@ -90,7 +90,7 @@ CLAIM_METRICS: dict[str, tuple[str, ...]] = {
 the tables were rebuilt on them)."""
 AT_RAILS_BUDGET = "success at rail's budget"
 """(e) at equal env steps: rail's final success against X's success at rail's budget."""
-GAIL_CLAIM = "beats GAIL (sample-efficiently: at equal env steps)"
+GAIL_CLAIM = "beats GAIL (the paper: sample-efficiently)"
 BC_CLAIM = "beats BC"
 """The wording of claims (e) and (f), shared with the tuned study's table
 (:mod:`benchmark.report.tuned`), which judges them again."""
@@ -169,6 +169,12 @@ class ClaimResult:
     """The tasks whose cells were judged (``Push + PickAndPlace`` when pooled)."""
     metric: str = FINAL
     """The metric the verdict is computed on."""
+    judged_tasks: tuple[str, ...] = ()
+    """The tasks of the cells the verdict rests on (empty: all of ``tasks``); a pooled
+    verdict resting on fewer tasks says so in the verdict matrix."""
+    note: str = ""
+    """A few words the verdict matrix prints beside the verdict (what a reader of the bare
+    word would miss: a control with no runs, a level where the claim fails)."""
 
 
 # --- verdict rules ------------------------------------------------------------------------
@@ -234,7 +240,7 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
                       cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
                       metric: str = FINAL) -> ClaimResult:
     methods_with_runs = {m for _, m, _ in cells}
-    parts, verdicts = [], []
+    parts, verdicts, judged = [], [], []
     for control in controls:
         own_metric, control_metric = metric, None
         if metric == AT_RAILS_BUDGET:
@@ -248,6 +254,7 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
                              control_metric=control_metric)
         verdict = comparison_verdict(comparison, control in methods_with_runs)
         verdicts.append(verdict)
+        judged += [x.task for x, _ in comparison.cells if x.task not in judged]
         if comparison.iqm_difference is None or comparison.improvement is None:
             parts.append(f"{control}: no common cells" if control in methods_with_runs
                          else f"{control}: no runs")
@@ -262,11 +269,14 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
                      f"{with_interval(comparison.improvement)}"
                      + _reached_text(comparison) + (f"; {budgets}" if budgets else ""))
     verdict = verdicts[0] if len(verdicts) == 1 else combine(verdicts)
+    missing = [control for control in controls if control not in methods_with_runs]
+    note = (f"no runs of {', '.join(missing)}"
+            if missing and verdict.verdict == INCONCLUSIVE else "")
     rule = comparison_rule(metric)
     rule = rule.replace("X", controls[0]) if len(controls) == 1 else (
         f"X in {', '.join(controls)}: " + SEVERAL_CONTROLS_RULE + "; comparison rule: " + rule)
     return ClaimResult(key, claim, ", ".join(controls), "; ".join(parts), rule, verdict,
-                       metric=metric)
+                       metric=metric, judged_tasks=tuple(judged), note=note)
 
 
 def comparison_claims(key: str, claim: str, controls: Sequence[str],
@@ -341,11 +351,12 @@ def margin_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
                  metric: str = FINAL) -> ClaimResult:
     """(b): :func:`margin_rule`, with the verdict at each level in the evidence, so that a
     level whose demonstrator leaves no room cannot hide the others."""
-    parts, verdicts, few = [], [], False
+    parts, verdicts, few, judged = [], [], False, []
     key = "final" if metric == FINAL else metric
     for (task, method, level), cell in cells.items():
         if method != METHOD or level in (EXPERT, level_label(None)):
             continue
+        judged.append(f"{task}/{level}")
         if cell.demo_success is None:
             parts.append(f"{task}/{level}: demonstrations' success not recorded")
             verdicts.append(Verdict(INCONCLUSIVE, "a demonstrator's success is unrecorded"))
@@ -363,9 +374,15 @@ def margin_claim(cells: Mapping[CellKey, Cell], *, seed: int, reps: int,
     verdict = _worst(verdicts, "no rail runs with sub-optimal demonstrations")
     if few and verdict.verdict != INCONCLUSIVE:
         verdict = Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell")
+    failing = [name for name, v in zip(judged, verdicts, strict=True)
+               if v.verdict == NOT_SUPPORTED]
+    note = ""
+    if verdict.verdict == NOT_SUPPORTED and len(failing) < len(judged):
+        note = (f"fails at {', '.join(failing)}; supported at "
+                f"{sum(v.verdict == SUPPORTED for v in verdicts)} of {len(judged)} levels")
     return ClaimResult("b", "outperforms a sub-optimal demonstrator by a large margin",
                        "the demonstrations' measured success", "; ".join(parts) or "none",
-                       margin_rule(metric), verdict, metric=metric)
+                       margin_rule(metric), verdict, metric=metric, note=note)
 
 
 def _diverged(values: np.ndarray) -> bool:
@@ -453,10 +470,20 @@ def evaluate_claims(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, see
     if len(tasks) > 1:
         scopes += [(task, {key: cell for key, cell in cells.items() if key[0] == task},
                     results[results["task"] == task]) for task in tasks]
-    judged = [[dataclasses.replace(claim, tasks=name)
+    judged = [[_scoped(claim, name, len(tasks))
                for claim in _claims_on(scope_results, scope_cells, seed=seed, reps=reps)]
               for name, scope_cells, scope_results in scopes]
     return [claim for same_claim in zip(*judged, strict=True) for claim in same_claim]
+
+
+def _scoped(claim: ClaimResult, scope: str, scope_tasks: int) -> ClaimResult:
+    """``claim`` labelled with its scope; a pooled verdict resting on the cells of fewer
+    tasks than the scope's notes which ones (e.g. a control run on one task only)."""
+    note = claim.note
+    if 0 < len(claim.judged_tasks) < scope_tasks and claim.verdict.verdict != INCONCLUSIVE:
+        only = f"{' + '.join(claim.judged_tasks)} only"
+        note = f"{only}; {note}" if note else only
+    return dataclasses.replace(claim, tasks=scope, note=note)
 
 
 def _claims_on(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, seed: int,
@@ -503,10 +530,32 @@ def verdict_matrix(claims: Sequence[ClaimResult]) -> Table:
     scopes = list(dict.fromkeys(c.tasks for c in claims))
     rows: dict[tuple[str, str], dict[str, str]] = {}
     for c in claims:
-        rows.setdefault((f"({c.key}) {c.claim}", c.metric), {})[c.tasks] = c.verdict.verdict
+        word = f"{c.verdict.verdict} ({c.note})" if c.note else c.verdict.verdict
+        rows.setdefault((f"({c.key}) {c.claim}", _metric_label(c.metric)), {})[c.tasks] = word
     return Table("Claims: verdict per metric and task",
                  ("claim", "metric", *scopes),
                  tuple((claim, metric, *(verdicts.get(s, "-") for s in scopes))
                        for (claim, metric), verdicts in rows.items()),
-                 ("The rules, the evidence and the reason for each inconclusive verdict: "
-                  "`paper/tables/claims.md`.",))
+                 (VERDICT_KEY, "The rules, the evidence and the reason for each inconclusive "
+                  "verdict: `paper/tables/claims.md`."))
+
+
+def _metric_label(metric: str) -> str:
+    """A metric's name in the verdict matrix (the equal-budget reading says so)."""
+    return f"{metric} (equal env steps)" if metric == AT_RAILS_BUDGET else metric
+
+
+VERDICT_KEY = (
+    f"Key: a verdict needs {MIN_SEEDS} or more seeds of each method per cell (task x "
+    "demonstration level) and reads the 95% interval (stratified bootstrap over seeds) "
+    "of the claim's effect against its margin: a difference between rail and the "
+    "control against 0 for (c)-(f), the drop from expert demonstrations against "
+    f"-{ROBUSTNESS_MARGIN:.2f} for (a), rail's success minus its demonstrator's against "
+    f"+{LARGE_MARGIN:.2f} for (b), the change over the last evaluations within "
+    f"+-{PLATEAU_MARGIN:.2f} for (g). supported: the interval clears the margin; not "
+    "supported: it lies wholly on the other side; inconclusive: it straddles the margin, "
+    "a cell has too few seeds, or a control has no runs (said in brackets). "
+    "final_success: each method at the end of its own budget (gail's is larger than "
+    "rail's; the equal-env-steps row reads gail at rail's); auc and steps_to_0.8: "
+    "learning speed.")
+"""The verdict matrix's legend (the README prints it under the matrix)."""

@@ -257,7 +257,8 @@ def _finals_block(tables_dir: Path) -> str:
 
 
 BLOCKS = {
-    "claims": lambda d: _table_block(d / "claims_summary.md", "| claim |"),
+    "claims": lambda d: (f"{_table_block(d / 'claims_summary.md', '| claim |')}\n\n"
+                         f"{_paragraph(d / 'claims_summary.md', 'Key:')}"),
     "final success": _finals_block,
     "ablation summary": lambda d: _table_block(d / "ablation_summary.md", "| control |"),
     "leaderboard": lambda d: _table_block(d / "leaderboard.md", "| rank |"),

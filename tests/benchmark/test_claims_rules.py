@@ -167,7 +167,7 @@ def test_a_comparison_claim_by_hand():
         "f", "beats BC", "bc",
         "bc, cells Push/expert (3 v 3 seeds): IQM rail - bc = +0.50 [+0.50, +0.50]; "
         "P(rail > bc) = 1.00 [1.00, 1.00]",
-        claims.comparison_rule().replace("X", "bc"), Verdict(S))
+        claims.comparison_rule().replace("X", "bc"), Verdict(S), judged_tasks=("Push",))
     assert "IQM(rail) - IQM(bc) of final_success" in result.rule
 
 
@@ -602,7 +602,7 @@ CLAIMS = {
     "c2": ("the discriminator's imitation reward helps (ours: the 'adversarial' part)",
            "rail-no-disc"),
     "d": ("the hindsight copy (HC) helps (speeds up learning)", "rail-no-hc"),
-    "e": ("beats GAIL (sample-efficiently: at equal env steps)", "gail"),
+    "e": ("beats GAIL (the paper: sample-efficiently)", "gail"),
     "f": ("beats BC", "bc"),
     "g": ("converges (training settles; the paper's analysis is theoretical)",
           "rail's own curves and diagnostics"),
@@ -671,8 +671,40 @@ def test_the_claims_table_and_the_verdict_matrix():
     assert matrix.header == ("claim", "metric", "Push + PickAndPlace", "Push")
     assert matrix.rows == (("(a) robust", "auc", "supported", "inconclusive"),
                            ("(f) beats BC", "final_success", "-", "not supported"))
-    assert matrix.notes == ("The rules, the evidence and the reason for each inconclusive "
-                            "verdict: `paper/tables/claims.md`.",)
+    assert matrix.notes == (claims.VERDICT_KEY, "The rules, the evidence and the reason for "
+                            "each inconclusive verdict: `paper/tables/claims.md`.")
+    assert claims.VERDICT_KEY.startswith("Key: a verdict needs 3 or more seeds")
+    assert "against -0.10 for (a)" in claims.VERDICT_KEY
+    assert "against +0.20 for (b)" in claims.VERDICT_KEY
+    # A note rides beside the verdict word; the equal-budget reading is named.
+    noted = [dataclasses.replace(results[2], note="no runs of bc", metric=AT_RAILS_BUDGET)]
+    assert claims.verdict_matrix(noted).rows == (
+        ("(f) beats BC", "success at rail's budget (equal env steps)",
+         "not supported (no runs of bc)"),)
+
+
+def test_the_matrix_notes_a_missing_control_a_pooled_verdict_on_one_task_and_failing_levels():
+    pick_rail = cell("rail", "expert", [0.9] * 3, task="PickAndPlace")
+    both = cells_of(cell("rail", "expert", [0.9] * 3), cell("gail", "expert", [0.4] * 3),
+                    pick_rail)
+    pooled = claims._comparison_claim("e", "beats GAIL", ["gail"], both, seed=0, reps=REPS)
+    assert (pooled.verdict, pooled.judged_tasks, pooled.note) == (Verdict(S), ("Push",), "")
+    scoped = claims._scoped(pooled, "Push + PickAndPlace", 2)  # gail ran on Push alone
+    assert (scoped.tasks, scoped.note) == ("Push + PickAndPlace", "Push only")
+    assert claims._scoped(pooled, "Push", 1).note == ""
+    pick = claims._comparison_claim("e", "beats GAIL", ["gail"], cells_of(pick_rail), seed=0,
+                                    reps=REPS)
+    assert (pick.verdict, pick.note) == (Verdict(I, "no runs of gail"), "no runs of gail")
+    assert claims._scoped(pick, "Push + PickAndPlace", 2).note == "no runs of gail"
+    # (b): not supported at one level of three; the note names it
+    margin = cells_of(cell("rail", "good", [0.80] * 3, demo=0.75),
+                      cell("rail", "medium", [0.90] * 3, demo=0.50),
+                      cell("rail", "poor", [0.90] * 3, demo=0.25))
+    result = claims.margin_claim(margin, seed=0, reps=REPS)
+    assert result.verdict == Verdict(N)
+    assert result.note == "fails at Push/good; supported at 2 of 3 levels"
+    assert claims.margin_claim(cells_of(cell("rail", "poor", [0.9] * 3, demo=0.25)), seed=0,
+                               reps=REPS).note == ""
 
 
 # --- several cells, controls and runs: orders, separators, and one few-seed cell -------------

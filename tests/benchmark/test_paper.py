@@ -394,7 +394,7 @@ def test_the_readme_blocks_are_filled_from_the_tables(tmp_path) -> None:
     tables.mkdir()
     (tables / "claims_summary.md").write_text(
         "# Claims\n\n> provenance\n\n### verdicts\n\n| claim | metric | Push |\n|---|---|---|\n"
-        "| a | auc | ok |\n\nrules below\n")
+        "| a | auc | ok |\n\nKey: words\n\nrules below\n")
     for task, cell in (("PickAndPlace", "0.50"), ("Push", "0.90")):
         (tables / f"final_success_{task}.md").write_text(
             f"# Final success on {task}\n\n> provenance\n\n### {task}: final success\n\n"
@@ -407,7 +407,8 @@ def test_the_readme_blocks_are_filled_from_the_tables(tmp_path) -> None:
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith(f"{README_FINALS_END}\nrest\n")
     claims_block = text[text.index(README_BEGIN):text.index(README_END)]
-    assert "| claim | metric | Push |\n|---|---|---|\n| a | auc | ok |" in claims_block
+    assert ("| claim | metric | Push |\n|---|---|---|\n| a | auc | ok |\n\nKey: words"
+            in claims_block)
     assert "provenance" not in text and "rules below" not in text
     finals = text[text.index(README_FINALS_BEGIN):text.index(README_FINALS_END)]
     assert "old" not in text and "stale" not in text and "| seeds |" not in finals
