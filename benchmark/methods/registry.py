@@ -48,7 +48,7 @@ BUILTIN_MODULES: tuple[str, ...] = (
 """Modules whose import registers the built-in methods (a new built-in adds its module here)."""
 DEFAULT_SUPPORTS_CHECKPOINTING = True
 """``supports_checkpointing`` of a method that does not declare it: the interface's ``train``
-takes a ``checkpointer`` (README, "Add your method"); a method without one says False."""
+takes a ``checkpointer`` (README, "Add a method"); a method without one says False."""
 
 
 @runtime_checkable

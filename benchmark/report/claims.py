@@ -531,7 +531,7 @@ def verdict_matrix(claims: Sequence[ClaimResult]) -> Table:
     rows: dict[tuple[str, str], dict[str, str]] = {}
     for c in claims:
         word = f"{c.verdict.verdict} ({c.note})" if c.note else c.verdict.verdict
-        rows.setdefault((f"({c.key}) {c.claim}", _metric_label(c.metric)), {})[c.tasks] = word
+        rows.setdefault((f"({c.key}) {c.claim}", _metric_label(c)), {})[c.tasks] = word
     return Table("Claims: verdict per metric and task",
                  ("claim", "metric", *scopes),
                  tuple((claim, metric, *(verdicts.get(s, "-") for s in scopes))
@@ -540,9 +540,14 @@ def verdict_matrix(claims: Sequence[ClaimResult]) -> Table:
                   "verdict: `paper/tables/claims.md`."))
 
 
-def _metric_label(metric: str) -> str:
-    """A metric's name in the verdict matrix (the equal-budget reading says so)."""
-    return f"{metric} (equal env steps)" if metric == AT_RAILS_BUDGET else metric
+def _metric_label(claim: ClaimResult) -> str:
+    """What a verdict of the matrix was computed on: the metric, the equal-budget reading
+    named as such, (g)'s plateau of the success curve."""
+    if claim.key == "g":
+        return "plateau of success"
+    if claim.metric == AT_RAILS_BUDGET:
+        return f"{claim.metric} (equal env steps)"
+    return claim.metric
 
 
 VERDICT_KEY = (

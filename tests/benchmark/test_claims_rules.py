@@ -681,6 +681,9 @@ def test_the_claims_table_and_the_verdict_matrix():
     assert claims.verdict_matrix(noted).rows == (
         ("(f) beats BC", "success at rail's budget (equal env steps)",
          "not supported (no runs of bc)"),)
+    settles = [dataclasses.replace(results[2], key="g", claim="converges")]
+    assert claims.verdict_matrix(settles).rows == (
+        ("(g) converges", "plateau of success", "not supported"),)
 
 
 def test_the_matrix_notes_a_missing_control_a_pooled_verdict_on_one_task_and_failing_levels():

@@ -1,4 +1,4 @@
-"""The README's "Add your method" worked example: a method in its own package, registered
+"""The README's "Add a method" worked example: a method in its own package, registered
 through the ``railbench.methods`` entry point, runs under a protocol and is ranked."""
 
 from __future__ import annotations
