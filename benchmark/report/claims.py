@@ -254,7 +254,7 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
                              control_metric=control_metric)
         verdict = comparison_verdict(comparison, control in methods_with_runs)
         verdicts.append(verdict)
-        judged += [x.task for x, _ in comparison.cells if x.task not in judged]
+        judged = list(dict.fromkeys([*judged, *(x.task for x, _ in comparison.cells)]))
         if comparison.iqm_difference is None or comparison.improvement is None:
             parts.append(f"{control}: no common cells" if control in methods_with_runs
                          else f"{control}: no runs")
@@ -470,7 +470,7 @@ def evaluate_claims(results: pd.DataFrame, cells: Mapping[CellKey, Cell], *, see
     if len(tasks) > 1:
         scopes += [(task, {key: cell for key, cell in cells.items() if key[0] == task},
                     results[results["task"] == task]) for task in tasks]
-    judged = [[_scoped(claim, name, len(tasks))
+    judged = [[_scoped(claim, name, name.count(" + ") + 1)
                for claim in _claims_on(scope_results, scope_cells, seed=seed, reps=reps)]
               for name, scope_cells, scope_results in scopes]
     return [claim for same_claim in zip(*judged, strict=True) for claim in same_claim]

@@ -689,6 +689,7 @@ def test_the_claims_table_and_the_verdict_matrix():
 def test_the_matrix_notes_a_missing_control_a_pooled_verdict_on_one_task_and_failing_levels():
     pick_rail = cell("rail", "expert", [0.9] * 3, task="PickAndPlace")
     both = cells_of(cell("rail", "expert", [0.9] * 3), cell("gail", "expert", [0.4] * 3),
+                    cell("rail", "poor", [0.9] * 3), cell("gail", "poor", [0.4] * 3),
                     pick_rail)
     pooled = claims._comparison_claim("e", "beats GAIL", ["gail"], both, seed=0, reps=REPS)
     assert (pooled.verdict, pooled.judged_tasks, pooled.note) == (Verdict(S), ("Push",), "")
@@ -699,6 +700,18 @@ def test_the_matrix_notes_a_missing_control_a_pooled_verdict_on_one_task_and_fai
                                     reps=REPS)
     assert (pick.verdict, pick.note) == (Verdict(I, "no runs of gail"), "no runs of gail")
     assert claims._scoped(pick, "Push + PickAndPlace", 2).note == "no runs of gail"
+    # Through evaluate_claims: bc on both tasks, gail on Push only.
+    low = [0.0] * 20
+    rows = [run_rows(seed, FLAT, task=task, level=level) + run_rows(
+                seed, low, task=task, level=level, method="bc")
+            for seed in range(3) for task in ("Push", "PickAndPlace")
+            for level in ("expert", "poor")]
+    rows += [run_rows(seed, low, level=level, method="gail") for seed in range(3)
+             for level in ("expert", "poor")]
+    notes = {(c.key, c.tasks): c.note for c in evaluate(*rows) if c.metric == claims.FINAL}
+    assert notes[("e", "Push + PickAndPlace")] == "Push only"
+    assert notes[("e", "Push")] == "" and notes[("e", "PickAndPlace")] == "no runs of gail"
+    assert notes[("f", "Push + PickAndPlace")] == notes[("f", "PickAndPlace")] == ""
     # (b): not supported at one level of three; the note names it
     margin = cells_of(cell("rail", "good", [0.80] * 3, demo=0.75),
                       cell("rail", "medium", [0.90] * 3, demo=0.50),
