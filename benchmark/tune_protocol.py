@@ -300,8 +300,9 @@ def _out_of_time(study: Any, trials: int, deadline: float | None, log: Any,
 
     from optuna.trial import TrialState
 
-    live = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
-    if len(study.get_trials(deepcopy=False, states=live)) >= trials:
+    from benchmark.tune import _count
+
+    if _count(study, TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING) >= trials:
         return False  # nothing to start (run_one_trial says so)
 
     left_s = deadline - time.time()
