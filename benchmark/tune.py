@@ -585,14 +585,16 @@ def _sampler(config: TuneConfig, trials_so_far: int) -> optuna.samplers.BaseSamp
                                           constant_liar=config.sampler_constant_liar)
 
 
-def _count(study: optuna.Study, *states: Any) -> int:
+def count_trials(study: optuna.Study, *states: Any) -> int:
+    """How many of ``study``'s trials are in one of ``states`` (shared by the trial loop and
+    the worker's deadline check, so both count live trials the same way)."""
     return len(study.get_trials(deepcopy=False, states=states))
 
 
 def _finished(study: optuna.Study) -> int:
     from optuna.trial import TrialState
 
-    return _count(study, TrialState.COMPLETE, TrialState.PRUNED)
+    return count_trials(study, TrialState.COMPLETE, TrialState.PRUNED)
 
 
 def reference_params(method: str, space: SearchSpace | None = None) -> dict[str, Any]:
@@ -750,7 +752,7 @@ def run_one_trial(study: optuna.Study, config: TuneConfig,
 
     live = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
     fail_dead_workers_trials(study)
-    if _count(study, *live) >= config.trials:
+    if count_trials(study, *live) >= config.trials:
         return None
     # A fresh seeded sampler per trial: a resumed study samples as an unbroken one.
     study.sampler = _sampler(config, len(study.trials))

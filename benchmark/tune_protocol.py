@@ -300,9 +300,9 @@ def _out_of_time(study: Any, trials: int, deadline: float | None, log: Any,
 
     from optuna.trial import TrialState
 
-    from benchmark.tune import _count
+    from benchmark.tune import count_trials
 
-    if _count(study, TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING) >= trials:
+    if count_trials(study, TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING) >= trials:
         return False  # nothing to start (run_one_trial says so)
 
     left_s = deadline - time.time()
