@@ -87,6 +87,9 @@ the committed files the specs read, which maintainers write on purpose)."""
 """Where the best parameters and importance plots go (committed; read by study specs)."""
 TUNED_SCHEMA_VERSION = 1
 """Schema version of the tuned-parameter TOML files."""
+ATTEMPT_WALL_ATTR = "attempt_wall_s"
+"""Trial user attribute: wall-clock seconds its worker (one core) spent on this attempt,
+updated at every evaluation; what ``railbench tune report`` counts as core time."""
 
 SearchSpace = Callable[["optuna.Trial"], dict[str, object]]
 """Samples one trial's config overrides (fields of the method's config dataclass)."""
@@ -344,6 +347,7 @@ class _TrialReporter:
 
     def __init__(self, trial: optuna.Trial, bar: Any, config: TuneConfig) -> None:
         self.trial = trial
+        self.started = time.monotonic()
         self.bar = bar
         self.config = config
         self.per_run = evaluations_per_run(config.budget_env_steps, config.eval_every_env_steps)
@@ -383,8 +387,14 @@ class _TrialReporter:
             self.reported.add(step)
             self.trial.report(value, step)
 
+    def record_wall(self) -> None:
+        """This attempt's wall-clock seconds so far, kept in the trial (``ATTEMPT_WALL_ATTR``):
+        the storage travels in a snapshot, the runs a machine loses with it do not."""
+        self.trial.set_user_attr(ATTEMPT_WALL_ATTR, time.monotonic() - self.started)
+
     def __call__(self, record: EvaluationRecord) -> bool:
         self._report(record)
+        self.record_wall()
         self.bar.set_postfix_str(f"trial {self.trial.number} {self.label}: "
                                  f"{record.env_steps} steps, success {record.success_rate:.2f}")
         self.pruned = self.trial.should_prune()
@@ -403,10 +413,8 @@ def make_objective(config: TuneConfig, space: SearchSpace, bar: Any,
                    command: Sequence[str] | None) -> Callable[[optuna.Trial], float]:
     """The study's objective: train the trial's runs (resuming a retried trial's), report
     each evaluation to the pruner, return the mean of the runs' scores. ``bar`` shows
-    progress (anything with ``set_postfix_str``)."""
-    import optuna
-
-    from benchmark.runs import read_curve
+    progress (anything with ``set_postfix_str``); each attempt's wall time is kept in the
+    trial (``ATTEMPT_WALL_ATTR``)."""
 
     def objective(trial: optuna.Trial) -> float:
         overrides = space(trial)
@@ -421,34 +429,49 @@ def make_objective(config: TuneConfig, space: SearchSpace, bar: Any,
                              "another --out or --study-name")
         trial.set_user_attr("directory", directory.name)
         reporter = _TrialReporter(trial, bar, config)
-        values: dict[str, float] = {}
-        curves: list[list[float]] = []
-        for index, (level, seed) in enumerate(config.runs):
-            name = config.run_directory_name(level, seed)
-            reporter.start_run(index, name, read_curve(directory / name))
-            try:
-                result = train_run(config.run_spec(seed, overrides, level), directory / name,
-                                   progress=False, command=command, on_record=reporter)
-            except NonFiniteLossError as error:
-                trial.set_user_attr("diverged", f"{name}: {error}")
-                return 0.0
-            if reporter.pruned:
-                last = result.records[-1]
-                raise optuna.TrialPruned(f"success {last.success_rate:.2f} at env step "
-                                         f"{last.env_steps} of {name}")
-            records = read_curve(directory / name)
-            curves.append([record.success_rate for record in records])
-            if config.objective == "auc":
-                values[name] = run_auc([r.env_steps for r in records],
-                                       [r.success_rate for r in records],
-                                       config.budget_env_steps)
-            else:
-                values[name] = objective_value([curves[-1]], config.objective_last_evaluations)
-            reporter.finish_run(values[name])
-        trial.set_user_attr("value_by_run", values)
-        return float(np.mean(list(values.values())))
+        reporter.record_wall()  # a retry's copied attributes carry its failed attempt's
+        try:
+            return _train_trial_runs(trial, config, overrides, directory, reporter, command)
+        finally:
+            reporter.record_wall()
 
     return objective
+
+
+def _train_trial_runs(trial: optuna.Trial, config: TuneConfig, overrides: dict[str, Any],
+                      directory: Path, reporter: _TrialReporter,
+                      command: Sequence[str] | None) -> float:
+    """Train (or resume) one trial's runs in order; the mean of their scores."""
+    import optuna
+
+    from benchmark.runs import read_curve
+
+    values: dict[str, float] = {}
+    curves: list[list[float]] = []
+    for index, (level, seed) in enumerate(config.runs):
+        name = config.run_directory_name(level, seed)
+        reporter.start_run(index, name, read_curve(directory / name))
+        try:
+            result = train_run(config.run_spec(seed, overrides, level), directory / name,
+                               progress=False, command=command, on_record=reporter)
+        except NonFiniteLossError as error:
+            trial.set_user_attr("diverged", f"{name}: {error}")
+            return 0.0
+        if reporter.pruned:
+            last = result.records[-1]
+            raise optuna.TrialPruned(f"success {last.success_rate:.2f} at env step "
+                                     f"{last.env_steps} of {name}")
+        records = read_curve(directory / name)
+        curves.append([record.success_rate for record in records])
+        if config.objective == "auc":
+            values[name] = run_auc([r.env_steps for r in records],
+                                   [r.success_rate for r in records],
+                                   config.budget_env_steps)
+        else:
+            values[name] = objective_value([curves[-1]], config.objective_last_evaluations)
+        reporter.finish_run(values[name])
+    trial.set_user_attr("value_by_run", values)
+    return float(np.mean(list(values.values())))
 
 
 # ----- storage -------------------------------------------------------------------------------

@@ -14,9 +14,13 @@ Writes, each file atomically:
   on one axis (the reference, trial 0, is each line's start);
 - ``<out>/search-spaces.md``: each method's searched parameters and ranges.
 
-Core-hours are the wall-clock time of the trials' runs (each run trains on one core), read
-from their curves (the last evaluation's ``wall_s``), counted over every trial, failed and
-pruned ones included.
+Core-hours are the wall-clock time of the trials' workers (each trains on one core), counted
+over every attempt of every trial, failed and pruned ones included: per trial directory, the
+larger of its attempts' recorded wall (``ATTEMPT_WALL_ATTR``, kept in the storage, so it
+survives a snapshot and a lost machine) and its runs' curves (the last evaluation's
+``wall_s``). Trials run before attempts were recorded count by their kept runs only (a
+snapshot keeps finished runs; a pruned or lost run's time is gone): such a study's figure
+is a lower bound, shown ``>=``.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from typing import Any
 
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.tune import (
+    ATTEMPT_WALL_ATTR,
     TuneConfig,
     describe_storage,
     open_storage,
@@ -53,6 +58,8 @@ class MethodSummary:
     failed: int
     running: int
     core_hours: float
+    core_hours_lower_bound: bool
+    """Whether some trial predates recorded attempt walls (``core_hours`` then undercounts)."""
     reference_value: float | None
     best_value: float | None
     best_trial: int | None
@@ -84,6 +91,24 @@ def run_core_hours(trial_directory: Path) -> float:
     return total / 3600
 
 
+def trials_core_hours(trials: Sequence[Any], study_dir: Path) -> tuple[float, bool]:
+    """Core-hours of a study's trials and whether that is only a lower bound: per trial
+    directory (a retry shares its first attempt's), the larger of the attempts' recorded
+    walls summed and the directory's runs' walls; surplus trials (never run) are skipped."""
+    attempts: dict[str, float] = {}
+    lower_bound = False
+    for trial in trials:
+        directory = trial.user_attrs.get("directory")
+        if directory is None or trial.user_attrs.get("surplus"):
+            continue
+        wall = trial.user_attrs.get(ATTEMPT_WALL_ATTR)
+        lower_bound |= wall is None
+        attempts[directory] = attempts.get(directory, 0.0) + float(wall or 0.0)
+    hours = sum(max(seconds / 3600, run_core_hours(study_dir / directory))
+                for directory, seconds in sorted(attempts.items()))
+    return hours, lower_bound
+
+
 def run_code(trial_directory: Path) -> set[str]:
     """Commits (``+dirty`` if uncommitted) of every segment of the runs of one trial."""
     found = set()
@@ -104,7 +129,7 @@ def summarize(study: Any, config: TuneConfig) -> MethodSummary:
     by_state = {state: [t for t in trials if t.state == state] for state in TrialState}
     failed = [t for t in by_state[TrialState.FAIL] if not t.user_attrs.get("surplus")]
     directories = {t.user_attrs["directory"] for t in trials if "directory" in t.user_attrs}
-    hours = sum(run_core_hours(config.study_dir / name) for name in sorted(directories))
+    hours, lower_bound = trials_core_hours(trials, config.study_dir)
     complete = sorted(by_state[TrialState.COMPLETE], key=lambda t: t.number)
     history, best = [], None
     for trial in complete:
@@ -115,6 +140,7 @@ def summarize(study: Any, config: TuneConfig) -> MethodSummary:
     return MethodSummary(
         method=config.method, complete=len(complete), pruned=len(by_state[TrialState.PRUNED]),
         failed=len(failed), running=len(by_state[TrialState.RUNNING]), core_hours=hours,
+        core_hours_lower_bound=lower_bound,
         reference_value=(None if reference is None or reference.value is None
                          else float(reference.value)),
         best_value=None if best_trial is None else float(best_trial.value),
@@ -151,7 +177,9 @@ def table_markdown(protocol: TuningProtocol, rows: Sequence[MethodSummary],
         f"over the runs at {', '.join(protocol.demo_levels)} demonstrations with tuning "
         f"seed(s) {', '.join(map(str, protocol.seeds))}. {protocol.trials} trials per "
         "method; trial 0 is the reference parameters. Core-hours: wall-clock time of the "
-        "trials' one-core runs, every trial counted.", "",
+        "trials' one-core workers, every attempt of every trial counted; `>=`: some trials "
+        "ran before attempts' time was recorded and count by their kept runs only (the "
+        "time of their pruned and lost runs is not in the figure).", "",
         "| method | trial budget (env steps) | trials complete/pruned/failed | core-hours "
         "| reference objective | best objective (trial) | chosen parameters |",
         "|---|---|---|---|---|---|---|"]
@@ -172,7 +200,8 @@ def table_markdown(protocol: TuningProtocol, rows: Sequence[MethodSummary],
             best = "–"
         lines.append(f"| {row.method} | {budget} | "
                      f"{row.complete}/{row.pruned}/{row.failed}{running} | "
-                     f"{row.core_hours:.2f} | {_number(row.reference_value)} | {best} | "
+                     f"{'>=' if row.core_hours_lower_bound else ''}{row.core_hours:.2f} | "
+                     f"{_number(row.reference_value)} | {best} | "
                      f"{chosen} |")
     code = sorted(set().union(*(row.code for row in rows)))
     lines += ["", f"Trial runs' code (commit of every run segment): "

@@ -73,3 +73,30 @@ def test_the_cli_snapshots(tmp_path, capsys) -> None:
     assert main(["snapshot", "--storage", storage, "--runs", str(tmp_path / "old"),
                  "--state", str(tmp_path / "state")]) == 0
     assert "and 2 finished runs' records" in capsys.readouterr().out
+
+
+def _curve(directory: Path, wall_s: float) -> None:
+    directory.mkdir(parents=True)
+    (directory / "curve.jsonl").write_text(json.dumps({"env_steps": 10, "wall_s": wall_s}) + "\n")
+
+
+def test_core_hours_count_every_attempt_even_of_runs_a_machine_lost(tmp_path) -> None:
+    from types import SimpleNamespace
+
+    from benchmark.tune import ATTEMPT_WALL_ATTR
+    from benchmark.tune_report import trials_core_hours
+
+    def trial(directory: str, wall: float | None = None, **attrs) -> SimpleNamespace:
+        recorded = {} if wall is None else {ATTEMPT_WALL_ATTR: wall}
+        return SimpleNamespace(user_attrs={"directory": directory, **recorded, **attrs})
+
+    _curve(tmp_path / "trial-0000" / "expert-seed10000", 360.0)  # kept, trained before walls
+    _curve(tmp_path / "trial-0001" / "expert-seed10000", 1440.0)  # resumed over two attempts
+    attributed = [trial("trial-0001", 720.0),  # died at 720 s of wall (its first run's)
+                  trial("trial-0001", 1080.0),  # the retry: the rest, and the second run
+                  trial("trial-0002", 3600.0),  # pruned: its run's record lost with a machine
+                  trial("trial-0003", 999.0, surplus=True)]  # never ran
+    hours, lower_bound = trials_core_hours(attributed, tmp_path)
+    assert hours == pytest.approx((720 + 1080 + 3600) / 3600) and not lower_bound
+    hours, lower_bound = trials_core_hours([trial("trial-0000"), *attributed], tmp_path)
+    assert hours == pytest.approx((360 + 720 + 1080 + 3600) / 3600) and lower_bound

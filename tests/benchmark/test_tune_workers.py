@@ -273,9 +273,11 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     row = next(line for line in table.splitlines() if line.startswith("| ddpg-her |"))
     cells = [cell.strip() for cell in row.split("|")[1:-1]]
     assert cells[1] == "300" and cells[2] == "2/0/0"
+    attempts = sum(t.user_attrs[tune.ATTEMPT_WALL_ATTR] for t in study.trials) / 3600
     hours = sum(tune_report.run_core_hours(runs_dir / "ddpg-her-Reach" / f"trial-000{k}")
                 for k in (0, 1))
-    assert cells[3] == f"{hours:.2f}" and hours > 0
+    assert attempts >= hours > 0  # an attempt's wall holds its runs' and their setup
+    assert cells[3] == f"{attempts:.2f}"
     assert cells[4] == f"{reference.value:.3f}"
     commit = json.loads((runs_dir / "ddpg-her-Reach" / "trial-0000" / "seed10000"
                          / "run.json").read_text())["provenance"]["git"]
