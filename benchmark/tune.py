@@ -910,9 +910,6 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
     level = config.file_level
     levels = f" ({', '.join(config.demo_levels)} demos)" if config.demo_levels else ""
     plot_path = importance_plot_path(config.task, config.method, level, config.tuned_root)
-    atomic_write_bytes(plot_path, _importance_png(
-        importances, note, f"{config.method} on {config.task}{levels}: "
-        f"{len(complete)} complete, {len(pruned)} pruned trials"))
     reference = reference_trial(study)
     tuning: dict[str, Any] = {
         "method": config.method, "task": config.task, "demo_levels": list(config.demo_levels),
@@ -945,11 +942,29 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
     header = (f"# Tuned hyper-parameters of {config.method} on {config.task}{levels}, written "
               "by benchmark.tune.\n# [params]: config overrides of the best trial (what "
               "studies pass as config_overrides); [tuning]: how they were found.\n")
-    atomic_write_text(path, header + _toml_dumps({
-        "schema_version": TUNED_SCHEMA_VERSION, "params": params, "tuning": tuning}))
+    text = header + _toml_dumps({"schema_version": TUNED_SCHEMA_VERSION, "params": params,
+                                 "tuning": tuning})
+    if not _same_but_provenance(path, text):  # a rerun of an unchanged study rewrites nothing
+        atomic_write_bytes(plot_path, _importance_png(
+            importances, note, f"{config.method} on {config.task}{levels}: "
+            f"{len(complete)} complete, {len(pruned)} pruned trials"))
+        atomic_write_text(path, text)
     return TuneResult(best_value=float(best.value), best_params=dict(params),
                       best_trial=best.number, tuned_file=path, importance_plot=plot_path,
                       importances=importances, **summary)
+
+
+def _same_but_provenance(path: Path, text: str) -> bool:
+    """Whether the tuned file at ``path`` says what ``text`` says, apart from the provenance
+    of the command that wrote it (an unreadable or missing file is not the same)."""
+    try:
+        old = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    new = tomllib.loads(text)
+    for document in (old, new):
+        document.get("tuning", {}).pop("provenance", None)
+    return old == new
 
 
 def load_tuned_params(task: str, method: str, demo_level: str | None = None,

@@ -287,6 +287,11 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     assert "| ddpg-her | `polyak` | [0.9, 0.99] | linear | 0.95 |" in \
         (tmp_path / "out" / "search-spaces.md").read_text()
     assert tmp_path / "tuned" / "Push" / "ddpg-her.toml" in written
+    tuned = {path: path.read_bytes() for path in (tmp_path / "tuned").rglob("*.*")}
+    tune_report.report(protocol, storage=storage, runs_dir=runs_dir, out_dir=tmp_path / "out",
+                       tuned_root=tmp_path / "tuned", command=["pytest", "again"])
+    # an unchanged study's tuned files are left as they were, not rewritten with new provenance
+    assert {path: path.read_bytes() for path in (tmp_path / "tuned").rglob("*.*")} == tuned
 
 
 def test_the_report_writes_no_tuned_file_before_the_trial_count(tmp_path: Path) -> None:
