@@ -77,6 +77,18 @@ def verdict(differences: Sequence[Interval], margin: float = MARGIN) -> str:
     return INCONCLUSIVE
 
 
+def margin_crossings(differences: Sequence[Interval], margin: float = MARGIN) -> list[str]:
+    """What keeps a cell from a verdict: per metric of :data:`METRICS`, the ends of its
+    difference's interval past +-``margin`` (``"final_success to -0.11"``), rounded as the
+    rule rounds them; empty when every interval lies within the margin."""
+    found = []
+    for metric, difference in zip(METRICS, map(settled, differences), strict=True):
+        ends = [f"{end:+.2f}" for end in (difference.low, difference.high) if abs(end) > margin]
+        if ends:
+            found.append(f"{metric} to {' and '.join(ends)}")
+    return found
+
+
 def cell_scores(results: pd.DataFrame, task: str, method: str, level: str,
                 metrics: Sequence[str] = METRICS) -> dict[str, np.ndarray]:
     """Per metric, one value per finished run of a cell (sorted by seed), from the run's
@@ -127,6 +139,7 @@ def crosscheck_table(ours: pd.DataFrame, fetch: pd.DataFrame, seed: int,
               *(f"{metric} {side}" for metric in METRICS
                 for side in ("ours", "Fetch", "ours - Fetch")), "verdict")
     rows = []
+    unsettled = []
     for fetch_task, method, level in CELLS:
         ours_task = tasks.get_registration(fetch_task).counterpart
         if ours_task is None:
@@ -163,6 +176,9 @@ def crosscheck_table(ours: pd.DataFrame, fetch: pd.DataFrame, seed: int,
             judged = TOO_FEW_SEEDS
         else:
             judged = verdict(differences)
+            if judged == INCONCLUSIVE:
+                unsettled.append(f"{ours_task} {method} {level} "
+                                 f"({'; '.join(margin_crossings(differences))})")
         rows.append((f"{ours_task} v {fetch_task}", method, level, *texts, judged))
     notes = (
         summary_sentence([row[-1] for row in rows]),
@@ -174,6 +190,7 @@ def crosscheck_table(ours: pd.DataFrame, fetch: pd.DataFrame, seed: int,
         RULE_NOTE,
         f"A verdict needs at least {MIN_SEEDS} finished seeds on each side; bootstrap: "
         f"{reps} resamples, root seed {seed}.",
-    )
+    ) + ((f"Inconclusive, the interval ends past +-{MARGIN:.2f}: {', '.join(unsettled)}.",)
+         if unsettled else ())
     return Table("Cross-check: our tasks v Gymnasium-Robotics Fetch", header, tuple(rows),
                  notes)

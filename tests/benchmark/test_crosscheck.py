@@ -67,6 +67,25 @@ def test_the_verdict_rule_on_hand_made_intervals() -> None:
     assert crosscheck.verdict([Interval(0.0, -0.3, 0.3), within]) == "inconclusive"
 
 
+def test_an_inconclusive_cell_names_the_interval_ends_past_the_margin() -> None:
+    within = Interval(0.0, -0.05, 0.05)
+    assert crosscheck.margin_crossings([within, within]) == []
+    assert crosscheck.margin_crossings([Interval(-0.04, -0.11, 0.02), within]) == \
+        ["final_success to -0.11"]
+    assert crosscheck.margin_crossings([Interval(0.0, -0.3, 0.3), Interval(0.1, 0.1, 0.13)]) \
+        == ["final_success to -0.30 and +0.30", "auc to +0.13"]  # 0.10 itself is within
+
+
+def test_the_table_notes_what_keeps_each_inconclusive_cell_from_a_verdict() -> None:
+    ours, fetch = _tables()
+    table = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=REPS)
+    inconclusive = [row for row in table.rows if row[-1] == "inconclusive"]
+    note = [n for n in table.notes if n.startswith("Inconclusive, the interval ends past")]
+    assert len(note) == (1 if inconclusive else 0)
+    for row in inconclusive:
+        assert f"{row[0].split(' v ')[0]} {row[1]} {row[2]} (" in note[0]
+
+
 def test_the_table_pairs_each_cell_with_ours_and_judges_it() -> None:
     ours, fetch = _tables()
     table = crosscheck.crosscheck_table(ours, fetch, seed=0, reps=REPS)
@@ -195,7 +214,7 @@ def test_the_header_title_and_notes_say_what_is_compared() -> None:
         "cell (ours v Fetch)", "method", "demos",
         "final_success ours", "final_success Fetch", "final_success ours - Fetch",
         "auc ours", "auc Fetch", "auc ours - Fetch", "verdict")
-    assert table.notes[1:] == (
+    assert table.notes[1:4] == (
         "IQM over seeds [95% stratified-bootstrap interval] (seeds); the difference's "
         "interval resamples both sides' seeds independently. Ours: the reduced study; Fetch: "
         "the cross-check study, the same protocol, budgets, demonstrations' levels and method "
