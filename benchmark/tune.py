@@ -594,6 +594,9 @@ class TuneResult:
     importance_plot: Path | None
     importances: dict[str, float]
     """Optuna parameter name -> importance (empty with fewer than 2 complete trials)."""
+    rewritten: bool = False
+    """Whether the files were written this time (False: the tuned file already said the
+    same, apart from its writer's provenance, and was left as it was)."""
 
 
 def _sampler(config: TuneConfig, trials_so_far: int) -> optuna.samplers.BaseSampler:
@@ -944,14 +947,15 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
               "studies pass as config_overrides); [tuning]: how they were found.\n")
     text = header + _toml_dumps({"schema_version": TUNED_SCHEMA_VERSION, "params": params,
                                  "tuning": tuning})
-    if not _same_but_provenance(path, text):  # a rerun of an unchanged study rewrites nothing
+    rewritten = not _same_but_provenance(path, text)
+    if rewritten:  # a rerun of an unchanged study rewrites nothing
         atomic_write_bytes(plot_path, _importance_png(
             importances, note, f"{config.method} on {config.task}{levels}: "
             f"{len(complete)} complete, {len(pruned)} pruned trials"))
         atomic_write_text(path, text)
     return TuneResult(best_value=float(best.value), best_params=dict(params),
                       best_trial=best.number, tuned_file=path, importance_plot=plot_path,
-                      importances=importances, **summary)
+                      importances=importances, rewritten=rewritten, **summary)
 
 
 def _same_but_provenance(path: Path, text: str) -> bool:

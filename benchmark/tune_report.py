@@ -277,7 +277,11 @@ def report(protocol: TuningProtocol, *, storage: str, runs_dir: Path | str,
         result = write_tuned(study, config, command, protocol_record=protocol.record())
         if result.tuned_file is None:
             continue
-        written += [result.tuned_file, result.importance_plot]
+        if result.rewritten:
+            written += [result.tuned_file, result.importance_plot]
+        else:
+            print(f"{method}: {result.tuned_file} unchanged (the study is as it was)",
+                  file=sys.stderr)
         for task in protocol.transfer_to.get(method, ()):
             written.append(write_transfer(result.tuned_file, method, task, tuned_root))
     written.append(atomic_write_text(out_dir / "tuning.md",

@@ -288,8 +288,10 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
         (tmp_path / "out" / "search-spaces.md").read_text()
     assert tmp_path / "tuned" / "Push" / "ddpg-her.toml" in written
     tuned = {path: path.read_bytes() for path in (tmp_path / "tuned").rglob("*.*")}
-    tune_report.report(protocol, storage=storage, runs_dir=runs_dir, out_dir=tmp_path / "out",
-                       tuned_root=tmp_path / "tuned", command=["pytest", "again"])
+    again = tune_report.report(protocol, storage=storage, runs_dir=runs_dir,
+                               out_dir=tmp_path / "out", tuned_root=tmp_path / "tuned",
+                               command=["pytest", "again"])
+    assert tmp_path / "tuned" / "Reach" / "ddpg-her.toml" not in again  # not said written
     # an unchanged study's tuned files are left as they were, not rewritten with new provenance
     assert {path: path.read_bytes() for path in (tmp_path / "tuned").rglob("*.*")} == tuned
 
