@@ -433,7 +433,12 @@ def make_objective(config: TuneConfig, space: SearchSpace, bar: Any,
         try:
             return _train_trial_runs(trial, config, overrides, directory, reporter, command)
         finally:
-            reporter.record_wall()
+            try:  # the last evaluation recorded nearly all of it: never mask the outcome
+                reporter.record_wall()
+            except Exception as error:  # a locked storage, a trial failed as stale
+                warnings.warn(f"trial {trial.number}: its attempt's wall time was not "
+                              f"recorded at the end ({type(error).__name__}: {error})",
+                              stacklevel=1)
 
     return objective
 
@@ -753,12 +758,14 @@ def tune(config: TuneConfig, progress: bool = True, *,
 
 
 def _requeue(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
-    """Add a waiting copy of ``trial`` (its parameters and attributes)."""
+    """Add a waiting copy of ``trial`` (its parameters and attributes; not the mark of a
+    surplus trial, which the copy, to be run, is not)."""
     import optuna
 
+    user_attrs = {k: v for k, v in trial.user_attrs.items() if k != "surplus"}
     study.add_trial(optuna.trial.create_trial(
         state=optuna.trial.TrialState.WAITING, params=trial.params,
-        distributions=trial.distributions, user_attrs=trial.user_attrs,
+        distributions=trial.distributions, user_attrs=user_attrs,
         system_attrs=trial.system_attrs))
 
 
@@ -947,7 +954,7 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
               "studies pass as config_overrides); [tuning]: how they were found.\n")
     text = header + _toml_dumps({"schema_version": TUNED_SCHEMA_VERSION, "params": params,
                                  "tuning": tuning})
-    rewritten = not _same_but_provenance(path, text)
+    rewritten = not plot_path.exists() or not _same_but_provenance(path, text)
     if rewritten:  # a rerun of an unchanged study rewrites nothing
         atomic_write_bytes(plot_path, _importance_png(
             importances, note, f"{config.method} on {config.task}{levels}: "

@@ -94,12 +94,17 @@ def run_core_hours(trial_directory: Path) -> float:
 def trials_core_hours(trials: Sequence[Any], study_dir: Path) -> tuple[float, bool]:
     """Core-hours of a study's trials and whether that is only a lower bound: per trial
     directory (a retry shares its first attempt's), the larger of the attempts' recorded
-    walls summed and the directory's runs' walls; surplus trials (never run) are skipped."""
+    walls summed and the directory's runs' walls. Surplus trials (never run) and waiting
+    ones (a retry not started yet: its attributes are its failed attempt's copy) are
+    skipped."""
+    from optuna.trial import TrialState
+
     attempts: dict[str, float] = {}
     lower_bound = False
     for trial in trials:
         directory = trial.user_attrs.get("directory")
-        if directory is None or trial.user_attrs.get("surplus"):
+        if directory is None or trial.user_attrs.get("surplus") \
+                or trial.state == TrialState.WAITING:
             continue
         wall = trial.user_attrs.get(ATTEMPT_WALL_ATTR)
         lower_bound |= wall is None

@@ -86,17 +86,36 @@ def test_core_hours_count_every_attempt_even_of_runs_a_machine_lost(tmp_path) ->
     from benchmark.tune import ATTEMPT_WALL_ATTR
     from benchmark.tune_report import trials_core_hours
 
-    def trial(directory: str, wall: float | None = None, **attrs) -> SimpleNamespace:
+    def trial(directory: str, wall: float | None = None, state=optuna.trial.TrialState.FAIL,
+              **attrs) -> SimpleNamespace:
         recorded = {} if wall is None else {ATTEMPT_WALL_ATTR: wall}
-        return SimpleNamespace(user_attrs={"directory": directory, **recorded, **attrs})
+        return SimpleNamespace(user_attrs={"directory": directory, **recorded, **attrs},
+                               state=state)
 
     _curve(tmp_path / "trial-0000" / "expert-seed10000", 360.0)  # kept, trained before walls
     _curve(tmp_path / "trial-0001" / "expert-seed10000", 1440.0)  # resumed over two attempts
     attributed = [trial("trial-0001", 720.0),  # died at 720 s of wall (its first run's)
                   trial("trial-0001", 1080.0),  # the retry: the rest, and the second run
                   trial("trial-0002", 3600.0),  # pruned: its run's record lost with a machine
-                  trial("trial-0003", 999.0, surplus=True)]  # never ran
+                  trial("trial-0003", 999.0, surplus=True),  # never ran
+                  # a retry not started yet: its attributes are the failed attempt's copy
+                  trial("trial-0002", 3600.0, state=optuna.trial.TrialState.WAITING)]
     hours, lower_bound = trials_core_hours(attributed, tmp_path)
     assert hours == pytest.approx((720 + 1080 + 3600) / 3600) and not lower_bound
     hours, lower_bound = trials_core_hours([trial("trial-0000"), *attributed], tmp_path)
     assert hours == pytest.approx((360 + 720 + 1080 + 3600) / 3600) and lower_bound
+
+
+def test_a_requeued_trial_is_not_marked_surplus(tmp_path) -> None:
+    from benchmark.tune import _requeue
+
+    study = optuna.create_study()
+    study.enqueue_trial({"x": 1.0})
+    trial = study.ask({"x": optuna.distributions.FloatDistribution(0, 2)})
+    trial.set_user_attr("surplus", True)
+    trial.set_user_attr("directory", "trial-0000")
+    study.tell(trial, state=optuna.trial.TrialState.FAIL)
+    _requeue(study, study.trials[0])
+    copy = study.trials[-1]
+    assert copy.state == optuna.trial.TrialState.WAITING and copy.params == {"x": 1.0}
+    assert copy.user_attrs == {"directory": "trial-0000"}

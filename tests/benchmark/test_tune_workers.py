@@ -276,7 +276,9 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     attempts = sum(t.user_attrs[tune.ATTEMPT_WALL_ATTR] for t in study.trials) / 3600
     hours = sum(tune_report.run_core_hours(runs_dir / "ddpg-her-Reach" / f"trial-000{k}")
                 for k in (0, 1))
-    assert attempts >= hours > 0  # an attempt's wall holds its runs' and their setup
+    assert attempts > hours > 0  # an attempt's wall holds its runs' and their setup
+    assert tune_report.trials_core_hours(study.trials, runs_dir / "ddpg-her-Reach") == \
+        (pytest.approx(attempts), False)
     assert cells[3] == f"{attempts:.2f}"
     assert cells[4] == f"{reference.value:.3f}"
     commit = json.loads((runs_dir / "ddpg-her-Reach" / "trial-0000" / "seed10000"
