@@ -15,7 +15,6 @@ whichever other cells it holds.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -78,21 +77,21 @@ def verdict(differences: Sequence[Interval], margin: float = MARGIN) -> str:
     return INCONCLUSIVE
 
 
-def _outward(end: float) -> str:
-    """``end`` to 2 decimals away from zero, so an end past the margin never prints as it
-    (0.1033 is "+0.11", not "+0.10")."""
-    hundredths = round(abs(end) * 100, 6)  # 0.11 * 100 is 11.000000000000002
-    return f"{math.copysign(math.ceil(hundredths) / 100, end):+.2f}"
+def _end_text(end: float, margin: float) -> str:
+    """An interval end past the margin as the table prints it (2 decimals), or with 3 where
+    2 would show it at the margin (0.1033 is "+0.103", not "+0.10")."""
+    return f"{end:+.2f}" if abs(round(end, 2)) > margin else f"{end:+.3f}"
 
 
 def margin_crossings(differences: Sequence[Interval], margin: float = MARGIN) -> list[str]:
     """What keeps a cell from a verdict: per metric of :data:`METRICS`, the ends of its
     difference's interval past +-``margin`` (``"final_success to -0.11"``; the rule's
-    :func:`~benchmark.report.stats.settled` ends, printed away from zero); empty when every
-    interval lies within the margin."""
+    :func:`~benchmark.report.stats.settled` ends, printed as the table prints them unless
+    that shows the margin itself); empty when every interval lies within the margin."""
     found = []
     for metric, difference in zip(METRICS, map(settled, differences), strict=True):
-        ends = [_outward(end) for end in (difference.low, difference.high) if abs(end) > margin]
+        ends = [_end_text(end, margin) for end in (difference.low, difference.high)
+                if abs(end) > margin]
         if ends:
             found.append(f"{metric} to {' and '.join(ends)}")
     return found

@@ -74,11 +74,12 @@ def test_an_inconclusive_cell_names_the_interval_ends_past_the_margin() -> None:
         ["final_success to -0.11"]
     assert crosscheck.margin_crossings([Interval(0.0, -0.3, 0.3), Interval(0.1, 0.1, 0.13)]) \
         == ["final_success to -0.30 and +0.30", "auc to +0.13"]  # 0.10 itself is within
-    # an end just past the margin prints past it (away from zero), never as the margin
+    # an end just past the margin gets a third decimal rather than print as the margin;
+    # others print as the table does
     assert crosscheck.margin_crossings([Interval(0.0, -0.1033, 0.1033), within]) == \
-        ["final_success to -0.11 and +0.11"]
-    assert crosscheck.margin_crossings([Interval(0.0, -0.11, 0.0), within]) == \
-        ["final_success to -0.11"]  # 0.11 * 100 is not 12 hundredths
+        ["final_success to -0.103 and +0.103"]
+    assert crosscheck.margin_crossings([Interval(0.0, -0.1133, 0.0), within]) == \
+        ["final_success to -0.11"]
 
 
 def test_the_table_notes_what_keeps_each_inconclusive_cell_from_a_verdict() -> None:
