@@ -1000,6 +1000,37 @@ def load_tuned_params(task: str, method: str, demo_level: str | None = None,
                                 f"make them with `nox -s tune -- --method "
                                 f"{method} --task {task}{demos}` (or the tuning protocol: "
                                 "`railbench tune report`, ablations/tuning.toml)")
+    params, tuning = _read_tuned_file(path, task, method)
+    # Files of one level name it: tuning.demo_levels = [level] (tuning.demo_level before).
+    levels = tuning.get("demo_levels", [tuning["demo_level"]] if "demo_level" in tuning
+                        else [])
+    if level_file and levels != [demo_level]:
+        raise ValueError(f"{path}: field 'tuning.demo_levels': the file is for {levels!r}, "
+                         f"asked for {[demo_level]!r}")
+    try:
+        RunSpec(method=method, task=task, seed=TUNING_SEED_MIN, budget_env_steps=0,
+                demo_level=demo_level, config_overrides=params).method_config()
+    except ValueError as error:
+        raise ValueError(f"{path}: [params]: {error}") from error
+    return params
+
+
+def load_tuning_record(task: str, method: str,
+                       root: Path | str = DEFAULT_TUNED_ROOT) -> dict[str, Any]:
+    """The ``[tuning]`` table of a method's tuned file on a task (``<root>/<task>/<method>.toml``):
+    how its parameters were found (objective, trial budget, the reference's and the best
+    trial's values), checked as :func:`load_tuned_params` checks the file. Needs no optuna.
+    Raises ``FileNotFoundError`` when the method has no tuned file there."""
+    path = tuned_params_path(task, method, None, root)
+    if not path.exists():
+        raise FileNotFoundError(f"no tuned parameters for {method} on {task} (no file {path})")
+    return _read_tuned_file(path, task, method)[1]
+
+
+def _read_tuned_file(path: Path, task: str, method: str) -> tuple[dict[str, Any],
+                                                                   dict[str, Any]]:
+    """``[params]`` and ``[tuning]`` of a tuned file for ``method`` on ``task``; errors name
+    the file and the field."""
     try:
         document = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as error:
@@ -1021,18 +1052,7 @@ def load_tuned_params(task: str, method: str, demo_level: str | None = None,
         name = "tuning.applied_to_task" if "applied_to_task" in tuning else "tuning.task"
         raise ValueError(f"{path}: field {name!r}: the file is for {for_task!r}, asked for "
                          f"{task!r}")
-    # Files of one level name it: tuning.demo_levels = [level] (tuning.demo_level before).
-    levels = tuning.get("demo_levels", [tuning["demo_level"]] if "demo_level" in tuning
-                        else [])
-    if level_file and levels != [demo_level]:
-        raise ValueError(f"{path}: field 'tuning.demo_levels': the file is for {levels!r}, "
-                         f"asked for {[demo_level]!r}")
-    try:
-        RunSpec(method=method, task=task, seed=TUNING_SEED_MIN, budget_env_steps=0,
-                demo_level=demo_level, config_overrides=params).method_config()
-    except ValueError as error:
-        raise ValueError(f"{path}: [params]: {error}") from error
-    return params
+    return params, tuning
 
 
 # ----- TOML (tomllib reads, nothing in the standard library writes) ---------------------------

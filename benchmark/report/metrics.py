@@ -22,6 +22,9 @@ Conventions, fixed here for every output:
   runs reached it. Lower is better.
 - ``success_at_<n>k`` is the success of the last evaluation at or before ``n`` thousand env
   steps (no interpolation: the value a run stopped there would have shown).
+- ``auc_to_<n>k`` is ``auc`` over the first ``n`` thousand env steps alone (the budget cut
+  to min(n k, budget), the same rules): the objective of a tuning trial that ran that long,
+  read off a longer run.
 """
 
 from __future__ import annotations
@@ -126,6 +129,13 @@ def success_at(curve: Curve, env_steps: int) -> float:
     return float(curve.success[before][-1])
 
 
+def auc_to(curve: Curve, env_steps: int) -> float:
+    """``auc`` of the curve's first ``env_steps`` (all of it when its budget is smaller)."""
+    if env_steps < 0:
+        raise ValueError(f"auc_to: env steps {env_steps} < 0")
+    return auc(dataclasses.replace(curve, budget=min(env_steps, curve.budget)))
+
+
 @dataclasses.dataclass(frozen=True)
 class Metric:
     """A named per-run score of a learning curve."""
@@ -157,6 +167,7 @@ class Metric:
 _REGISTRY: dict[str, Metric] = {}
 _STEPS_TO = re.compile(r"steps_to_(0?\.\d+|1(?:\.0+)?)\Z")
 _SUCCESS_AT = re.compile(r"success_at_(\d+)k\Z")
+_AUC_TO = re.compile(r"auc_to_(\d+)k\Z")
 
 
 def register(metric: Metric) -> Metric:
@@ -183,6 +194,14 @@ def success_at_metric(thousands: int) -> Metric:
                               "env steps")
 
 
+def auc_to_metric(thousands: int) -> Metric:
+    steps = 1000 * thousands
+    return Metric(f"auc_to_{thousands}k", lambda curve: auc_to(curve, steps),
+                  higher_is_better=True,
+                  description=f"area under success over the first {thousands}k env steps / "
+                              f"{thousands}k (the run's budget where that is smaller)")
+
+
 register(Metric("final_success", final_success, True,
                 "success of the final evaluation (100 test episodes, at the budget)"))
 register(Metric("auc", auc, True,
@@ -202,8 +221,10 @@ def get_metric(name: str) -> Metric:
         return steps_to_metric(float(match.group(1)))
     if match := _SUCCESS_AT.match(name):
         return success_at_metric(int(match.group(1)))
+    if match := _AUC_TO.match(name):
+        return auc_to_metric(int(match.group(1)))
     raise ValueError(f"unknown metric {name!r}: registered are {', '.join(_REGISTRY)} "
-                     "(and steps_to_<x>, success_at_<n>k)")
+                     "(and steps_to_<x>, success_at_<n>k, auc_to_<n>k)")
 
 
 def metric_names() -> list[str]:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import pandas as pd
@@ -39,12 +39,19 @@ from benchmark.report.tables import (
     to_markdown,
 )
 from benchmark.report.tuned import SUMMARY_START as TUNED_SUMMARY_START
+from benchmark.report.tuned import (
+    TuningObjective,
+    check_study,
+    tuned_tables,
+    tuning_objectives,
+)
 from benchmark.report.tuned import cells_of as tuned_cells_of
-from benchmark.report.tuned import check_study, tuned_tables
 
 DEFAULT_RESULTS = Path("results/studies/reduced/results.parquet")
 DEFAULT_CROSSCHECK = Path("results/studies/fetch-crosscheck/results.parquet")
 """The Fetch side of the cross-check (``ablations/fetch-crosscheck.toml``), when committed."""
+DEFAULT_TUNED_ROOT = Path("ablations/tuned")
+"""The tuned files (``railbench tune report``), whose ``[tuning]`` records the objectives."""
 DEFAULT_TUNED = Path("results/studies/tuned/results.parquet")
 """The tuned study (``ablations/tuned.toml``), when committed."""
 DEFAULT_OUT = Path("paper")
@@ -76,6 +83,9 @@ class PaperInputs:
     tuned: pd.DataFrame | None = None
     """The tuned study's results table (``ablations/tuned.toml``), if there is one."""
     tuned_source: str | None = None
+    objectives: Mapping[str, TuningObjective | None] | None = None
+    """Each tuned method's tuning objective (:func:`benchmark.report.tuned.tuning_objectives`),
+    printed beside the same quantity on the evaluation seeds; None: no such table."""
 
 
 def prepare(results: pd.DataFrame, *, source: str, study: str | None = None,
@@ -189,7 +199,7 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
     written += write_tables(tables_dir / "tuned", "Reference v tuned hyper-parameters",
                             [*lines, *_tuned_lines(inputs)],
                             tuned_tables(inputs.cells, tuned_cells_of(inputs.tuned),
-                                         seed=seed, reps=reps))
+                                         seed=seed, reps=reps, objectives=inputs.objectives))
     if figures:
         from benchmark.report import figures as plots
 
@@ -402,14 +412,16 @@ def read_inputs(results_path: Path | str | None = None, *, spec: str | None = AU
 
 
 def with_companions(inputs: PaperInputs, *, crosscheck: Path | str | None = None,
-                    tuned: Path | str | None = None) -> PaperInputs:
+                    tuned: Path | str | None = None,
+                    tuned_root: Path | str = DEFAULT_TUNED_ROOT) -> PaperInputs:
     """``inputs`` with the cross-check's and the tuned study's tables, which only the paper
     prints (default: the committed ones, if any; :func:`read_crosscheck`,
-    :func:`read_tuned`)."""
+    :func:`read_tuned`), and the tuning objectives of the tuned files under ``tuned_root``."""
     fetch, fetch_source = read_crosscheck(crosscheck)
     tuned_table, tuned_source = read_tuned(tuned)
     return dataclasses.replace(inputs, crosscheck=fetch, crosscheck_source=fetch_source,
-                               tuned=tuned_table, tuned_source=tuned_source)
+                               tuned=tuned_table, tuned_source=tuned_source,
+                               objectives=tuning_objectives(tuned_root))
 
 
 def planned_cells(spec: str | None, results: pd.DataFrame) -> tuple[list[CellKey], str | None]:

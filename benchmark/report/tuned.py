@@ -13,12 +13,20 @@ other cells it holds. Then the claims that compare methods (:data:`CLAIMS`: (e) 
 tuned study's cells by the rule of :mod:`benchmark.report.claims`
 (:func:`benchmark.report.claims.comparison_claims`), verdict beside verdict. A claim whose
 cells lack 3 finished seeds in either study is ``pending``: it is printed, never compared.
+
+With the tuning's records (:func:`tuning_objectives`, read from the tuned files), a third
+table puts each method's tuning objective (``auc`` over its trial budget, on the tuning
+seed) beside the same quantity on the evaluation seeds of both studies
+(``auc_to_<n>k`` of :mod:`benchmark.report.metrics`, read off the full-budget runs): whether
+what the tuning gained on its own seed holds on seeds it never saw, apart from whether it
+holds over the whole budget.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import pandas as pd
 
@@ -36,6 +44,7 @@ from benchmark.report.claims import (
     comparison_claims,
     comparison_rule,
 )
+from benchmark.report.metrics import auc_to_metric
 from benchmark.report.stats import (
     Interval,
     difference_interval,
@@ -145,6 +154,132 @@ def cell_row(key: CellKey, reference: Mapping[CellKey, Cell], tuned: Mapping[Cel
         texts.append(difference_text(difference, values[TUNED_SIDE].size,
                                      values[REFERENCE].size))
     return (method, task, level, *texts)
+
+
+# --- the tuning objective on the evaluation seeds -------------------------------------------
+
+TUNING_TASK = "Push"
+"""Where every method was tuned (ablations/tuning.toml)."""
+TUNED_METHODS: tuple[str, ...] = ("rail", "ddpg-her-bc", "bc", "gail")
+"""The methods ablations/tuning.toml tunes, in its order (a test checks it)."""
+NOT_TUNED = "not tuned"
+
+
+@dataclasses.dataclass(frozen=True)
+class TuningObjective:
+    """What a method's tuning scored, as its tuned file's ``[tuning]`` records it."""
+
+    method: str
+    window_env_steps: int
+    """The trial budget: the objective is ``auc`` over a run's first this many env steps
+    (0: an offline method's one evaluation)."""
+    levels: tuple[str, ...]
+    """The demonstration levels a trial's runs were at (the objective averages them)."""
+    reference_value: float
+    """The reference parameters' objective (trial 0 of every study)."""
+    best_value: float
+    best_trial: int
+
+
+def tuning_objectives(root: Path | str = Path("ablations/tuned"),
+                      methods: Sequence[str] = TUNED_METHODS
+                      ) -> dict[str, TuningObjective | None]:
+    """Each method's :class:`TuningObjective` from ``<root>/Push/<method>.toml``; ``None``
+    for a method without a tuned file. Errors name the file and the field."""
+    from benchmark.tune import load_tuning_record, tuned_params_path
+
+    objectives: dict[str, TuningObjective | None] = {}
+    for method in methods:
+        try:
+            record = load_tuning_record(TUNING_TASK, method, root)
+        except FileNotFoundError:
+            objectives[method] = None
+            continue
+        where = tuned_params_path(TUNING_TASK, method, None, root)
+
+        def field(name: str, kind: type, record: Mapping = record, where: Path = where):
+            value = record.get(name)
+            if isinstance(value, bool) or not isinstance(value, kind):
+                raise ValueError(f"{where}: field 'tuning.{name}': expected "
+                                 f"{kind.__name__}; got {value!r}")
+            return value
+
+        levels = field("demo_levels", list)
+        objectives[method] = TuningObjective(
+            method, field("budget_env_steps", int), tuple(map(str, levels)),
+            float(field("reference_value", (int, float))),
+            float(field("best_value", (int, float))), field("best_trial", int))
+    return objectives
+
+
+def window_text(env_steps: int) -> str:
+    """A trial budget as the table prints it: 50k, 1M, or offline."""
+    if env_steps == 0:
+        return "offline (its one evaluation)"
+    return f"{env_steps / 1e6:g}M" if env_steps >= 1_000_000 else f"{env_steps // 1000}k"
+
+
+def objective_row(method: str, objective: TuningObjective | None,
+                  reference: Mapping[CellKey, Cell], tuned: Mapping[CellKey, Cell], *,
+                  seed: int, reps: int) -> tuple[str, ...]:
+    """method, window, the tuning's reference and best objective and their difference, then
+    the same quantity on each study's evaluation seeds (Push, the tuning's levels: IQM over
+    their runs, stratified by level) and tuned - reference."""
+    if objective is None:
+        return (method, NOT_TUNED, *["-"] * 3, *[NO_RUNS] * 3)
+    tuning = (f"{objective.reference_value:.3f}",
+              f"{objective.best_value:.3f} (trial {objective.best_trial})",
+              f"{objective.best_value - objective.reference_value:+.3f}")
+    metric = auc_to_metric(objective.window_env_steps // 1000)
+    keys = [(TUNING_TASK, method, level) for level in objective.levels]
+    values: dict[str, list] = {}
+    texts: list[str] = []
+    for side, cells in ((REFERENCE, reference), (TUNED_SIDE, tuned)):
+        if not all(key in cells for key in keys):
+            texts.append(NO_RUNS)
+            continue
+        values[side] = [cells[key].values(metric) for key in keys]
+        runs = sum(v.size for v in values[side])
+        interval = interval_estimate(values[side], "iqm", reps=reps, rng=keyed_generator(
+            seed, "tuning-objective", method, side))
+        texts.append(cell_interval(interval, runs) + f" ({runs})")
+    if len(values) < 2:
+        texts.append(NO_RUNS)
+    else:
+        difference = difference_interval(
+            values[TUNED_SIDE], values[REFERENCE], "iqm", reps=reps,
+            rng=keyed_generator(seed, "tuning-objective", method, "difference"))
+        texts.append(difference_text(difference, min(v.size for v in values[TUNED_SIDE]),
+                                     min(v.size for v in values[REFERENCE])))
+    return (method, window_text(objective.window_env_steps), *tuning, *texts)
+
+
+def objective_table(objectives: Mapping[str, TuningObjective | None],
+                    reference: Mapping[CellKey, Cell], tuned: Mapping[CellKey, Cell], *,
+                    seed: int, reps: int) -> Table:
+    """The tuning objective on the tuning seed beside it on both studies' evaluation seeds,
+    a row per method of ``objectives``."""
+    rows = tuple(objective_row(method, objective, reference, tuned, seed=seed, reps=reps)
+                 for method, objective in objectives.items())
+    return Table(
+        "The tuning objective: on the tuning seed, and on the evaluation seeds",
+        ("method", "window (trial budget)", "tuning: reference (trial 0)", "tuning: best",
+         "tuning: best - reference", "evaluation seeds: reference", "evaluation seeds: tuned",
+         "evaluation seeds: tuned - reference"), rows,
+        ("The objective is `auc` over the window: the area under the success curve over a "
+         "run's first window env steps / the window, each method's trial budget "
+         "(ablations/tuning.toml; an offline method's is its one evaluation). Tuning side: "
+         "the tuned file's record (ablations/tuned/Push/<method>.toml), one tuning seed "
+         "(>= 10000) per level, the mean over the levels, 10 test episodes per evaluation "
+         "and 100 at the window's end. Evaluation side: the same quantity on Push at the "
+         "same levels, read off the first window env steps of each full-budget run of the "
+         "reference and the tuned study (evaluation seeds 0, 1, 2; 20 test episodes per "
+         "evaluation), IQM over those runs [95% interval of a bootstrap stratified by level] "
+         "(runs).",
+         "A gain on the tuning seed that is gone on the evaluation seeds was that seed's "
+         "luck; one that holds here but not over the whole budget (the first table) is the "
+         "window's: the trials saw only the first quarter of the budget.",
+         f"Bootstrap: {reps} resamples, root seed {seed}, a generator per method and side."))
 
 
 # --- the claims ----------------------------------------------------------------------------
@@ -262,10 +397,13 @@ def _evidence(result: ClaimResult | None) -> str:
 
 
 def tuned_tables(reference: Mapping[CellKey, Cell], tuned: Mapping[CellKey, Cell], *,
-                 seed: int, reps: int) -> list[Table]:
-    """The per-cell table and the claims' table; ``reference`` and ``tuned``: each study's
-    finished cells (:func:`cells_of`; empty without a tuned record). A cell missing on a
-    side prints "no runs"."""
+                 seed: int, reps: int,
+                 objectives: Mapping[str, TuningObjective | None] | None = None
+                 ) -> list[Table]:
+    """The per-cell table and the claims' table, then with ``objectives``
+    (:func:`tuning_objectives`) the objective table; ``reference`` and ``tuned``: each
+    study's finished cells (:func:`cells_of`; empty without a tuned record). A cell missing
+    on a side prints "no runs"."""
     rows = tuple(cell_row(key, reference, tuned, seed=seed, reps=reps) for key in CELLS)
     pairs = verdict_pairs(reference, tuned, seed=seed, reps=reps)
     header = ("method", "task", "demos",
@@ -302,4 +440,7 @@ def tuned_tables(reference: Mapping[CellKey, Cell], tuned: Mapping[CellKey, Cell
          f"a cell the claim compares has fewer than {MIN_SEEDS} finished seeds in one of "
          "the studies, so neither verdict is final.",
          PARAMETERS_NOTE))
-    return [cells_table, claims_table]
+    if objectives is None:
+        return [cells_table, claims_table]
+    return [cells_table, claims_table,
+            objective_table(objectives, reference, tuned, seed=seed, reps=reps)]

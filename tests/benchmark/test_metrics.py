@@ -188,13 +188,31 @@ def test_parametric_success_at_reads_exactly_n_thousand_steps():
     assert metric.description == "success of the last evaluation at or before 30k env steps"
 
 
+def test_auc_to_a_window_is_the_auc_of_the_curve_cut_there():
+    # (0, 0) (10k, 0.4) (20k, 0.8) (40k, 1.0), budget 40k. Over the first 20k:
+    # 10k*0.2 + 10k*0.6 = 8k, / 20k = 0.4 (the whole curve's auc is 26k / 40k = 0.65)
+    curve = make_curve([0, 10_000, 20_000, 40_000], [0.0, 0.4, 0.8, 1.0], budget=40_000)
+    metric = get_metric("auc_to_20k")
+    assert metric.name == "auc_to_20k" and metric.higher_is_better and not metric.censored
+    assert metric(curve) == pytest.approx(0.4)
+    assert metrics.auc(curve) == pytest.approx(0.65)
+    # a window between evaluations interpolates there: at 30k the value is 0.9;
+    # 8k + 10k*0.85 = 16.5k, / 30k
+    assert get_metric("auc_to_30k")(curve) == pytest.approx(16.5 / 30)
+    # a window past the budget is the whole curve; an offline run's window is its one value
+    assert get_metric("auc_to_100k")(curve) == pytest.approx(0.65)
+    assert get_metric("auc_to_0k")(make_curve([0], [0.3], budget=0)) == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="env steps -1 < 0"):
+        metrics.auc_to(curve, -1)
+
+
 def test_the_unknown_metric_message_lists_the_registered_and_parametric_names():
     with pytest.raises(ValueError) as error:
         get_metric("speed")
     message = str(error.value)
     assert message.startswith("unknown metric 'speed': registered are "
                               + ", ".join(metrics.metric_names()) + " ")
-    assert message.endswith("(and steps_to_<x>, success_at_<n>k)")
+    assert message.endswith("(and steps_to_<x>, success_at_<n>k, auc_to_<n>k)")
     assert "final_success, auc, steps_to_0.5" in message
 
 

@@ -443,3 +443,73 @@ def test_the_claims_draw_from_the_root_seed_as_claims_md_does() -> None:
                for p in tuned.verdict_pairs(reference, cells, seed=7, reps=20)]
     assert [row[7:9] for row in claims_table.rows] == [
         (tuned._evidence(ref), tuned._evidence(new)) for ref, new in at_seed]
+
+
+# --- the tuning objective on the evaluation seeds ---------------------------------------------
+
+
+def _tuned_file(root: Path, method: str, *, window: int, reference: float, best: float,
+                trial: int, extra: str = "") -> None:
+    path = root / "Push" / f"{method}.toml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(
+        f'schema_version = 1\n\n[params]\n\n[tuning]\nmethod = "{method}"\ntask = "Push"\n'
+        f'demo_levels = ["expert", "poor"]\nbudget_env_steps = {window}\n'
+        f"reference_value = {reference}\nbest_value = {best}\nbest_trial = {trial}\n{extra}")
+
+
+def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
+        tmp_path) -> None:
+    # rail's window 5k of the 10k budget: auc over [0, 5k] of [0, a] is a / 2. Reference:
+    # expert 1.0 -> 0.5, poor 0.6 -> 0.3; the IQM of those six runs trims one off each end:
+    # (0.3 + 0.3 + 0.5 + 0.5) / 4 = 0.40. Tuned: 0.5 at both. gail's window 10k of 20k:
+    # reference 0.2 -> 0.10, tuned 0.9 -> 0.45. bc has no tuned file.
+    _tuned_file(tmp_path, "rail", window=5_000, reference=0.4, best=0.45, trial=3)
+    _tuned_file(tmp_path, "gail", window=10_000, reference=0.2, best=0.1825, trial=7)
+    objectives = tuned.tuning_objectives(tmp_path, ("rail", "gail", "bc"))
+    assert objectives["bc"] is None
+    assert objectives["rail"] == tuned.TuningObjective("rail", 5_000, ("expert", "poor"),
+                                                       0.4, 0.45, 3)
+    reference, tuned_rows = tuned.cells_of(reference_table()), tuned.cells_of(tuned_table())
+    tables = tuned.tuned_tables(reference, tuned_rows, seed=0, reps=REPS,
+                                objectives=objectives)
+    assert len(tables) == 3 and len(_tables(tuned_rows=tuned_table())) == 2
+    table = tables[2]
+    assert table.header == (
+        "method", "window (trial budget)", "tuning: reference (trial 0)", "tuning: best",
+        "tuning: best - reference", "evaluation seeds: reference", "evaluation seeds: tuned",
+        "evaluation seeds: tuned - reference")
+    assert table.rows == (
+        ("rail", "5k", "0.400", "0.450 (trial 3)", "+0.050", "0.40 [0.40, 0.40] (6)",
+         "0.50 [0.50, 0.50] (6)", "+0.10 [+0.10, +0.10]"),
+        ("gail", "10k", "0.200", "0.182 (trial 7)", "-0.018", "0.10 [0.10, 0.10] (6)",
+         "0.45 [0.45, 0.45] (6)", "+0.35 [+0.35, +0.35]"),
+        ("bc", "not tuned", "-", "-", "-", "no runs", "no runs", "no runs"))
+    assert "the trials saw only the first quarter of the budget" in table.notes[1]
+    # a side without the tuning's levels prints no runs, the other side still prints
+    alone = tuned.objective_row("rail", objectives["rail"], reference, {}, seed=0, reps=REPS)
+    assert alone[5:] == ("0.40 [0.40, 0.40] (6)", "no runs", "no runs")
+
+
+def test_a_tuned_file_with_a_bad_record_is_refused_by_file_and_field(tmp_path) -> None:
+    _tuned_file(tmp_path, "rail", window=5_000, reference=0.4, best=0.45, trial=3)
+    path = tmp_path / "Push" / "rail.toml"
+    path.write_text(path.read_text().replace("best_trial = 3", 'best_trial = "three"'))
+    with pytest.raises(ValueError, match=r"rail\.toml: field 'tuning\.best_trial': expected "
+                                         r"int; got 'three'"):
+        tuned.tuning_objectives(tmp_path, ("rail",))
+    path.write_text(path.read_text().replace('task = "Push"', 'task = "Reach"'))
+    with pytest.raises(ValueError, match=r"field 'tuning\.task': the file is for 'Reach'"):
+        tuned.tuning_objectives(tmp_path, ("rail",))
+
+
+def test_the_committed_tuned_files_give_every_method_its_objective() -> None:
+    from benchmark.tune_protocol import load_protocol
+
+    protocol = load_protocol()
+    objectives = tuned.tuning_objectives()
+    assert tuple(objectives) == tuned.TUNED_METHODS == protocol.methods
+    for method, objective in objectives.items():
+        assert objective is not None, method
+        assert objective.window_env_steps == protocol.budgets[method].budget_env_steps
+        assert objective.levels == protocol.demo_levels
