@@ -51,7 +51,7 @@ from benchmark.report.stats import (
     interval_estimate,
     keyed_generator,
 )
-from benchmark.report.tables import NO_RUNS, Table, cell_interval, difference_text
+from benchmark.report.tables import NO_RUNS, Table, cell_interval, difference_text, number
 
 STUDY = "tuned"
 """The tuned study's name (``ablations/tuned.toml``); a tuned table of another study is
@@ -242,7 +242,10 @@ def objective_row(method: str, objective: TuningObjective | None,
         runs = sum(v.size for v in values[side])
         interval = interval_estimate(values[side], "iqm", reps=reps, rng=keyed_generator(
             seed, "tuning-objective", method, side))
-        texts.append(cell_interval(interval, runs) + f" ({runs})")
+        # one run in a level: its resamples hold it fixed, so the interval would understate
+        fewest = min(v.size for v in values[side])
+        texts.append((cell_interval(interval, runs) if fewest > 1 else
+                      f"{number(interval.point)} (a level with 1 seed: no CI)") + f" ({runs})")
     if len(values) < 2:
         texts.append(NO_RUNS)
     else:

@@ -489,6 +489,14 @@ def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
     # a side without the tuning's levels prints no runs, the other side still prints
     alone = tuned.objective_row("rail", objectives["rail"], reference, {}, seed=0, reps=REPS)
     assert alone[5:] == ("0.40 [0.40, 0.40] (6)", "no runs", "no runs")
+    # a level with one seed has no spread to resample: no interval, on the difference too
+    one_each = tuned.cells_of(_frame(
+        _runs("tuned", "Push", "rail", "expert", [SOLVED])
+        + _runs("tuned", "Push", "rail", "poor", [SOLVED] * 3)))
+    sparse = tuned.objective_row("rail", objectives["rail"], reference, one_each, seed=0,
+                                 reps=REPS)
+    assert sparse[6:] == ("0.50 (a level with 1 seed: no CI) (4)",
+                          "+0.10 (1 seed on a side: no CI)")
 
 
 def test_a_tuned_file_with_a_bad_record_is_refused_by_file_and_field(tmp_path) -> None:
