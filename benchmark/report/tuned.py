@@ -175,8 +175,11 @@ class TuningObjective:
     (0: an offline method's one evaluation)."""
     levels: tuple[str, ...]
     """The demonstration levels a trial's runs were at (the objective averages them)."""
-    reference_value: float
-    """The reference parameters' objective (trial 0 of every study)."""
+    reference_value: float | None
+    """The reference parameters' objective (the study's first trial); None without one."""
+    reference_state: str | None
+    """Its trial's state: a value of a trial that is not ``complete`` (a pruned one) is the
+    area of a partial curve, not comparable with the best."""
     best_value: float
     best_trial: int
 
@@ -195,21 +198,40 @@ def tuning_objectives(root: Path | str = Path("ablations/tuned"),
         except FileNotFoundError:
             objectives[method] = None
             continue
-        where = tuned_params_path(TUNING_TASK, method, None, root)
-
-        def field(name: str, kind: type, record: Mapping = record, where: Path = where):
-            value = record.get(name)
-            if isinstance(value, bool) or not isinstance(value, kind):
-                raise ValueError(f"{where}: field 'tuning.{name}': expected "
-                                 f"{kind.__name__}; got {value!r}")
-            return value
-
-        levels = field("demo_levels", list)
-        objectives[method] = TuningObjective(
-            method, field("budget_env_steps", int), tuple(map(str, levels)),
-            float(field("reference_value", (int, float))),
-            float(field("best_value", (int, float))), field("best_trial", int))
+        objectives[method] = objective_of(method, record,
+                                          tuned_params_path(TUNING_TASK, method, None, root))
     return objectives
+
+
+def objective_of(method: str, record: Mapping, where: Path) -> TuningObjective:
+    """A :class:`TuningObjective` from a tuned file's ``[tuning]`` table (``where``: the
+    file, for errors). Refuses a record tuned on another task than :data:`TUNING_TASK`."""
+
+    def field(name: str, *kinds: type, optional: bool = False):
+        value = record.get(name)
+        if value is None and optional:
+            return None
+        if isinstance(value, bool) or not isinstance(value, kinds):
+            raise ValueError(f"{where}: field 'tuning.{name}': expected "
+                             f"{' or '.join(kind.__name__ for kind in kinds)}; got {value!r}")
+        return value
+
+    if record.get("task") != TUNING_TASK:
+        raise ValueError(f"{where}: field 'tuning.task': the objective table compares "
+                         f"tunings on {TUNING_TASK!r}; got {record.get('task')!r}")
+    levels = field("demo_levels", list)
+    if not levels or not all(isinstance(level, str) for level in levels):
+        raise ValueError(f"{where}: field 'tuning.demo_levels': expected a non-empty list of "
+                         f"level names; got {levels!r}")
+    window = field("budget_env_steps", int)
+    if window < 0 or window % 1000:
+        raise ValueError(f"{where}: field 'tuning.budget_env_steps': expected a whole number "
+                         f"of thousands >= 0; got {window}")
+    reference = field("reference_value", int, float, optional=True)
+    return TuningObjective(method, window, tuple(levels),
+                           None if reference is None else float(reference),
+                           field("reference_state", str, optional=True),
+                           float(field("best_value", int, float)), field("best_trial", int))
 
 
 def window_text(env_steps: int) -> str:
@@ -227,9 +249,15 @@ def objective_row(method: str, objective: TuningObjective | None,
     their runs, stratified by level) and tuned - reference."""
     if objective is None:
         return (method, NOT_TUNED, *["-"] * 3, *[NO_RUNS] * 3)
-    tuning = (f"{objective.reference_value:.3f}",
-              f"{objective.best_value:.3f} (trial {objective.best_trial})",
-              f"{objective.best_value - objective.reference_value:+.3f}")
+    best = f"{objective.best_value:.3f} (trial {objective.best_trial})"
+    if objective.reference_value is None:
+        tuning = ("no reference trial", best, "-")
+    elif objective.reference_state != "complete":
+        tuning = (f"{objective.reference_value:.3f} ({objective.reference_state}: a partial "
+                  "curve)", best, "-")
+    else:
+        tuning = (f"{objective.reference_value:.3f}", best,
+                  f"{objective.best_value - objective.reference_value:+.3f}")
     metric = auc_to_metric(objective.window_env_steps // 1000)
     keys = [(TUNING_TASK, method, level) for level in objective.levels]
     values: dict[str, list] = {}
@@ -240,7 +268,7 @@ def objective_row(method: str, objective: TuningObjective | None,
             continue
         values[side] = [cells[key].values(metric) for key in keys]
         runs = sum(v.size for v in values[side])
-        interval = interval_estimate(values[side], "iqm", reps=reps, rng=keyed_generator(
+        interval = interval_estimate(values[side], "mean", reps=reps, rng=keyed_generator(
             seed, "tuning-objective", method, side))
         # one run in a level: its resamples hold it fixed, so the interval would understate
         fewest = min(v.size for v in values[side])
@@ -250,7 +278,7 @@ def objective_row(method: str, objective: TuningObjective | None,
         texts.append(NO_RUNS)
     else:
         difference = difference_interval(
-            values[TUNED_SIDE], values[REFERENCE], "iqm", reps=reps,
+            values[TUNED_SIDE], values[REFERENCE], "mean", reps=reps,
             rng=keyed_generator(seed, "tuning-objective", method, "difference"))
         texts.append(difference_text(difference, min(v.size for v in values[TUNED_SIDE]),
                                      min(v.size for v in values[REFERENCE])))
@@ -266,22 +294,24 @@ def objective_table(objectives: Mapping[str, TuningObjective | None],
                  for method, objective in objectives.items())
     return Table(
         "The tuning objective: on the tuning seed, and on the evaluation seeds",
-        ("method", "window (trial budget)", "tuning: reference (trial 0)", "tuning: best",
+        ("method", "window (trial budget)", "tuning: reference", "tuning: best",
          "tuning: best - reference", "evaluation seeds: reference", "evaluation seeds: tuned",
          "evaluation seeds: tuned - reference"), rows,
         ("The objective is `auc` over the window: the area under the success curve over a "
          "run's first window env steps / the window, each method's trial budget "
-         "(ablations/tuning.toml; an offline method's is its one evaluation). Tuning side: "
-         "the tuned file's record (ablations/tuned/Push/<method>.toml), one tuning seed "
-         "(>= 10000) per level, the mean over the levels, 10 test episodes per evaluation "
-         "and 100 at the window's end. Evaluation side: the same quantity on Push at the "
-         "same levels, read off the first window env steps of each full-budget run of the "
-         "reference and the tuned study (evaluation seeds 0, 1, 2; 20 test episodes per "
-         "evaluation), IQM over those runs [95% interval of a bootstrap stratified by level] "
-         "(runs).",
+         "(ablations/tuning.toml; bc, which trains offline, is scored on its one evaluation). "
+         "Tuning side: the tuned file's record (ablations/tuned/Push/<method>.toml) of the "
+         "study's reference trial (the reference parameters, enqueued first) and its best "
+         "trial, each the mean over one run per level on a tuning seed (>= 10000), 10 test "
+         "episodes per evaluation (bc: 100 at its one evaluation). Evaluation side: the same "
+         "quantity at the same levels on Push, read off the first window env steps of each "
+         "full-budget run of the reference and the tuned study (evaluation seeds 0, 1, 2; 20 "
+         "test episodes per evaluation, bc 100), the mean over those runs, as the tuning "
+         "averaged, [95% interval of a bootstrap stratified by level] (runs).",
          "A gain on the tuning seed that is gone on the evaluation seeds was that seed's "
          "luck; one that holds here but not over the whole budget (the first table) is the "
-         "window's: the trials saw only the first quarter of the budget.",
+         "window's: the off-policy methods' and gail's trials saw only the first quarter of "
+         "the budget (bc's trial is its whole training).",
          f"Bootstrap: {reps} resamples, root seed {seed}, a generator per method and side."))
 
 

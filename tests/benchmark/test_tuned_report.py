@@ -455,7 +455,8 @@ def _tuned_file(root: Path, method: str, *, window: int, reference: float, best:
     path.write_text(
         f'schema_version = 1\n\n[params]\n\n[tuning]\nmethod = "{method}"\ntask = "Push"\n'
         f'demo_levels = ["expert", "poor"]\nbudget_env_steps = {window}\n'
-        f"reference_value = {reference}\nbest_value = {best}\nbest_trial = {trial}\n{extra}")
+        f"reference_value = {reference}\nreference_state = \"complete\"\n"
+        f"best_value = {best}\nbest_trial = {trial}\n{extra}")
 
 
 def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
@@ -469,14 +470,14 @@ def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
     objectives = tuned.tuning_objectives(tmp_path, ("rail", "gail", "bc"))
     assert objectives["bc"] is None
     assert objectives["rail"] == tuned.TuningObjective("rail", 5_000, ("expert", "poor"),
-                                                       0.4, 0.45, 3)
+                                                       0.4, "complete", 0.45, 3)
     reference, tuned_rows = tuned.cells_of(reference_table()), tuned.cells_of(tuned_table())
     tables = tuned.tuned_tables(reference, tuned_rows, seed=0, reps=REPS,
                                 objectives=objectives)
     assert len(tables) == 3 and len(_tables(tuned_rows=tuned_table())) == 2
     table = tables[2]
     assert table.header == (
-        "method", "window (trial budget)", "tuning: reference (trial 0)", "tuning: best",
+        "method", "window (trial budget)", "tuning: reference", "tuning: best",
         "tuning: best - reference", "evaluation seeds: reference", "evaluation seeds: tuned",
         "evaluation seeds: tuned - reference")
     assert table.rows == (
@@ -485,7 +486,15 @@ def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
         ("gail", "10k", "0.200", "0.182 (trial 7)", "-0.018", "0.10 [0.10, 0.10] (6)",
          "0.45 [0.45, 0.45] (6)", "+0.35 [+0.35, +0.35]"),
         ("bc", "not tuned", "-", "-", "-", "no runs", "no runs", "no runs"))
-    assert "the trials saw only the first quarter of the budget" in table.notes[1]
+    assert "gail's trials saw only the first quarter of the budget (bc's trial is its whole " \
+        "training)" in table.notes[1]
+    # the evaluation side averages runs as the tuning did: the mean, not the IQM. Reference
+    # rail at expert 1.0, 1.0, 0.0 (auc_to_5k 0.5, 0.5, 0): the mean 1/3, the IQM 0.5
+    mixed = tuned.cells_of(_frame(
+        _runs("reduced", "Push", "rail", "expert", [SOLVED, SOLVED, [0.0, 0.0, 0.0]])
+        + _runs("reduced", "Push", "rail", "poor", [SOLVED] * 3)))
+    row = tuned.objective_row("rail", objectives["rail"], mixed, {}, seed=0, reps=REPS)
+    assert row[5].startswith("0.42 [")  # (0.5 + 0.5 + 0 + 3 * 0.5) / 6 = 0.4167
     # a side without the tuning's levels prints no runs, the other side still prints
     alone = tuned.objective_row("rail", objectives["rail"], reference, {}, seed=0, reps=REPS)
     assert alone[5:] == ("0.40 [0.40, 0.40] (6)", "no runs", "no runs")
@@ -499,16 +508,42 @@ def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
                           "+0.10 (1 seed on a side: no CI)")
 
 
-def test_a_tuned_file_with_a_bad_record_is_refused_by_file_and_field(tmp_path) -> None:
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("best_trial = 3", 'best_trial = "three"',
+     r"field 'tuning\.best_trial': expected int; got 'three'"),
+    ("best_value = 0.45\n", "",
+     r"field 'tuning\.best_value': expected int or float; got None"),
+    ('task = "Push"', 'task = "Reach"', r"field 'tuning\.task': the file is for 'Reach'"),
+    ('task = "Push"', 'task = "Reach"\napplied_to_task = "Push"',
+     r"field 'tuning\.task': the objective table compares tunings on 'Push'; got 'Reach'"),
+    ("budget_env_steps = 5000", "budget_env_steps = 12500",
+     r"field 'tuning\.budget_env_steps': expected a whole number of thousands >= 0; got "
+     r"12500"),
+    ('demo_levels = ["expert", "poor"]', "demo_levels = []",
+     r"field 'tuning\.demo_levels': expected a non-empty list of level names; got \[\]"),
+])
+def test_a_tuned_file_with_a_bad_record_is_refused_by_file_and_field(
+        tmp_path, old, new, message) -> None:
     _tuned_file(tmp_path, "rail", window=5_000, reference=0.4, best=0.45, trial=3)
     path = tmp_path / "Push" / "rail.toml"
-    path.write_text(path.read_text().replace("best_trial = 3", 'best_trial = "three"'))
-    with pytest.raises(ValueError, match=r"rail\.toml: field 'tuning\.best_trial': expected "
-                                         r"int; got 'three'"):
+    assert old in path.read_text()
+    path.write_text(path.read_text().replace(old, new))
+    with pytest.raises(ValueError, match=r"rail\.toml: " + message):
         tuned.tuning_objectives(tmp_path, ("rail",))
-    path.write_text(path.read_text().replace('task = "Push"', 'task = "Reach"'))
-    with pytest.raises(ValueError, match=r"field 'tuning\.task': the file is for 'Reach'"):
-        tuned.tuning_objectives(tmp_path, ("rail",))
+
+
+def test_a_reference_that_did_not_complete_is_not_subtracted(tmp_path) -> None:
+    _tuned_file(tmp_path, "rail", window=5_000, reference=0.1, best=0.45, trial=3)
+    path = tmp_path / "Push" / "rail.toml"
+    path.write_text(path.read_text().replace('"complete"', '"pruned"'))
+    row = tuned.objective_row("rail", tuned.tuning_objectives(tmp_path, ("rail",))["rail"],
+                              {}, {}, seed=0, reps=REPS)
+    assert row[2:5] == ("0.100 (pruned: a partial curve)", "0.450 (trial 3)", "-")
+    path.write_text(path.read_text().replace("reference_value = 0.1\n", "").replace(
+        'reference_state = "pruned"\n', ""))
+    row = tuned.objective_row("rail", tuned.tuning_objectives(tmp_path, ("rail",))["rail"],
+                              {}, {}, seed=0, reps=REPS)
+    assert row[2:5] == ("no reference trial", "0.450 (trial 3)", "-")
 
 
 def test_the_committed_tuned_files_give_every_method_its_objective() -> None:
