@@ -50,8 +50,6 @@ from benchmark.report.tuned import cells_of as tuned_cells_of
 DEFAULT_RESULTS = Path("results/studies/reduced/results.parquet")
 DEFAULT_CROSSCHECK = Path("results/studies/fetch-crosscheck/results.parquet")
 """The Fetch side of the cross-check (``ablations/fetch-crosscheck.toml``), when committed."""
-DEFAULT_TUNED_ROOT = Path("ablations/tuned")
-"""The tuned files (``railbench tune report``), whose ``[tuning]`` records the objectives."""
 DEFAULT_TUNED = Path("results/studies/tuned/results.parquet")
 """The tuned study (``ablations/tuned.toml``), when committed."""
 DEFAULT_OUT = Path("paper")
@@ -413,10 +411,11 @@ def read_inputs(results_path: Path | str | None = None, *, spec: str | None = AU
 
 def with_companions(inputs: PaperInputs, *, crosscheck: Path | str | None = None,
                     tuned: Path | str | None = None,
-                    tuned_root: Path | str = DEFAULT_TUNED_ROOT) -> PaperInputs:
+                    tuned_root: Path | str | None = None) -> PaperInputs:
     """``inputs`` with the cross-check's and the tuned study's tables, which only the paper
     prints (default: the committed ones, if any; :func:`read_crosscheck`,
-    :func:`read_tuned`), and the tuning objectives of the tuned files under ``tuned_root``."""
+    :func:`read_tuned`), and the tuning objectives of the tuned files under ``tuned_root``
+    (default: ``ablations/tuned``; :func:`benchmark.report.tuned.tuning_objectives`)."""
     fetch, fetch_source = read_crosscheck(crosscheck)
     tuned_table, tuned_source = read_tuned(tuned)
     return dataclasses.replace(inputs, crosscheck=fetch, crosscheck_source=fetch_source,

@@ -184,13 +184,15 @@ class TuningObjective:
     best_trial: int
 
 
-def tuning_objectives(root: Path | str = Path("ablations/tuned"),
+def tuning_objectives(root: Path | str | None = None,
                       methods: Sequence[str] = TUNED_METHODS
                       ) -> dict[str, TuningObjective | None]:
-    """Each method's :class:`TuningObjective` from ``<root>/Push/<method>.toml``; ``None``
-    for a method without a tuned file. Errors name the file and the field."""
-    from benchmark.tune import load_tuning_record, tuned_params_path
+    """Each method's :class:`TuningObjective` from ``<root>/Push/<method>.toml`` (default:
+    the tuner's ``ablations/tuned``); ``None`` for a method without a tuned file. Errors name
+    the file and the field."""
+    from benchmark.tune import DEFAULT_TUNED_ROOT, load_tuning_record, tuned_params_path
 
+    root = DEFAULT_TUNED_ROOT if root is None else root
     objectives: dict[str, TuningObjective | None] = {}
     for method in methods:
         try:
@@ -245,8 +247,8 @@ def objective_row(method: str, objective: TuningObjective | None,
                   reference: Mapping[CellKey, Cell], tuned: Mapping[CellKey, Cell], *,
                   seed: int, reps: int) -> tuple[str, ...]:
     """method, window, the tuning's reference and best objective and their difference, then
-    the same quantity on each study's evaluation seeds (Push, the tuning's levels: IQM over
-    their runs, stratified by level) and tuned - reference."""
+    the same quantity on each study's evaluation seeds (Push, the tuning's levels: the mean
+    over their runs, as the tuning averaged, stratified by level) and tuned - reference."""
     if objective is None:
         return (method, NOT_TUNED, *["-"] * 3, *[NO_RUNS] * 3)
     best = f"{objective.best_value:.3f} (trial {objective.best_trial})"
