@@ -58,6 +58,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from ablations import ABLATIONS_DIR
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import require
@@ -80,11 +81,12 @@ DEFAULT_SEEDS: tuple[int, ...] = (10_000, 10_001)
 """Run seeds of every trial."""
 DEFAULT_OUT_DIR = Path("runs/tuning")
 """Where the studies' journals and trial run directories go (not committed)."""
-DEFAULT_TUNED_ROOT = Path("ablations/tuned")
+DEFAULT_TUNED_ROOT = ABLATIONS_DIR / "tuned"
+"""The committed tuned parameters and importance plots, which study specs and the paper read:
+the project's ``ablations/tuned``, wherever the command runs from."""
 DEFAULT_TUNED_OUT = Path("runs/tuned")
 """Where a tuning writes its best parameters unless told (``--tuned-dir ablations/tuned``:
 the committed files the specs read, which maintainers write on purpose)."""
-"""Where the best parameters and importance plots go (committed; read by study specs)."""
 TUNED_SCHEMA_VERSION = 1
 """Schema version of the tuned-parameter TOML files."""
 ATTEMPT_WALL_ATTR = "attempt_wall_s"
@@ -1146,7 +1148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tuned-dir", dest="tuned_root", type=Path,
                         default=DEFAULT_TUNED_OUT, metavar="DIR",
                         help=f"where the best parameters go (default {DEFAULT_TUNED_OUT}; "
-                             f"the committed ones the specs read: {DEFAULT_TUNED_ROOT})")
+                             "the committed ones the specs read: the project's ablations/tuned)")
     parser.add_argument("--sampler-seed", type=int, default=0, metavar="N",
                         help="TPE root seed (one per worker of a shared study; default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

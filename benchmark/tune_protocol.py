@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmark.common.seeding import TUNING_SEED_MIN
-from benchmark.tune import OBJECTIVES, TuneConfig, search_space_for
+from benchmark.tune import DEFAULT_TUNED_ROOT, OBJECTIVES, TuneConfig, search_space_for
 
 PROTOCOL_SCHEMA_VERSION = 1
 DEFAULT_PROTOCOL = Path("ablations/tuning.toml")
@@ -208,7 +208,7 @@ def load_protocol(path: Path | str = DEFAULT_PROTOCOL) -> TuningProtocol:
 
 
 def tune_config(protocol: TuningProtocol, method: str, *, storage: str | None = None,
-                out_dir: Path | str = "runs/tuning", tuned_root: Path | str = "ablations/tuned",
+                out_dir: Path | str = "runs/tuning", tuned_root: Path | str = DEFAULT_TUNED_ROOT,
                 worker: int = 0, heartbeat_interval_s: int = 60,
                 heartbeat_grace_s: int = 300) -> TuneConfig:
     """The study of one method under the protocol; ``worker`` offsets the sampler seed (each

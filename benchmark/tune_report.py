@@ -36,6 +36,7 @@ from typing import Any
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.tune import (
     ATTEMPT_WALL_ATTR,
+    DEFAULT_TUNED_ROOT,
     TuneConfig,
     describe_storage,
     open_storage,
@@ -254,7 +255,7 @@ def write_transfer(source: Path, method: str, task: str, tuned_root: Path) -> Pa
 
 
 def report(protocol: TuningProtocol, *, storage: str, runs_dir: Path | str,
-           out_dir: Path | str = DEFAULT_OUT, tuned_root: Path | str = "ablations/tuned",
+           out_dir: Path | str = DEFAULT_OUT, tuned_root: Path | str = DEFAULT_TUNED_ROOT,
            command: Sequence[str] | None = None) -> list[Path]:
     """Write every output of the module docstring; the paths written."""
     import optuna

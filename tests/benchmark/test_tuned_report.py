@@ -556,3 +556,14 @@ def test_the_committed_tuned_files_give_every_method_its_objective() -> None:
         assert objective is not None, method
         assert objective.window_env_steps == protocol.budgets[method].budget_env_steps
         assert objective.levels == protocol.demo_levels
+
+
+def test_the_committed_tuned_files_are_found_from_any_working_directory(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`railbench paper` run outside the checkout's root must not report every method as not
+    tuned: the default root is the project's ablations/tuned, not a path under the cwd."""
+    from_root = tuned.tuning_objectives()
+    monkeypatch.chdir(tmp_path)
+    elsewhere = tuned.tuning_objectives()
+    assert all(objective is not None for objective in elsewhere.values())
+    assert elsewhere == from_root
