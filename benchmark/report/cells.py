@@ -205,7 +205,14 @@ class Cell:
         if len(self.curves) != len(self.seeds):
             raise ValueError(f"cell {'/'.join(self.key)}: no learning curves to compute "
                              f"{metric.name} from")
-        return np.array([metric(curve) for curve in self.curves], dtype=float)
+        values = []
+        for seed, curve in zip(self.seeds, self.curves, strict=True):
+            try:
+                values.append(metric(curve))
+            except ValueError as error:  # say which run: the curve alone cannot
+                raise ValueError(f"cell {'/'.join(self.key)} seed {seed}: {metric.name}: "
+                                 f"{error}") from error
+        return np.array(values, dtype=float)
 
     def reached(self, metric: str | Metric) -> int:
         """How many seeds reached a steps-to-threshold metric's threshold (all seeds for

@@ -230,9 +230,12 @@ def objective_of(method: str, record: Mapping, where: Path) -> TuningObjective:
         raise ValueError(f"{where}: field 'tuning.budget_env_steps': expected a whole number "
                          f"of thousands >= 0; got {window}")
     reference = field("reference_value", int, float, optional=True)
+    state = field("reference_state", str, optional=True)
+    if reference is not None and state is None:
+        raise ValueError(f"{where}: field 'tuning.reference_state': expected the reference "
+                         "trial's state beside its reference_value; got None")
     return TuningObjective(method, window, tuple(levels),
-                           None if reference is None else float(reference),
-                           field("reference_state", str, optional=True),
+                           None if reference is None else float(reference), state,
                            float(field("best_value", int, float)), field("best_trial", int))
 
 

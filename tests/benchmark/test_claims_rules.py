@@ -902,3 +902,14 @@ def test_the_claims_are_judged_on_the_seed_given():
         assert judged[(key, "final_success")] == dataclasses.replace(direct, tasks="Push")
     other = claims.robustness_claim(inputs.cells, seed=1, reps=STREAM_REPS)
     assert other.evidence != judged[("a", "final_success")].evidence  # the seed shows
+
+
+def test_a_curve_a_metric_cannot_read_is_named_by_its_cell_and_seed() -> None:
+    # seed 1 stops at 5k of its 10k budget (a run recorded done without its final
+    # evaluation): auc cannot close the area, and the error says which run it was
+    curves = [make_curve([0, 5, 10], [0.0, 0.5, 1.0], 10), make_curve([0, 5], [0.0, 0.5], 10)]
+    broken = cell("rail", "poor", [1.0, 0.5], curves=curves)
+    assert broken.values("final_success").tolist() == [1.0, 0.5]
+    with pytest.raises(ValueError, match=r"^cell Push/rail/poor seed 1: auc: curve: last "
+                                         r"evaluation at 5 env steps, before its budget 10"):
+        broken.values("auc")

@@ -383,16 +383,28 @@ def test_check_study_names_what_the_table_holds() -> None:
     tuned.check_study(tuned_table(), "where")  # the tuned study's own table passes
 
 
-def test_with_every_cell_complete_nothing_waits_for_runs() -> None:
-    # tuned_table() completed: PickAndPlace rail/expert's third seed and ddpg-her-bc/poor's
-    # three (0.60 final, as in the reference). PickAndPlace then reads as in the reference,
-    # and pooled, rail's 1.00 beats ddpg-her-bc's IQM of six 1.00 and six 0.60 (0.80) on
-    # constant cells: supported, unchanged. Only the three Push verdicts change.
-    complete = pd.concat([tuned_table(), _frame(
+def complete_tuned_table() -> pd.DataFrame:
+    """tuned_table() completed: PickAndPlace rail/expert's third seed and ddpg-her-bc/poor's
+    three (0.60 final, as in the reference)."""
+    return pd.concat([tuned_table(), _frame(
         _runs("tuned", "PickAndPlace", "rail", "expert", [SOLVED], first_seed=2)
         + _runs("tuned", "PickAndPlace", "ddpg-her-bc", "poor", [[0.0, 0.4, 0.6]] * 3))],
         ignore_index=True)
-    cells_table, claims_table = _tables(tuned_rows=complete)
+
+
+def _without_seed(frame: pd.DataFrame, method: str, level: str, seed: int) -> pd.DataFrame:
+    """``frame`` less one run of a Push cell."""
+    drop = ((frame["task"] == "Push") & (frame["method"] == method)
+            & (frame["demo_level"] == level) & (frame["seed"] == seed))
+    assert drop.any()
+    return frame[~drop].reset_index(drop=True)
+
+
+def test_with_every_cell_complete_nothing_waits_for_runs() -> None:
+    # PickAndPlace then reads as in the reference, and pooled, rail's 1.00 beats
+    # ddpg-her-bc's IQM of six 1.00 and six 0.60 (0.80) on constant cells: supported,
+    # unchanged. Only the three Push verdicts change.
+    cells_table, claims_table = _tables(tuned_rows=complete_tuned_table())
     assert cells_table.notes[0] == (
         "Tuned v reference: 14 of the 14 compared cells have finished tuned runs; of the 9 "
         "claim verdicts judged on both studies, 3 changed, 6 did not; (e) Push "
@@ -400,6 +412,24 @@ def test_with_every_cell_complete_nothing_waits_for_runs() -> None:
         "inconclusive; (h) Push auc: supported -> inconclusive.")
     assert [row[6] for row in claims_table.rows] == [
         "yes", "no", "no", "no", "yes", "no", "no", "yes", "no"]
+
+
+@pytest.mark.parametrize("side", ["tuned", "reference"])
+def test_a_cell_with_two_seeds_on_either_side_leaves_its_claims_pending(side: str) -> None:
+    # Every cell has runs; gail at Push/poor has 2 finished seeds on one side. Only (e),
+    # the claim that compares that cell, waits: a 2-seed verdict is not final, whichever
+    # study lacks the seed (judged anyway, it would read inconclusive and count as changed).
+    reference, complete = reference_table(), complete_tuned_table()
+    if side == "tuned":
+        complete = _without_seed(complete, "gail", "poor", 2)
+    else:
+        reference = _without_seed(reference, "gail", "poor", 2)
+    pairs = tuned.verdict_pairs(tuned.cells_of(reference), tuned.cells_of(complete), seed=0,
+                                reps=REPS)
+    waiting = [(p.claim.key, p.tasks) for p in pairs if p.changed == tuned.PENDING]
+    assert waiting == [("e", "Push")] * 2
+    assert all(p.reference is not None and p.tuned is not None for p in pairs)
+    assert sum(p.changed == tuned.CHANGED for p in pairs) == 2  # the two (h) Push rows
 
 
 def test_each_verdict_records_the_scope_it_was_judged_on() -> None:
@@ -462,9 +492,9 @@ def _tuned_file(root: Path, method: str, *, window: int, reference: float, best:
 def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
         tmp_path) -> None:
     # rail's window 5k of the 10k budget: auc over [0, 5k] of [0, a] is a / 2. Reference:
-    # expert 1.0 -> 0.5, poor 0.6 -> 0.3; the IQM of those six runs trims one off each end:
-    # (0.3 + 0.3 + 0.5 + 0.5) / 4 = 0.40. Tuned: 0.5 at both. gail's window 10k of 20k:
-    # reference 0.2 -> 0.10, tuned 0.9 -> 0.45. bc has no tuned file.
+    # expert 1.0 -> 0.5, poor 0.6 -> 0.3; the mean of the level means (0.5 + 0.3) / 2 =
+    # 0.40. Tuned: 0.5 at both. gail's window 10k of 20k: reference 0.2 -> 0.10, tuned
+    # 0.9 -> 0.45. bc has no tuned file.
     _tuned_file(tmp_path, "rail", window=5_000, reference=0.4, best=0.45, trial=3)
     _tuned_file(tmp_path, "gail", window=10_000, reference=0.2, best=0.1825, trial=7)
     objectives = tuned.tuning_objectives(tmp_path, ("rail", "gail", "bc"))
@@ -506,6 +536,16 @@ def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
                                  reps=REPS)
     assert sparse[6:] == ("0.50 (a level with 1 seed: no CI) (4)",
                           "+0.10 (1 seed on a side: no CI)")
+    # each level weighs as one tuning run, whatever its seed count: expert 1 seed at 0.5,
+    # poor 3 seeds at 0: the mean of the level means 0.25 (pooling the runs: 0.125), and
+    # 0.25 - 0.40 = -0.15 against the reference
+    uneven = tuned.cells_of(_frame(
+        _runs("tuned", "Push", "rail", "expert", [SOLVED])
+        + _runs("tuned", "Push", "rail", "poor", [[0.0, 0.0, 0.0]] * 3)))
+    weighed = tuned.objective_row("rail", objectives["rail"], reference, uneven, seed=0,
+                                  reps=REPS)
+    assert weighed[6:] == ("0.25 (a level with 1 seed: no CI) (4)",
+                           "-0.15 (1 seed on a side: no CI)")
 
 
 @pytest.mark.parametrize(("old", "new", "message"), [
@@ -521,6 +561,9 @@ def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
      r"12500"),
     ('demo_levels = ["expert", "poor"]', "demo_levels = []",
      r"field 'tuning\.demo_levels': expected a non-empty list of level names; got \[\]"),
+    ('reference_state = "complete"\n', "",
+     r"field 'tuning\.reference_state': expected the reference trial's state beside its "
+     r"reference_value; got None"),
 ])
 def test_a_tuned_file_with_a_bad_record_is_refused_by_file_and_field(
         tmp_path, old, new, message) -> None:
