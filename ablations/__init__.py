@@ -10,3 +10,6 @@ from pathlib import Path
 
 ABLATIONS_DIR = Path(__file__).resolve().parent
 """The folder of the ``*.toml`` specs, ``demo_levels.toml`` and ``tuned/``."""
+TUNED_DIR = ABLATIONS_DIR / "tuned"
+"""The committed tuned hyper-parameters (``<task>/<method>[-<level>].toml``), which study
+specs and the paper read and ``benchmark.tune`` writes when told."""

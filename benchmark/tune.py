@@ -58,7 +58,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from ablations import ABLATIONS_DIR
+from ablations import TUNED_DIR
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import require
@@ -81,7 +81,7 @@ DEFAULT_SEEDS: tuple[int, ...] = (10_000, 10_001)
 """Run seeds of every trial."""
 DEFAULT_OUT_DIR = Path("runs/tuning")
 """Where the studies' journals and trial run directories go (not committed)."""
-DEFAULT_TUNED_ROOT = ABLATIONS_DIR / "tuned"
+DEFAULT_TUNED_ROOT = TUNED_DIR
 """The committed tuned parameters and importance plots, which study specs and the paper read:
 the project's ``ablations/tuned``, wherever the command runs from."""
 DEFAULT_TUNED_OUT = Path("runs/tuned")

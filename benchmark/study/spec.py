@@ -51,7 +51,7 @@ from benchmark.runs import RunSpec, merge_tables
 STUDY_SCHEMA_VERSION = 1
 ABLATIONS_DIR = ablations.ABLATIONS_DIR
 """Where profiles (``<profile>.toml``) live."""
-TUNED_DIR = ABLATIONS_DIR / "tuned"
+TUNED_DIR = ablations.TUNED_DIR
 """Tuned hyper-parameters (``<task>/<method>[-<level>].toml``, written by benchmark.tune)."""
 
 
