@@ -114,7 +114,11 @@ def check_study(results: pd.DataFrame, where: str) -> None:
     """Raise ``ValueError`` unless every row of ``results`` belongs to :data:`STUDY` (so the
     reference table, or another study's, is never read as the tuned one)."""
     cells_module.check_columns(results)
-    studies = sorted(results["study"].dropna().astype(str).unique())
+    unlabelled = int(results["study"].isna().sum())
+    if unlabelled:
+        raise ValueError(f"{where}: {unlabelled} row(s) have no 'study'; expected every row "
+                         f"to be a run of study {STUDY!r} (ablations/tuned.toml)")
+    studies = sorted(results["study"].astype(str).unique())
     if studies != [STUDY]:
         raise ValueError(f"{where}: expected the runs of study {STUDY!r} "
                          f"(ablations/tuned.toml); the table holds "

@@ -380,6 +380,10 @@ def test_check_study_names_what_the_table_holds() -> None:
         tuned.check_study(both, "where")
     with pytest.raises(ValueError, match=r"the table holds no study$"):
         tuned.check_study(tuned_table().iloc[0:0], "where")
+    unlabelled = tuned_table()
+    unlabelled.loc[unlabelled.index[:2], "study"] = None
+    with pytest.raises(ValueError, match=r"^where: 2 row\(s\) have no 'study'"):
+        tuned.check_study(unlabelled, "where")
     tuned.check_study(tuned_table(), "where")  # the tuned study's own table passes
 
 
@@ -546,6 +550,34 @@ def test_the_objective_table_puts_the_tuning_seed_beside_the_evaluation_seeds(
                                   reps=REPS)
     assert weighed[6:] == ("0.25 (a level with 1 seed: no CI) (4)",
                            "-0.15 (1 seed on a side: no CI)")
+
+
+def test_each_objective_interval_draws_from_the_generator_of_its_method_and_side(
+        tmp_path) -> None:
+    # The same five spread seeds per level on both sides: only the generators tell the
+    # sides' intervals apart, so one generator for both would print the same interval twice.
+    from benchmark.report.stats import difference_interval, interval_estimate, keyed_generator
+    from benchmark.report.tables import cell_interval
+
+    _tuned_file(tmp_path, "rail", window=5_000, reference=0.4, best=0.45, trial=3)
+    objective = tuned.tuning_objectives(tmp_path, ("rail",))["rail"]
+    finals = {"expert": [0.1, 0.3, 0.4, 0.7, 0.9], "poor": [0.0, 0.2, 0.5, 0.6, 1.0]}
+    sides = {study: tuned.cells_of(_frame(
+        [row for level, values in finals.items()
+         for row in _runs(study, "Push", "rail", level, [[0.0, f, f] for f in values])]))
+        for study in ("reduced", "tuned")}
+    seed, reps = 7, 50
+    row = tuned.objective_row("rail", objective, sides["reduced"], sides["tuned"], seed=seed,
+                              reps=reps)
+    # auc over [0, 5k] of [0, a] is a / 2, per level, stratified by level
+    values = [[f / 2 for f in finals[level]] for level in ("expert", "poor")]
+    expected = [cell_interval(interval_estimate(values, "mean", reps=reps, rng=keyed_generator(
+        seed, "tuning-objective", "rail", side)), 10) + " (10)" for side in ("reference", "tuned")]
+    difference = difference_interval(values, values, "mean", reps=reps, rng=keyed_generator(
+        seed, "tuning-objective", "rail", "difference"))
+    assert row[5:7] == tuple(expected)
+    assert row[5] != row[6]  # the sides' draws differ
+    assert row[7].startswith("+0.00 [") and difference.point == pytest.approx(0.0)
 
 
 @pytest.mark.parametrize(("old", "new", "message"), [
