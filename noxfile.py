@@ -155,8 +155,9 @@ def paper(session: nox.Session) -> None:
     (``railbench paper --out paper``: paper/tables/*.md and .tex, paper/figures/*.png and
     .pdf, and the READMEs' generated blocks) and the leaderboard (``railbench leaderboard
     --out results/leaderboard.md``, with the committed entries of
-    results/studies/leaderboard), from the reduced study's results table; a minute on one
-    core. It writes tracked files on purpose; ``railbench paper`` alone writes runs/paper.
+    results/studies/leaderboard), from the reduced study's results table (and the tuned
+    study's, results/studies/tuned/results.parquet, for paper/tables/tuned.md); a minute
+    on one core. It writes tracked files on purpose; ``railbench paper`` alone writes runs/paper.
     Arguments after ``--`` go to both commands (``--results PATH``, ``--spec``, ``--study``,
     ``--seed``, ``--reps``)."""
     install_project(session, "dev")

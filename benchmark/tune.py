@@ -896,10 +896,13 @@ def reference_trial(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
 
 def write_tuned(study: optuna.Study, config: TuneConfig,
                 command: Sequence[str] | None = None,
-                protocol_record: Mapping[str, Any] | None = None) -> TuneResult:
+                protocol_record: Mapping[str, Any] | None = None,
+                provenance_facts: Mapping[str, Any] | None = None) -> TuneResult:
     """Write ``[params]``/``[tuning]`` and the importance plot of the study's best trial
     (nothing when no trial completed); the summary either way. ``protocol_record`` (e.g.
-    the tuning protocol file's name, hash and settings) is recorded as ``[tuning.protocol]``."""
+    the tuning protocol file's name, hash and settings) is recorded as ``[tuning.protocol]``.
+    ``provenance_facts`` (default: collected now) lets a caller writing several files record
+    the tree as it was before the first, not as dirtied by the files already written."""
     from optuna.trial import TrialState
 
     from benchmark.common import provenance
@@ -948,7 +951,8 @@ def write_tuned(study: optuna.Study, config: TuneConfig,
         "optuna_params": dict(best.params), "base_overrides": dict(config.base_overrides),
         "importance": importances,
         "protocol": dict(protocol_record) if protocol_record else None,
-        "provenance": provenance.collect(command),
+        "provenance": (dict(provenance_facts) if provenance_facts is not None
+                       else provenance.collect(command)),
     }
     path = tuned_params_path(config.task, config.method, level, config.tuned_root)
     header = (f"# Tuned hyper-parameters of {config.method} on {config.task}{levels}, written "

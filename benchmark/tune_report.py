@@ -260,8 +260,13 @@ def report(protocol: TuningProtocol, *, storage: str, runs_dir: Path | str,
     """Write every output of the module docstring; the paths written."""
     import optuna
 
+    from benchmark.common import provenance
+
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     out_dir, tuned_root = Path(out_dir), Path(tuned_root)
+    # once, before anything is written: a later method's file would see the earlier ones'
+    # rewrites as uncommitted changes and record a clean tree as dirty
+    facts = provenance.collect(command)
     written: list[Path] = []
     rows = []
     for method in protocol.methods:
@@ -280,7 +285,8 @@ def report(protocol: TuningProtocol, *, storage: str, runs_dir: Path | str,
         if why is not None:  # a tuned file from part of the budget would read as the result
             print(f"{method}: no tuned file yet ({why})", file=sys.stderr)
             continue
-        result = write_tuned(study, config, command, protocol_record=protocol.record())
+        result = write_tuned(study, config, command, protocol_record=protocol.record(),
+                             provenance_facts=facts)
         if result.tuned_file is None:
             continue
         if result.rewritten:

@@ -298,6 +298,36 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     assert {path: path.read_bytes() for path in (tmp_path / "tuned").rglob("*.*")} == tuned
 
 
+def test_the_report_records_the_tree_as_it_was_before_its_first_write(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every tuned file of one report records one provenance, collected before any file is
+    # written (else the second method's file calls the first's rewrite a dirty tree). The
+    # same method twice stands in for two: two tuned files written by one report.
+    import dataclasses
+
+    from benchmark import tune_report
+    from benchmark.common import provenance
+
+    path = _protocol(tmp_path, trials=1, seeds=(10000,))
+    protocol = tune_protocol.load_protocol(path)
+    storage = str(tmp_path / "journal.log")
+    tune_protocol.work(protocol, storage=storage, out_dir=tmp_path / "runs",
+                       log=lambda text: None)
+    calls: list[list[str]] = []
+
+    def collect(command=None) -> dict:
+        calls.append(sorted(p.name for p in (tmp_path / "tuned").rglob("*.toml")))
+        return {"command": "fake", "call": len(calls)}
+
+    monkeypatch.setattr(provenance, "collect", collect)
+    tune_report.report(dataclasses.replace(protocol, methods=(*protocol.methods,) * 2),
+                       storage=storage, runs_dir=tmp_path / "runs", out_dir=tmp_path / "out",
+                       tuned_root=tmp_path / "tuned")
+    assert calls == [[]]  # once, before the first tuned file
+    document = (tmp_path / "tuned" / "Reach" / "ddpg-her.toml").read_text()
+    assert 'command = "fake"\ncall = 1\n' in document
+
+
 def test_the_report_writes_no_tuned_file_before_the_trial_count(tmp_path: Path) -> None:
     from benchmark import tune_report
 
