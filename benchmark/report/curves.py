@@ -140,7 +140,17 @@ def aggregate_markdown(runs: list[RunRecord]) -> str:
             f"| {np.mean([r.last_mean_success for r in group]):.2f} ({lasts}) "
             f"| {np.mean([r.records[-1].wall_s for r in group]) / 60:.1f} |"
             + (f" {in_grid} |" if grid else ""))
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + core_hours_sentence(runs) + "\n"
+
+
+def core_hours_sentence(runs: list[RunRecord]) -> str:
+    """What the finished runs cost: their wall time summed, each run on one core (a resumed
+    run's wall counts every segment; the study's grid alone where there is one)."""
+    done = [run for run in runs if run.state == "done" and run.in_grid is not False]
+    hours = sum(run.records[-1].wall_s for run in done) / 3600
+    where = " in the study's grid" if _in_study(runs) else ""
+    return (f"Measured cost: {hours:.2f} core-hours, the wall time of the {len(done)} "
+            f"finished run(s){where}, one core each.")
 
 
 def plot_curves(runs: list[RunRecord], path: Path) -> Path:

@@ -64,6 +64,9 @@ def test_aggregate_rows_average_the_finished_seeds(tmp_path: Path) -> None:
             "| 2.0 |") in table
     assert "| Push | rail | poor (0.24) | 2000 | 100 | 1 | 0.30 (0.30) | 0.13 (0.13) | 2.0 |" \
         in table
+    # the three finished runs' last wall (120 s each), the running one left out: 0.10 h
+    assert table.endswith("\nMeasured cost: 0.10 core-hours, the wall time of the 3 finished "
+                          "run(s), one core each.\n")
 
 
 def test_no_runs_is_a_clear_error(tmp_path: Path) -> None:
@@ -83,6 +86,8 @@ def test_a_study_marks_the_runs_its_grid_holds(tmp_path: Path) -> None:
     table = aggregate_markdown(runs)
     assert "| 2000 | 100 | 1 | 1.00 (1.00) | 0.50 (0.50) | 2.0 | yes |" in table
     assert "| 2000 | 20 | 1 | 0.60 (0.60) | 0.27 (0.27) | 2.0 | no |" in table
+    assert "0.03 core-hours, the wall time of the 1 finished run(s) in the study's grid" \
+        in table  # the run out of the grid does not count
     # Outside a study there is no such column.
     assert load_runs(tmp_path / "runs")[0].in_grid is None
     assert "grid" not in aggregate_markdown(load_runs(tmp_path / "runs"))
