@@ -285,7 +285,7 @@ def report(protocol: TuningProtocol, *, storage: str, runs_dir: Path | str,
         if why is not None:  # a tuned file from part of the budget would read as the result
             print(f"{method}: no tuned file yet ({why})", file=sys.stderr)
             continue
-        result = write_tuned(study, config, command, protocol_record=protocol.record(),
+        result = write_tuned(study, config, protocol_record=protocol.record(),
                              provenance_facts=facts)
         if result.tuned_file is None:
             continue

@@ -557,7 +557,7 @@ def test_each_objective_interval_draws_from_the_generator_of_its_method_and_side
     # The same five spread seeds per level on both sides: only the generators tell the
     # sides' intervals apart, so one generator for both would print the same interval twice.
     from benchmark.report.stats import difference_interval, interval_estimate, keyed_generator
-    from benchmark.report.tables import cell_interval
+    from benchmark.report.tables import cell_interval, difference_text
 
     _tuned_file(tmp_path, "rail", window=5_000, reference=0.4, best=0.45, trial=3)
     objective = tuned.tuning_objectives(tmp_path, ("rail",))["rail"]
@@ -575,9 +575,8 @@ def test_each_objective_interval_draws_from_the_generator_of_its_method_and_side
         seed, "tuning-objective", "rail", side)), 10) + " (10)" for side in ("reference", "tuned")]
     difference = difference_interval(values, values, "mean", reps=reps, rng=keyed_generator(
         seed, "tuning-objective", "rail", "difference"))
-    assert row[5:7] == tuple(expected)
+    assert row[5:] == (*expected, difference_text(difference, 5, 5))
     assert row[5] != row[6]  # the sides' draws differ
-    assert row[7].startswith("+0.00 [") and difference.point == pytest.approx(0.0)
 
 
 @pytest.mark.parametrize(("old", "new", "message"), [
