@@ -13,9 +13,10 @@ letting the agent outperform the demonstrator, on final success and ``auc``; (e)
 efficiently" at equal env steps (GAIL's success at rail's budget) beside final v final.
 Every metric comes from :mod:`benchmark.report.metrics` and every statistic from
 :mod:`benchmark.report.stats`; a claim judged on two metrics has a row and a verdict per
-metric, never one merged word. A verdict is ``supported``, ``not supported`` or
-``inconclusive`` (with the reason), and the rule that gave it (worded once, by
-:func:`comparison_rule`, :func:`robustness_rule`, :func:`margin_rule` and
+metric, never one merged word. A verdict is ``supported``, ``not supported``,
+``equivalent`` (a comparison whose interval holds 0 within a fixed margin,
+:func:`equivalence_rule`) or ``inconclusive`` (with the reason), and the rule that gave
+it (worded once, by :func:`comparison_rule`, :func:`robustness_rule`, :func:`margin_rule` and
 :data:`CONVERGENCE_RULE`) is printed beside it. A claim whose control has no runs is
 ``inconclusive (no runs of X)``, never silently dropped. Each claim is judged on the cells
 of all tasks pooled (strata are task x demo level) and, when there are several tasks, on
@@ -60,6 +61,7 @@ from benchmark.report.tables import (
 
 SUPPORTED = "supported"
 NOT_SUPPORTED = "not supported"
+EQUIVALENT = "equivalent"
 INCONCLUSIVE = "inconclusive"
 METHOD = "rail"
 EXPERT = "expert"
@@ -77,6 +79,13 @@ PLATEAU_WINDOW = 5
 """Claim (g): evaluations per window."""
 CONVERGENCE_COLUMNS = ("diag_d_expert", "diag_d_agent", "diag_imitation_weight",
                        "diag_critic_loss", "diag_discriminator_loss", "diag_q_mean")
+
+SUCCESS_EQUIVALENCE_MARGIN = 0.05
+"""A comparison on a success-valued metric (``final_success``, ``auc``, ``success_at_*``)
+whose interval lies within +-this is *equivalent*: the two differ by no more than it.
+Fixed (issue 41) before any run it judges."""
+STEPS_EQUIVALENCE_MARGIN = 10_000
+"""The equivalence margin of a ``steps_to_*`` comparison, in env steps."""
 
 FINAL = "final_success"
 AUC = "auc"
@@ -96,6 +105,28 @@ BC_CLAIM = "beats BC"
 (:mod:`benchmark.report.tuned`), which judges them again."""
 
 
+def equivalence_margin(metric: str = FINAL) -> float:
+    """The margin m of the equivalence verdict on ``metric``: env steps for a
+    ``steps_to_*`` metric, a success fraction for every other (all success-valued)."""
+    return STEPS_EQUIVALENCE_MARGIN if _counts_steps(metric) else SUCCESS_EQUIVALENCE_MARGIN
+
+
+def _counts_steps(metric: str) -> bool:
+    return metric != AT_RAILS_BUDGET and get_metric(metric).censored
+
+
+def _margin_text(metric: str) -> str:
+    margin = equivalence_margin(metric)
+    return (f"+-{margin // 1000:.0f}k env steps" if _counts_steps(metric)
+            else f"+-{margin:.2f}")
+
+
+def equivalence_rule(metric: str = FINAL) -> str:
+    """The equivalence rule's words on ``metric`` (the one place they are written)."""
+    return (f"equivalent if it contains 0 and lies within {_margin_text(metric)} (ends "
+            f"included): the two differ by no more than that")
+
+
 def comparison_rule(metric: str = FINAL) -> str:
     """The comparison rule on ``metric``, with X for the control."""
     if metric == AT_RAILS_BUDGET:
@@ -105,15 +136,17 @@ def comparison_rule(metric: str = FINAL) -> str:
     else:
         difference = f"IQM(X) - IQM(rail) of {metric} (env steps rail saves)"
     return (f"supported if the 95% CI of {difference} over the cells both ran lies above 0; "
-            f"not supported if it lies below 0; inconclusive otherwise, or when a cell has "
-            f"fewer than {MIN_SEEDS} seeds of either")
+            f"not supported if it lies below 0; {equivalence_rule(metric)}; inconclusive "
+            f"otherwise (the CI straddles 0 and a margin), or when a cell has fewer than "
+            f"{MIN_SEEDS} seeds of either")
 
 
 COMPARISON_RULE = comparison_rule(FINAL)
 SEVERAL_CONTROLS_RULE = ("judged against each control by the comparison rule; supported if "
-                         "supported against every control; not supported if not supported "
-                         "against any; inconclusive otherwise (a control without runs "
-                         "leaves it inconclusive)")
+                         "supported against every control; equivalent if equivalent to "
+                         "every control; not supported if not supported against any; "
+                         "inconclusive otherwise (a control without runs leaves it "
+                         "inconclusive), naming each control's verdict")
 
 
 def robustness_rule(metric: str = FINAL) -> str:
@@ -192,7 +225,9 @@ def interval_verdict(interval: Interval, threshold: float = 0.0) -> Verdict:
 
 
 def comparison_verdict(comparison: Comparison, has_runs: bool) -> Verdict:
-    """:data:`COMPARISON_RULE`."""
+    """:data:`COMPARISON_RULE`: an interval that clears 0 decides the direction; one that
+    holds 0 but lies within the equivalence margin (:func:`equivalence_margin`) is
+    ``equivalent``; only an interval that straddles a margin stays ``inconclusive``."""
     if not has_runs:
         return Verdict(INCONCLUSIVE, f"no runs of {comparison.control}")
     if comparison.iqm_difference is None:
@@ -201,17 +236,28 @@ def comparison_verdict(comparison: Comparison, has_runs: bool) -> Verdict:
     if comparison.min_seeds < MIN_SEEDS:
         return Verdict(INCONCLUSIVE, f"fewer than {MIN_SEEDS} seeds per cell of "
                                      f"{comparison.method} v {comparison.control}")
-    return interval_verdict(comparison.iqm_difference)
+    verdict = interval_verdict(comparison.iqm_difference)
+    if verdict.verdict != INCONCLUSIVE:
+        return verdict
+    interval, margin = settled(comparison.iqm_difference), equivalence_margin(comparison.metric)
+    if -margin <= interval.low and interval.high <= margin:
+        return Verdict(EQUIVALENT, f"within {_margin_text(comparison.metric)}")
+    return Verdict(INCONCLUSIVE, f"the CI contains 0 and crosses "
+                                 f"{_margin_text(comparison.metric)}")
 
 
 def combine(verdicts: Sequence[Verdict]) -> Verdict:
-    """:data:`SEVERAL_CONTROLS_RULE`: all supported -> supported; any not supported -> not
-    supported; otherwise inconclusive, with the reasons."""
+    """:data:`SEVERAL_CONTROLS_RULE`: all supported -> supported; all equivalent ->
+    equivalent; any not supported -> not supported; otherwise inconclusive, with the
+    reasons (an equivalence to one control among others is one of them)."""
     if any(v.verdict == NOT_SUPPORTED for v in verdicts):
         return Verdict(NOT_SUPPORTED)
-    if verdicts and all(v.verdict == SUPPORTED for v in verdicts):
-        return Verdict(SUPPORTED)
-    reasons = "; ".join(v.reason for v in verdicts if v.verdict == INCONCLUSIVE and v.reason)
+    for word in (SUPPORTED, EQUIVALENT):
+        if verdicts and all(v.verdict == word for v in verdicts):
+            reasons = "; ".join(dict.fromkeys(v.reason for v in verdicts if v.reason))
+            return Verdict(word, reasons)
+    reasons = "; ".join(v.reason for v in verdicts
+                        if v.verdict in (INCONCLUSIVE, EQUIVALENT) and v.reason)
     return Verdict(INCONCLUSIVE, reasons)
 
 
@@ -253,6 +299,8 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
         comparison = compare(cells, METHOD, control, seed=seed, reps=reps, metric=own_metric,
                              control_metric=control_metric)
         verdict = comparison_verdict(comparison, control in methods_with_runs)
+        if len(controls) > 1 and verdict.reason and control not in verdict.reason:
+            verdict = Verdict(verdict.verdict, f"{control}: {verdict.reason}")
         verdicts.append(verdict)
         judged = list(dict.fromkeys([*judged, *(x.task for x, _ in comparison.cells)]))
         if comparison.iqm_difference is None or comparison.improvement is None:
@@ -558,7 +606,11 @@ VERDICT_KEY = (
     f"-{ROBUSTNESS_MARGIN:.2f} for (a), rail's success minus its demonstrator's against "
     f"+{LARGE_MARGIN:.2f} for (b), the change over the last evaluations within "
     f"+-{PLATEAU_MARGIN:.2f} for (g). supported: the interval clears the margin; not "
-    "supported: it lies wholly on the other side; inconclusive: it straddles the margin, "
+    "supported: it lies wholly on the other side; equivalent (comparisons (c)-(f) and "
+    "rail v ddpg-her-bc): the interval holds 0 but lies within +-m, m = "
+    f"{SUCCESS_EQUIVALENCE_MARGIN:.2f} for a success-valued metric and "
+    f"{STEPS_EQUIVALENCE_MARGIN // 1000}k env steps for steps_to_*, so the two differ by "
+    "no more than m; inconclusive: the interval straddles a margin, "
     "a cell has too few seeds, or a control has no runs (said in brackets). "
     "final_success: each method at the end of its own budget (gail's is larger than "
     "rail's; the equal-env-steps row reads gail at rail's); auc and steps_to_0.8: "

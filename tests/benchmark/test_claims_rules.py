@@ -17,6 +17,7 @@ from benchmark.report import claims
 from benchmark.report.cells import Cell
 from benchmark.report.claims import (
     AT_RAILS_BUDGET,
+    EQUIVALENT,
     INCONCLUSIVE,
     NOT_SUPPORTED,
     SUPPORTED,
@@ -36,7 +37,7 @@ from benchmark.report.tables import Comparison, with_interval
 REPS = 200
 STREAM_REPS = 50
 """Few resamples: the keyed stream behind an interval shows in its two decimals."""
-S, N, I = SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE  # noqa: E741
+S, N, I, E = SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE, EQUIVALENT  # noqa: E741
 
 
 def cell(method: str, level: str, finals: Sequence[float], *, task: str = "Push",
@@ -55,8 +56,12 @@ def cells_of(*cells: Cell) -> dict:
 def test_the_comparison_rule_names_the_difference_in_rails_favour():
     assert claims.comparison_rule() == (
         "supported if the 95% CI of IQM(rail) - IQM(X) of final_success over the cells both "
-        "ran lies above 0; not supported if it lies below 0; inconclusive otherwise, or when "
-        "a cell has fewer than 3 seeds of either")
+        "ran lies above 0; not supported if it lies below 0; equivalent if it contains 0 and "
+        "lies within +-0.05 (ends included): the two differ by no more than that; "
+        "inconclusive otherwise (the CI straddles 0 and a margin), or when a cell has fewer "
+        "than 3 seeds of either")
+    assert "lies within +-10k env steps" in claims.comparison_rule("steps_to_0.8")
+    assert "lies within +-0.05" in claims.comparison_rule(AT_RAILS_BUDGET)
     assert claims.comparison_rule("auc").startswith(
         "supported if the 95% CI of IQM(rail) - IQM(X) of auc over the cells")
     assert claims.comparison_rule("steps_to_0.8").startswith(
@@ -119,11 +124,40 @@ def test_margin_verdict_against_its_margin(low, high, margin, expected):
     assert claims._margin_verdict(Interval((low + high) / 2, low, high), margin) == expected
 
 
-def comparison(seeds: int, difference: Interval | None) -> Comparison:
+def comparison(seeds: int, difference: Interval | None,
+               metric: str = "final_success") -> Comparison:
     pairs = () if difference is None else (
         (cell("rail", "expert", [0.9] * seeds), cell("bc", "expert", [0.5] * 5)),)
     return Comparison("rail", "bc", pairs, difference,
-                      None if difference is None else Interval(1.0, 1.0, 1.0))
+                      None if difference is None else Interval(1.0, 1.0, 1.0), metric=metric)
+
+
+@pytest.mark.parametrize(("metric", "low", "high", "expected"), [
+    # Success-valued metrics: m = 0.05.
+    ("final_success", -0.03, 0.04, Verdict(E, "within +-0.05")),  # wholly inside
+    ("auc", -0.05, 0.05, Verdict(E, "within +-0.05")),  # touching m: the ends count
+    ("auc", -0.05, 0.1 + 0.2 - 0.25, Verdict(E, "within +-0.05")),  # 0.05000000000000004 is m
+    ("final_success", -0.02, 0.06, Verdict(I, "the CI contains 0 and crosses +-0.05")),
+    ("success_at_50k", -0.07, 0.01, Verdict(I, "the CI contains 0 and crosses +-0.05")),
+    ("final_success", 0.01, 0.04, Verdict(S)),  # inside +-m but above 0: the sign decides
+    ("final_success", -0.04, -0.01, Verdict(N)),
+    # steps_to_* (lower is better; the difference is the env steps rail saves): m = 10k.
+    ("steps_to_0.8", -10_000.0, 10_000.0, Verdict(E, "within +-10k env steps")),
+    ("steps_to_0.8", -4_000.0, 9_000.0, Verdict(E, "within +-10k env steps")),
+    ("steps_to_0.8", -4_000.0, 15_000.0,
+     Verdict(I, "the CI contains 0 and crosses +-10k env steps")),
+    ("steps_to_0.8", 5_000.0, 8_000.0, Verdict(S)),
+])
+def test_the_equivalence_verdict_against_its_margin(metric, low, high, expected):
+    difference = Interval((low + high) / 2, low, high)
+    assert claims.comparison_verdict(comparison(3, difference, metric),
+                                     has_runs=True) == expected
+
+
+def test_equivalence_needs_the_seeds_of_any_other_verdict():
+    inside = Interval(0.0, -0.01, 0.01)
+    assert claims.comparison_verdict(comparison(2, inside), has_runs=True) == Verdict(
+        I, "fewer than 3 seeds per cell of rail v bc")
 
 
 def test_comparison_verdict_branches():
@@ -146,6 +180,9 @@ def test_comparison_verdict_branches():
     ([Verdict(I, "a"), Verdict(N), Verdict(S)], Verdict(N)),
     ([Verdict(I, "a"), Verdict(I, "")], Verdict(I, "a")),  # an empty reason adds nothing
     ([Verdict(S, "kept apart"), Verdict(I, "a")], Verdict(I, "a")),  # only inconclusive's
+    ([Verdict(E, "x: within"), Verdict(E, "y: within")], Verdict(E, "x: within; y: within")),
+    ([Verdict(S), Verdict(E, "y: within")], Verdict(I, "y: within")),  # mixed: undecided
+    ([Verdict(E, "x: within"), Verdict(N)], Verdict(N)),
 ])
 def test_combine_several_controls(verdicts, expected):
     assert claims.combine(verdicts) == expected

@@ -210,7 +210,7 @@ def test_comparison_claims_each_verdict():
     assert "P(rail > gail) = 1.00 [1.00, 1.00]" in claims["e"].evidence
     assert claims["f"].verdict.verdict == INCONCLUSIVE  # rail <= bc, but the CI reaches 0
     assert claims["d"].verdict.verdict == INCONCLUSIVE
-    assert "contains 0.00" in str(claims["d"].verdict)
+    assert "contains 0 and crosses +-0.05" in str(claims["d"].verdict)
     assert str(claims["c"].verdict) == (
         "inconclusive (fewer than 3 seeds per cell of rail v rail-no-vr; no runs of "
         "rail-fixed-w)")
@@ -472,7 +472,8 @@ def test_two_metrics_that_disagree_give_two_verdicts():
     # auc (0, 0.5, 0.9 x10 over 110k) = 90.5/110 = 0.823; (0 x6, 0.3, 0.6, 0.9 x4) = 40.5/110
     claims = claims_by_metric(table(speed_runs("rail", FAST), speed_runs("rail-no-hc", SLOW)))
     final, auc, steps = (claims[("d", m)] for m in ("final_success", "auc", "steps_to_0.8"))
-    assert final.verdict.verdict == INCONCLUSIVE and "contains 0.00" in str(final.verdict)
+    # Both end at 0.9 in every seed: the difference is [0, 0], within the +-0.05 margin.
+    assert str(final.verdict) == "equivalent (within +-0.05)"
     assert auc.verdict.verdict == SUPPORTED
     assert "IQM rail - rail-no-hc = +0.45 [+0.45, +0.45]" in auc.evidence
     assert steps.verdict.verdict == SUPPORTED

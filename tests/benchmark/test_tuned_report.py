@@ -153,20 +153,21 @@ def test_without_a_tuned_record_every_tuned_cell_and_verdict_prints_no_runs() ->
 def test_the_claims_are_judged_on_both_studies_by_hand() -> None:
     _, claims_table = _tables(tuned_rows=tuned_table())
     got = [(row[0][:3], row[1], row[2], row[4], row[5], row[6]) for row in claims_table.rows]
-    inconclusive = "inconclusive (the CI contains 0.00)"
+    # Tuned rail and its controls end equal in every seed there: [0, 0], within +-0.05.
+    equivalent = "equivalent (within +-0.05)"
     few = "inconclusive (fewer than 3 seeds per cell of rail v ddpg-her-bc)"
     assert got == [
         # rail 1.00 v gail 1.00 (tuned): was 1.00/0.80 v 0.40
-        ("(e)", "Push", "final_success", "supported", inconclusive, "yes"),
+        ("(e)", "Push", "final_success", "supported", equivalent, "yes"),
         # rail's final 1.00 v gail's 0.90 at rail's 10k (was 0.20): still above 0
         ("(e)", "Push", "success at rail's budget", "supported", "supported", "no"),
         ("(f)", "Push", "final_success", "supported", "supported", "no"),
         # PickAndPlace rail/expert has 2 tuned seeds, ddpg-her-bc/poor none: pending
         ("(h)", "Push + PickAndPlace", "final_success", "supported", few, "pending"),
-        ("(h)", "Push", "final_success", "supported", inconclusive, "yes"),
+        ("(h)", "Push", "final_success", "supported", equivalent, "yes"),
         ("(h)", "PickAndPlace", "final_success", "supported", few, "pending"),
         ("(h)", "Push + PickAndPlace", "auc", "supported", few, "pending"),
-        ("(h)", "Push", "auc", "supported", inconclusive, "yes"),
+        ("(h)", "Push", "auc", "supported", equivalent, "yes"),
         ("(h)", "PickAndPlace", "auc", "supported", few, "pending"),
     ]
     rows = {(row[0][:3], row[1], row[2]): row for row in claims_table.rows}
@@ -201,8 +202,8 @@ def test_the_summary_counts_the_changed_verdicts() -> None:
         "Tuned v reference: 13 of the 14 compared cells have finished tuned runs; of the 9 "
         "claim verdicts judged on both studies, 3 changed, 2 did not, 4 wait for runs (a "
         "cell with fewer than 3 finished seeds); (e) Push final_success: supported -> "
-        "inconclusive; (h) Push final_success: supported -> inconclusive; (h) Push auc: "
-        "supported -> inconclusive.")
+        "equivalent; (h) Push final_success: supported -> equivalent; (h) Push auc: "
+        "supported -> equivalent.")
     notes = " ".join(cells_table.notes)
     assert "RAIL's ablations and controls stay at the reference parameters" in notes
     assert "PickAndPlace uses the parameters tuned on Push" in notes
@@ -412,8 +413,8 @@ def test_with_every_cell_complete_nothing_waits_for_runs() -> None:
     assert cells_table.notes[0] == (
         "Tuned v reference: 14 of the 14 compared cells have finished tuned runs; of the 9 "
         "claim verdicts judged on both studies, 3 changed, 6 did not; (e) Push "
-        "final_success: supported -> inconclusive; (h) Push final_success: supported -> "
-        "inconclusive; (h) Push auc: supported -> inconclusive.")
+        "final_success: supported -> equivalent; (h) Push final_success: supported -> "
+        "equivalent; (h) Push auc: supported -> equivalent.")
     assert [row[6] for row in claims_table.rows] == [
         "yes", "no", "no", "no", "yes", "no", "no", "yes", "no"]
 
