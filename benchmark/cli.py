@@ -236,6 +236,20 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from benchmark.common.extras import require_task_extra
+    from benchmark.run.replay import evaluate_run, parse_at
+
+    if args.task is not None:
+        require_task_extra(args.task)
+    replay = evaluate_run(args.run_dir, parse_at(args.at), args.episodes, args.task,
+                          args.video, args.video_episodes)
+    print(replay.describe())
+    if args.video is not None:
+        print(f"video: {args.video}")
+    return 0
+
+
 def _runs_summary(args: argparse.Namespace) -> int:
     from benchmark.report.curves import write_summary
 
@@ -528,7 +542,8 @@ def _compare(args: argparse.Namespace) -> int:
 def _study_adopt(args: argparse.Namespace) -> int:
     from benchmark.study.runner import adopt_from
 
-    adoption = adopt_from(args.spec, args.out, args.source)
+    seeds = None if args.policy_seeds == ["all"] else {int(seed) for seed in args.policy_seeds}
+    adoption = adopt_from(args.spec, args.out, args.source, policy_seeds=seeds)
     for directory in adoption.adopted:
         print(f"adopted {directory}")
     skipped = adoption.explain()
@@ -634,6 +649,10 @@ def _add_study(commands: argparse._SubParsersAction) -> None:
     adopt.add_argument("--out", type=Path, required=True, help="study directory")
     adopt.add_argument("--from", dest="source", type=Path, required=True,
                        help="folder searched for run directories")
+    adopt.add_argument("--policy-seeds", nargs="+", default=["0"], metavar="SEED",
+                       help="copy the kept policy files of runs of these seeds (default: 0, "
+                            "as the committed records keep them; `all` for every seed); "
+                            "run.json lists every run's policies either way")
     adopt.set_defaults(handler=_study_adopt)
 
     # Commands with their own module's parser, dispatched by main() (their imports are
@@ -708,6 +727,27 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--allow-dirty", action="store_true",
                        help="record the run even though the code differs from the commit")
     train.set_defaults(handler=_train)
+
+    evaluate = commands.add_parser(
+        "evaluate", help="re-evaluate a run's kept policy (its test episodes: the recorded "
+                         "success), on its task or another of the same layout; --video "
+                         "renders it")
+    evaluate.add_argument("run_dir", type=Path, help="a run directory (with run.json)")
+    evaluate.add_argument("--at", default="final",
+                          help="which kept policy: final (default), 50k, or env steps")
+    evaluate.add_argument("--episodes", type=int, default=None,
+                          help="test episodes (default: as many as the run's evaluation at "
+                               "that step played)")
+    evaluate.add_argument("--task", default=None, choices=tasks.task_names(),
+                          help="evaluate on this task (the same observation layout; default: "
+                               "the run's), e.g. FetchPush-v4 for a Push policy")
+    evaluate.add_argument("--video", type=Path, default=None, metavar="OUT",
+                          help="also write a captioned video of its first test episodes "
+                               "(.gif, or .mp4 with the video extra; rendering needs "
+                               "MUJOCO_GL=egl)")
+    evaluate.add_argument("--video-episodes", type=int, default=2,
+                          help="episodes in the video (default: 2)")
+    evaluate.set_defaults(handler=_evaluate)
 
     runs_parser = commands.add_parser("runs", help="reports rebuilt from run directories")
     runs_actions = runs_parser.add_subparsers(dest="runs_command", required=True)

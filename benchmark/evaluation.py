@@ -114,6 +114,20 @@ class ProgressRecorder(Protocol):
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 """Deterministic policy on one Dict observation."""
 
+DEFAULT_KEEP_POLICIES_AT: tuple[int, ...] = (25_000, 50_000, 100_000)
+"""Env steps whose policy a run keeps as a file (the first evaluation at or past each), the
+final policy besides (``keep_policies_at`` of a study's evaluation section)."""
+
+
+@runtime_checkable
+class PolicyKeeper(Protocol):
+    """A :data:`Recorder` that also hears of each evaluation's policy before the record (the
+    run recorder keeps some as files: :mod:`benchmark.core.policy`)."""
+
+    def __call__(self, record: EvaluationRecord) -> bool | None: ...
+
+    def keep_policy(self, env_steps: int, policy: Policy, final: bool) -> None: ...
+
 
 @dataclasses.dataclass(frozen=True)
 class TestEpisodesSummary:
@@ -222,6 +236,8 @@ class Evaluator:
             wall_s=wall_s, episodes=len(seeds), diagnostics=dict(diagnostics or {}),
         )
         self.records.append(record)
+        if isinstance(self.recorder, PolicyKeeper):
+            self.recorder.keep_policy(env_steps, policy, final)
         every = self.config.every_env_steps
         self.next_env_steps = (env_steps // every + 1) * every
         if self.recorder is not None and self.recorder(record):

@@ -35,9 +35,11 @@ from tqdm.auto import tqdm
 import tasks
 from benchmark.common.fileio import atomic_output, atomic_write_bytes
 from benchmark.core.config import config_from_mapping, config_to_dict
+from benchmark.core.policy import ExportablePolicy, save_policy
 from benchmark.evaluation import (
     DEFAULT_EVAL_EPISODES,
     DEFAULT_EVAL_EVERY_ENV_STEPS,
+    DEFAULT_KEEP_POLICIES_AT,
     EvaluationConfig,
     EvaluationRecord,
 )
@@ -547,11 +549,30 @@ def _segments(directory: Path, provenance_now: dict[str, Any],
                         "resumed_from_env_steps": None}]
 
 
+POLICIES_DIR = "policies"
+"""Where a run keeps its policy files (:mod:`benchmark.core.policy`), listed with their
+checksums under ``policies`` in run.json."""
+
+
+def policy_label(env_steps: int) -> str:
+    """A kept policy's name: ``50k`` (or the raw env steps off the thousands)."""
+    return f"{env_steps // 1000}k" if env_steps % 1000 == 0 else str(env_steps)
+
+
+def _previous_policies(directory: Path, resuming: bool) -> list[dict[str, Any]]:
+    """The policies run.json lists, when the run continues (else none: a fresh start)."""
+    run_file = directory / "run.json"
+    if not resuming or not run_file.exists():
+        return []
+    return list(json.loads(run_file.read_text()).get("policies", []))
+
+
 def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
               command: Sequence[str] | None = None,
               on_record: Callable[[EvaluationRecord], bool] | None = None,
               allow_dirty: bool | None = None,
-              checkpoint_every_s: float | None = None) -> RunResult:
+              checkpoint_every_s: float | None = None,
+              keep_policies_at: Sequence[int] = DEFAULT_KEEP_POLICIES_AT) -> RunResult:
     """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one.
 
     ``on_record`` sees each evaluation record once it is written; returning True stops the
@@ -560,7 +581,10 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     the commit is refused unless ``allow_dirty`` (:func:`check_code_committed`). The run
     checkpoints after each evaluation and, between them, every ``checkpoint_every_s`` of
     training (:func:`resolve_checkpoint_every_s`); a checkpoint that is not this run's, or not
-    data only, is refused (:class:`CheckpointError`) before anything is recorded."""
+    data only, is refused (:class:`CheckpointError`) before anything is recorded. The
+    policy of the first evaluation at or past each of ``keep_policies_at`` and the final
+    one are kept in ``policies/`` with their sha256 in run.json (what is kept decides no
+    number, so it is not part of the run's identity)."""
     from benchmark.common import provenance
 
     directory = Path(directory)
@@ -579,12 +603,14 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         if resumable else None
     checkpointed = checkpointer is not None and checkpointer.check()
     demos, demo_quality = load_demos(spec, progress=progress)
-    segments = _segments(directory, provenance.collect(command), read_curve(directory),
+    previous_records = read_curve(directory)
+    segments = _segments(directory, provenance.collect(command), previous_records,
                          checkpointed)
+    policies = _previous_policies(directory, bool(previous_records) or checkpointed)
     run_record = {
         "schema_version": RUN_SCHEMA_VERSION, "run_id": spec.run_id, "spec": spec.to_dict(),
         "method_config": config_to_dict(config), "demonstrations": demo_quality,
-        "provenance": segments[0]["provenance"], "segments": segments,
+        "provenance": segments[0]["provenance"], "segments": segments, "policies": policies,
     }
     atomic_write_json(directory / "run.json", run_record)
     evaluation = EvaluationConfig(every_env_steps=spec.eval_every_env_steps,
@@ -623,7 +649,37 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
         def progress(self, env_steps: int) -> None:
             bar.update(min(env_steps, spec.budget_env_steps) - bar.n)  # tqdm throttles redraws
 
+        def keep_policy(self, env_steps: int, policy: Any, final: bool) -> None:
+            kept = {entry["at"] for entry in policies}
+            due: list[tuple[int | None, str]] = [
+                (at, policy_label(env_steps)) for at in sorted(set(keep_policies_at))
+                if at <= env_steps and at not in kept]
+            if final:
+                due.append((None, "final"))
+            if not due:
+                return
+            if not isinstance(policy, ExportablePolicy):
+                run_record["policies_unavailable"] = (
+                    f"the test policy of method {spec.method!r} has no export() "
+                    f"(benchmark.core.policy.ExportablePolicy): nothing to keep")
+                atomic_write_json(directory / "run.json", run_record)
+                return
+            payload = policy.export()
+            for at, label in due:
+                name = f"{POLICIES_DIR}/{label}.pt"
+                sha256 = save_policy(directory / name, payload, task=spec.task,
+                                     method=spec.method, demo_level=spec.demo_level,
+                                     seed=spec.seed, run_id=spec.run_id,
+                                     env_steps=env_steps, label=label)
+                policies[:] = [entry for entry in policies if entry["label"] != label]
+                policies.append({"label": label, "at": at, "env_steps": env_steps,
+                                 "file": name, "sha256": sha256,
+                                 "bytes": (directory / name).stat().st_size})
+            atomic_write_json(directory / "run.json", run_record)
+
         def resumed(self, env_steps: int, wall_s: float) -> None:
+            # What was kept after the checkpoint is kept again as the run gets there.
+            policies[:] = [entry for entry in policies if entry["env_steps"] <= env_steps]
             resumed_at.append(env_steps)
             segments[-1].update(from_env_steps=env_steps, from_wall_s=wall_s,
                                 resumed_from_env_steps=env_steps)

@@ -32,6 +32,7 @@ from benchmark.core.config import DDPGConfig
 from benchmark.core.networks import Actor, Critic, NumpyActor, soft_update
 from benchmark.core.normalizer import RunningNormalizer
 from benchmark.core.phases import phase
+from benchmark.core.policy import TANH_NUMPY, policy_payload
 from benchmark.core.replay import TransitionBatch
 
 
@@ -315,3 +316,20 @@ class DDPGAgent:
             getattr(self, name).load_state_dict(state[name])
         self.updates = int(state["updates"])  # type: ignore[arg-type]
         self.refresh_policy()
+
+
+class GreedyPolicy:
+    """The agent's deterministic test policy on one Dict observation, exportable as a
+    policy file (:mod:`benchmark.core.policy`, kind ``tanh-actor/numpy``)."""
+
+    def __init__(self, agent: DDPGAgent) -> None:
+        self.agent = agent
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.agent.act(obs["observation"][None], obs["desired_goal"][None])[0]
+
+    def export(self) -> dict[str, object]:
+        agent = self.agent
+        return policy_payload(TANH_NUMPY, agent.actor, agent.config.hidden_sizes, agent.dims,
+                              agent.obs_normalizer, agent.goal_normalizer,
+                              agent.config.obs_clip)

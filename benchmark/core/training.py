@@ -30,7 +30,7 @@ import torch
 
 from benchmark.common.seeding import numpy_generator, torch_generator, training_episode_seed
 from benchmark.core.config import DDPGConfig
-from benchmark.core.ddpg import DDPGAgent, EnvDims
+from benchmark.core.ddpg import DDPGAgent, EnvDims, GreedyPolicy
 from benchmark.core.phases import phase
 from benchmark.core.replay import (
     EpisodeArrays,
@@ -165,6 +165,8 @@ class OffPolicyRun:
         self.method_rng = numpy_generator(seed, "method")
         self.method_torch_generator = torch_generator(seed, "method")
         self.agent = DDPGAgent(self.dims, config, torch_generator(seed, "network_init"))
+        self.test_policy = GreedyPolicy(self.agent)
+        """The deterministic policy the evaluations play (exportable as a policy file)."""
         self.buffer = self.make_buffer(max(1, config.buffer_transitions // self.horizon))
         self.evaluator = Evaluator(self.eval_env, seed, evaluation or EvaluationConfig(),
                                    recorder, self.start_time, budget_env_steps)
@@ -314,7 +316,7 @@ class OffPolicyRun:
 
     def policy(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The deterministic policy on one Dict observation (for test episodes)."""
-        return self.agent.act(obs["observation"][None], obs["desired_goal"][None])[0]
+        return self.test_policy(obs)
 
     def evaluate_if_due(self, extra: Mapping[str, float] | None = None) -> None:
         """Run the protocol's evaluation when due, with the diagnostics since the last, and
@@ -335,7 +337,7 @@ class OffPolicyRun:
         diagnostics.update(extra or {})
         diagnostics["updates"] = float(self.agent.updates)
         diagnostics["collected_episodes"] = float(self.episodes)
-        return self.evaluator.evaluate(self.env_steps, self.policy, diagnostics)
+        return self.evaluator.evaluate(self.env_steps, self.test_policy, diagnostics)
 
     def finish(self, extra: Mapping[str, float] | None = None) -> list[EvaluationRecord]:
         """Evaluate at the final step unless just done; close the envs; the records."""

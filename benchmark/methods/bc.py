@@ -33,6 +33,7 @@ from benchmark.core.config import require
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.networks import Actor
 from benchmark.core.normalizer import ObsGoalNormalizer
+from benchmark.core.policy import TANH_TORCH, policy_payload
 from benchmark.core.replay import EpisodeArrays
 from benchmark.core.training import Demos, EnvFactory, as_episode_arrays
 from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Evaluator, Recorder
@@ -160,6 +161,26 @@ def transitions(episodes: EpisodeArrays, indices: np.ndarray,
 
 
 # ----- train loop ----------------------------------------------------------------------------
+class ActorTestPolicy:
+    """BC's test policy: the torch actor on normalised inputs; exportable as a policy file
+    (:mod:`benchmark.core.policy`, ``tanh-actor/torch``)."""
+
+    def __init__(self, actor: Actor, normalizer: ObsGoalNormalizer, dims: EnvDims,
+                 hidden_sizes: tuple[int, ...]) -> None:
+        self.actor, self.normalizer, self.dims = actor, normalizer, dims
+        self.hidden_sizes = hidden_sizes
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        x = self.normalizer.torch(obs["observation"][None], obs["desired_goal"][None])
+        with torch.no_grad():
+            return self.actor(x)[0].numpy().astype(np.float32)
+
+    def export(self) -> dict[str, object]:
+        n = self.normalizer
+        return policy_payload(TANH_TORCH, self.actor, self.hidden_sizes,
+                              self.dims, n.obs, n.goal, n.obs_clip)
+
+
 @register_method("bc")
 class BC:
     """Behaviour cloning with held-out early stopping."""
@@ -222,10 +243,7 @@ class BC:
             final_train_loss = float(bc_loss(policy(train_inputs), train_targets))
         fit_s = time.perf_counter() - start_time
 
-        def test_policy(obs: dict[str, np.ndarray]) -> np.ndarray:
-            x = normalizer.torch(obs["observation"][None], obs["desired_goal"][None])
-            with torch.no_grad():
-                return policy(x)[0].numpy().astype(np.float32)
+        test_policy = ActorTestPolicy(policy, normalizer, dims, config.hidden_sizes)
 
         evaluator = Evaluator(eval_env, seed, evaluation or EvaluationConfig(), recorder,
                               start_time, budget_env_steps=0)

@@ -58,6 +58,7 @@ from benchmark.core.onpolicy import (
     ppo_clipped_loss,
     value_loss,
 )
+from benchmark.core.policy import GAUSSIAN_MEAN, policy_payload
 from benchmark.core.replay import EpisodeArrays, env_reward_function, sample_her_transitions
 from benchmark.core.training import (
     Checkpointer,
@@ -211,6 +212,28 @@ class GaussianPolicy(nn.Module):
     def entropy(self) -> torch.Tensor:
         """Entropy of the Gaussian (nats), the same in every state."""
         return (self.effective_log_std() + 0.5 * math.log(2.0 * math.pi * math.e)).sum()
+
+
+class GaussianMeanPolicy:
+    """The deterministic test policy: the Gaussian's mean, clipped to the action bound;
+    exportable as a policy file (:mod:`benchmark.core.policy`, ``gaussian-mean/torch``)."""
+
+    def __init__(self, policy: GaussianPolicy, normalizer: ObsGoalNormalizer, dims: EnvDims,
+                 hidden_sizes: tuple[int, ...]) -> None:
+        self.policy, self.normalizer, self.dims = policy, normalizer, dims
+        self.hidden_sizes = hidden_sizes
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        x = self.normalizer.torch(obs["observation"][None], obs["desired_goal"][None])
+        with torch.no_grad():
+            mean = self.policy.mean(x)[0].numpy()
+        bound = self.dims.max_action
+        return np.clip(mean, -bound, bound).astype(np.float32)
+
+    def export(self) -> dict[str, object]:
+        n = self.normalizer
+        return policy_payload(GAUSSIAN_MEAN, self.policy.mean, self.hidden_sizes,
+                              self.dims, n.obs, n.goal, n.obs_clip)
 
 
 class ValueFunction(nn.Module):
@@ -480,11 +503,7 @@ class GAIL:
             return discriminator_inputs(normalizer.torch(obs, goal), torch.from_numpy(action),
                                         dims.max_action)
 
-        def test_policy(obs: dict[str, np.ndarray]) -> np.ndarray:
-            x = normalizer.torch(obs["observation"][None], obs["desired_goal"][None])
-            with torch.no_grad():
-                mean = policy.mean(x)[0].numpy()
-            return np.clip(mean, -dims.max_action, dims.max_action).astype(np.float32)
+        test_policy = GaussianMeanPolicy(policy, normalizer, dims, config.hidden_sizes)
 
         evaluator = Evaluator(eval_env, seed, evaluation or EvaluationConfig(), recorder,
                               start_time, budget_env_steps)

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from benchmark.evaluation import DEFAULT_KEEP_POLICIES_AT
 from benchmark.runs import RunSpec, read_status, resolve_checkpoint_every_s, train_run
 from benchmark.study.spec import import_plugins
 
@@ -38,6 +39,8 @@ class RunJob:
     """Modules to import first (third-party methods)."""
     command: tuple[str, ...] = ()
     """The study command line (recorded in the run's provenance)."""
+    keep_policies_at: tuple[int, ...] = DEFAULT_KEEP_POLICIES_AT
+    """Env steps whose policy the run keeps (the study's ``keep_policies_at``)."""
     checkpoint_every_s: float | None = dataclasses.field(
         default_factory=resolve_checkpoint_every_s)
     """Seconds of training between checkpoints besides those at evaluations (None: at
@@ -119,7 +122,8 @@ def execute_run(job: RunJob) -> RunOutcome:
         try:
             result = train_run(job.spec, directory, progress=False,
                                command=list(job.command) or None, on_record=past_deadline,
-                               checkpoint_every_s=job.checkpoint_every_s or 0.0)
+                               checkpoint_every_s=job.checkpoint_every_s or 0.0,
+                               keep_policies_at=job.keep_policies_at)
         except Exception as error:  # recorded in status.json by train_run
             return RunOutcome(job.spec.run_id, "failed", f"{type(error).__name__}: {error}",
                               host, time.perf_counter() - start)

@@ -21,7 +21,7 @@ import dataclasses
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 
 from benchmark.core.config import config_to_dict
 from benchmark.runs import (
+    POLICIES_DIR,
     atomic_write_json,
     check_code_committed,
     find_run_directories,
@@ -373,11 +374,14 @@ class Adoption:
                          for reason, count in self.skipped.items() if count)
 
 
-def adopt_from(spec_file: Path | str, out_dir: Path | str, source: Path | str) -> Adoption:
+def adopt_from(spec_file: Path | str, out_dir: Path | str, source: Path | str,
+               policy_seeds: Collection[int] | None = None) -> Adoption:
     """Copy the finished run directories under ``source`` that are runs of the study (the
     same spec and resolved config, so the same numbers: :func:`equivalence_key`) into the
     study directory, where it has none yet; the run's own files and provenance are kept,
     its checkpoint is not, and its run.json names the copy's source (:data:`COPIED_FROM`).
+    Its kept policies are copied for runs of ``policy_seeds`` (None: every seed; the
+    committed records keep seed 0's); run.json lists them either way, with checksums.
     A run whose overrides were written differently gets the planned spec and keeps the one
     it was trained with under ``adopted_from``. Every run left out is counted by reason."""
     import shutil
@@ -413,6 +417,10 @@ def adopt_from(spec_file: Path | str, out_dir: Path | str, source: Path | str) -
         staging = Path(tempfile.mkdtemp(prefix=".adopt-", dir=target.parent))
         for name in ("curve.jsonl", "status.json"):
             shutil.copy2(directory / name, staging / name)
+        policies = Path(directory) / POLICIES_DIR
+        if policies.is_dir() and (policy_seeds is None
+                                  or record["spec"]["seed"] in policy_seeds):
+            shutil.copytree(policies, staging / POLICIES_DIR)
         # The record as it was, with its identity under the current scheme.
         adopted_record = {**record, "run_id": planned.run_id,
                           COPIED_FROM: Path(directory).as_posix()}
@@ -626,7 +634,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     command = tuple(sys.argv if command is None else command)
     jobs = collections.deque(  # absolute paths: a Ray worker's working directory is its own
         RunJob(p.spec, str(run_directory(out_dir.resolve(), p)), deadline, retry_failed,
-               spec.plugins, command)
+               spec.plugins, command, p.keep_policies_at)
         for p in planned
         if read_status(run_directory(out_dir, p))["state"] != "done")
     outcomes: list[RunOutcome] = []

@@ -44,7 +44,11 @@ import tasks
 from benchmark.common.extras import require_task_extra
 from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import config_from_mapping
-from benchmark.evaluation import DEFAULT_EVAL_EPISODES, DEFAULT_EVAL_EVERY_ENV_STEPS
+from benchmark.evaluation import (
+    DEFAULT_EVAL_EPISODES,
+    DEFAULT_EVAL_EVERY_ENV_STEPS,
+    DEFAULT_KEEP_POLICIES_AT,
+)
 from benchmark.methods.registry import get_method
 from benchmark.runs import RunSpec, merge_tables
 
@@ -65,6 +69,10 @@ class EvaluationSpec:
     """Deterministic test episodes per evaluation (seeds disjoint from training)."""
     final_episodes: int | None = None
     """Test episodes of the last evaluation, at the end of the budget (None: ``episodes``)."""
+    keep_policies_at: tuple[int, ...] = DEFAULT_KEEP_POLICIES_AT
+    """Env steps whose policy each run keeps as a file (the first evaluation at or past
+    each; the final policy is always kept). Not part of a run's identity: it decides no
+    number."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +141,8 @@ class PlannedRun:
 
     spec: RunSpec
     directory_name: str
+    keep_policies_at: tuple[int, ...] = DEFAULT_KEEP_POLICIES_AT
+    """The evaluation section's ``keep_policies_at`` (what the run keeps, not who it is)."""
 
     @property
     def run_id(self) -> str:
@@ -286,6 +296,10 @@ def _check_values(spec: StudySpec, source: str) -> None:
             raise _fail(source, field, "every_env_steps and episodes must be > 0")
         if evaluation.final_episodes is not None and evaluation.final_episodes <= 0:
             raise _fail(source, field, "final_episodes must be > 0")
+        if any(not isinstance(at, int) or isinstance(at, bool) or at <= 0
+               for at in evaluation.keep_policies_at):
+            raise _fail(source, field, f"keep_policies_at must be env steps > 0; got "
+                                       f"{list(evaluation.keep_policies_at)}")
     if spec.demo_episodes <= 0:
         raise _fail(source, "demo_episodes", f"expected > 0; got {spec.demo_episodes}")
 
@@ -352,7 +366,8 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
                         raise StudySpecError(f"{spec.name}: methods.{name}.overrides: "
                                              f"{error}") from error
                     label = "-".join(filter(None, (task, name, level)))
-                    planned.append(PlannedRun(run, f"{label}-s{seed}-{run.run_id}"))
+                    planned.append(PlannedRun(run, f"{label}-s{seed}-{run.run_id}",
+                                              tuple(evaluation.keep_policies_at)))
     return sorted(planned, key=lambda p: spec.seeds.index(p.spec.seed))  # stable
 
 

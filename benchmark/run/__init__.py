@@ -1,0 +1,1 @@
+"""The run stage: re-evaluating and rendering a run's kept policies."""

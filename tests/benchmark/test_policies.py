@@ -1,0 +1,188 @@
+"""Kept policies: every kind of test policy is saved at the steps asked for and at the end,
+listed with its checksum in run.json, loads with ``weights_only=True``, plays the recorded
+test episodes action for action (the same success, return and final distance), and is
+refused where it cannot act: another task, another observation layout, a changed file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import tasks
+from benchmark import runs
+from benchmark.common.seeding import evaluation_seeds
+from benchmark.core.policy import PolicyFileError, file_sha256, load_policy
+from benchmark.evaluation import run_test_episodes
+
+TINY_DDPG = {"hidden_sizes": (8,), "batch_size": 8, "updates_per_cycle": 1}
+TINY_GAIL = {"hidden_sizes": (16,), "num_envs": 2, "episodes_per_env": 1, "update_epochs": 1,
+             "minibatch_size": 100, "discriminator_updates_per_rollout": 1,
+             "discriminator": {"hidden_sizes": (16,), "batch_size": 16}}
+SPECS = {
+    # ddpg-her: the DDPG actor acting through numpy; 3 evaluations (0, 100, 200).
+    "ddpg-her": dict(method="ddpg-her", task="Reach", budget_env_steps=200,
+                     config_overrides=TINY_DDPG),
+    # gail: the Gaussian mean in torch, clipped.
+    "gail": dict(method="gail", task="Push", budget_env_steps=200, demo_level="expert",
+                 demo_episodes=2, config_overrides=TINY_GAIL),
+    # bc: the torch actor, one evaluation at env step 0, which is its final one.
+    "bc": dict(method="bc", task="Push", budget_env_steps=0, demo_level="expert",
+               demo_episodes=4, config_overrides={"hidden_sizes": (8,), "max_epochs": 2}),
+}
+
+
+def _train(tmp_path: Path, monkeypatch, name: str, keep=(100,)) -> tuple[runs.RunSpec, Path]:
+    monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
+    spec = runs.RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS[name])
+    directory = tmp_path / name
+    runs.train_run(spec, directory, progress=False, keep_policies_at=keep)
+    return spec, directory
+
+
+@pytest.mark.parametrize("name", sorted(SPECS))
+def test_a_kept_policy_replays_its_recorded_evaluation(tmp_path, monkeypatch, name) -> None:
+    spec, directory = _train(tmp_path, monkeypatch, name)
+    record = json.loads((directory / "run.json").read_text())
+    kept = {entry["label"]: entry for entry in record["policies"]}
+    expected = {"100", "final"} if spec.budget_env_steps else {"final"}
+    assert set(kept) == expected
+    curve = {r.env_steps: r for r in runs.read_curve(directory)}
+    for entry in kept.values():
+        path = directory / entry["file"]
+        assert entry["sha256"] == file_sha256(path) and entry["bytes"] == path.stat().st_size
+        policy = load_policy(path, task=spec.task, sha256=entry["sha256"])
+        assert (policy.method, policy.env_steps) == (spec.method, entry["env_steps"])
+        env = tasks.make(spec.task)
+        policy.check_env(env, spec.task)
+        replay = run_test_episodes(env, policy, evaluation_seeds(spec.seed, 4))
+        recorded = curve[entry["env_steps"]]
+        # Action for action: the mean final distance of four episodes is equal to the bit.
+        assert (replay.success_rate, replay.mean_return, replay.mean_final_distance) == (
+            recorded.success_rate, recorded.mean_return, recorded.mean_final_distance)
+
+
+def test_policies_are_not_part_of_the_run_identity() -> None:
+    spec = runs.RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS["ddpg-her"])
+    assert "keep_policies_at" not in spec.to_dict()
+
+
+def test_a_policy_of_another_task_or_layout_is_refused(tmp_path, monkeypatch) -> None:
+    spec, directory = _train(tmp_path, monkeypatch, "ddpg-her")
+    path = directory / "policies" / "final.pt"
+    with pytest.raises(PolicyFileError, match=r"a policy of task 'Reach', not of 'Push'"):
+        load_policy(path, task="Push")
+    policy = load_policy(path)
+    with pytest.raises(PolicyFileError, match=r"a policy of Reach \(observation 10, "
+                                              r"desired_goal 3, action 4.*cannot act in Push "
+                                              r"\(observation 25, desired_goal 3, action 4"):
+        policy.check_env(tasks.make("Push"), "Push")
+
+
+def test_a_changed_or_foreign_file_is_refused(tmp_path, monkeypatch) -> None:
+    _, directory = _train(tmp_path, monkeypatch, "ddpg-her")
+    path = directory / "policies" / "final.pt"
+    sha256 = file_sha256(path)
+    path.write_bytes(path.read_bytes()[:-10])
+    with pytest.raises(PolicyFileError, match="differs from the run record's"):
+        load_policy(path, sha256=sha256)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(2)}, other)
+    with pytest.raises(PolicyFileError, match="not a railbench-policy file"):
+        load_policy(other)
+    with pytest.raises(PolicyFileError, match="no such policy file"):
+        load_policy(tmp_path / "missing.pt")
+
+
+def test_a_resumed_run_keeps_each_policy_once(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
+    spec = runs.RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS["ddpg-her"])
+    whole = tmp_path / "whole"
+    runs.train_run(spec, whole, progress=False, keep_policies_at=(100,))
+    split = tmp_path / "split"
+    runs.train_run(spec, split, progress=False, keep_policies_at=(100,),
+                   on_record=lambda record: record.env_steps >= 100)  # stop at 100: resumable
+    runs.train_run(spec, split, progress=False, keep_policies_at=(100,))
+    listed = [json.loads((d / "run.json").read_text())["policies"] for d in (whole, split)]
+    assert [e["label"] for e in listed[1]] == ["100", "final"]
+    assert [(e["label"], e["sha256"]) for e in listed[0]] == [
+        (e["label"], e["sha256"]) for e in listed[1]]
+
+
+# --- railbench evaluate ---------------------------------------------------------------------
+
+
+def test_evaluate_gives_the_recorded_success_and_names_what_is_missing(
+        tmp_path, monkeypatch, capsys) -> None:
+    from benchmark.cli import main
+
+    spec, directory = _train(tmp_path, monkeypatch, "ddpg-her")
+    curve = {r.env_steps: r for r in runs.read_curve(directory)}
+    assert main(["evaluate", str(directory), "--at", "100"]) == 0
+    out = capsys.readouterr().out
+    assert (f"policy 100 (100 env steps) on Reach: success {curve[100].success_rate:.2f} over 4 "
+            f"episodes; recorded {curve[100].success_rate:.2f}") in out
+    assert main(["evaluate", str(directory), "--at", "50k"]) == 2
+    assert "no kept policy at 50000; the run kept 100 (100 env steps), final (200 env steps)" \
+        in capsys.readouterr().err
+    (directory / "policies" / "final.pt").unlink()
+    assert main(["evaluate", str(directory)]) == 2
+    assert "the committed records keep seed 0's policies only" in capsys.readouterr().err
+    assert main(["evaluate", str(tmp_path / "nope")]) == 2
+    assert f"{tmp_path / 'nope'}: no such run directory" in capsys.readouterr().err
+    assert main(["evaluate", str(directory), "--at", "100", "--task", "Push"]) == 2
+    assert "cannot act in Push" in capsys.readouterr().err
+
+
+def test_a_run_of_before_policies_says_so(tmp_path, monkeypatch) -> None:
+    from benchmark.run.replay import choose_policy
+
+    with pytest.raises(PolicyFileError, match="trained before runs kept policies"):
+        choose_policy(tmp_path, {"spec": {}}, "final")
+
+
+VIDEO_CHILD = """
+import json, sys
+import mujoco
+try:
+    context = mujoco.GLContext(64, 64); context.make_current(); context.free()
+except Exception as error:
+    print(json.dumps({"no_gl": repr(error)})); raise SystemExit(0)
+from PIL import Image
+from benchmark.run.replay import evaluate_run
+replay = evaluate_run(sys.argv[1], "final", video=sys.argv[2], video_episodes=2)
+gif = Image.open(sys.argv[2])
+print(json.dumps({"frames": gif.n_frames, "size": list(gif.size),
+                  "success": replay.summary.success_rate}))
+"""
+
+
+def test_a_video_is_written_with_its_frames_and_caption_band(tmp_path, monkeypatch) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from benchmark.run.video import CAPTION_HEIGHT
+    from tasks.gym_adapter import RENDER_SIZE
+
+    _, directory = _train(tmp_path, monkeypatch, "ddpg-her")
+    video = tmp_path / "final.gif"
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
+    result = subprocess.run([sys.executable, "-c", VIDEO_CHILD, str(directory), str(video)],
+                            env=env, capture_output=True, text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    got = json.loads(result.stdout.strip().splitlines()[-1])
+    if "no_gl" in got:
+        pytest.skip(f"no EGL context here: {got['no_gl']}")
+    # Two episodes of Reach's 50 steps: the reset frame and one per step, each.
+    assert got["frames"] == 2 * 51
+    assert got["size"] == [RENDER_SIZE[1], RENDER_SIZE[0] + CAPTION_HEIGHT]
+
+
+def test_a_video_of_an_unknown_format_is_refused_before_anything_runs(tmp_path) -> None:
+    from benchmark.run.video import VideoError, check_video_path
+
+    with pytest.raises(VideoError, match=r"written as \.gif or \.mp4; got suffix '\.avi'"):
+        check_video_path(tmp_path / "x.avi")
