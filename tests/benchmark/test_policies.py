@@ -70,7 +70,7 @@ def test_policies_are_not_part_of_the_run_identity() -> None:
 
 
 def test_a_policy_of_another_task_or_layout_is_refused(tmp_path, monkeypatch) -> None:
-    spec, directory = _train(tmp_path, monkeypatch, "ddpg-her")
+    _, directory = _train(tmp_path, monkeypatch, "ddpg-her")
     path = directory / "policies" / "final.pt"
     with pytest.raises(PolicyFileError, match=r"a policy of task 'Reach', not of 'Push'"):
         load_policy(path, task="Push")
@@ -118,7 +118,7 @@ def test_evaluate_gives_the_recorded_success_and_names_what_is_missing(
         tmp_path, monkeypatch, capsys) -> None:
     from benchmark.cli import main
 
-    spec, directory = _train(tmp_path, monkeypatch, "ddpg-her")
+    _, directory = _train(tmp_path, monkeypatch, "ddpg-her")
     curve = {r.env_steps: r for r in runs.read_curve(directory)}
     assert main(["evaluate", str(directory), "--at", "100"]) == 0
     out = capsys.readouterr().out
