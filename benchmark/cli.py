@@ -296,8 +296,9 @@ def _study_run(args: argparse.Namespace) -> int:
     existing = [str(source) for source in reuse if Path(source).exists()]
     print(f"study directory: {out}; " + (
         f"reusing the finished runs of {', '.join(existing)} (copied, not written)" if existing
-        else "training every run from scratch" + (" (--no-reuse)" if not reuse else
-                                                  f" (no record at {reuse[0]} to reuse)")),
+        else "copying no finished runs in" + (" (--no-reuse)" if not reuse else
+                                              f" (no record at {reuse[0]} to reuse)")
+        + ": each run is trained here, or resumed from its checkpoint"),
           flush=True)
     report = run_study(args.spec, out, executor=args.executor, workers=args.workers,
                        address=args.address, max_hours=args.max_hours,
@@ -309,11 +310,16 @@ def _study_run(args: argparse.Namespace) -> int:
     if args.build_results:
         from benchmark.results import build_results_table
 
+        from benchmark.report.paper import write_study_summary
+
         table = report.out_dir / "results.parquet"
         try:
             print(f"wrote {build_results_table(report.out_dir, table)}")
         except ValueError:  # nothing evaluated yet (e.g. stopped before the first evaluation)
             print(f"no {table} yet: no run of the study has an evaluation")
+        else:
+            print(f"wrote {write_study_summary(table)} (per cell final success and auc with "
+                  "95% CIs, and the claims' verdicts: read this first)")
     _print_status(report.out_dir, report.status)
     if report.stopped_by_time:
         print("stopped at the time budget (--max-hours); rerun the same command to continue")
@@ -444,17 +450,32 @@ def _leaderboard(args: argparse.Namespace) -> int:
     from benchmark.report.paper import read_inputs, write_leaderboard
     from benchmark.report.stats import DEFAULT_REPS
 
+    study = args.study
     if args.method is not None:
+        plan = leaderboard.plan_entry(args.method, args.plugin, profile=args.profile,
+                                      root=args.entries)
+        if study is not None and study != plan.profile:
+            raise ValueError(f"--study {study}: the entry runs under the {plan.profile} "
+                             f"protocol (--profile {args.profile}), so it is ranked in study "
+                             f"{plan.profile!r}; another study would leave it out")
+        study = plan.profile
+        print("\n".join(plan.lines()), flush=True)
+        if args.dry_run:
+            print("dry run: nothing trained")
+            return 0
         table = leaderboard.run_entry(args.method, args.plugin, profile=args.profile,
                                       root=args.entries, workers=args.workers,
                                       progress=not args.quiet)
         print(f"{args.method}: {table}")
+    elif args.dry_run:
+        raise ValueError("--dry-run plans a leaderboard entry: give --method")
     if args.method is not None or args.results is None:
         from benchmark.report.paper import DEFAULT_RESULTS
 
-        base = args.results or DEFAULT_RESULTS
+        base = args.results or (leaderboard.reference_table(args.profile)
+                                if args.method is not None else DEFAULT_RESULTS)
         inputs = leaderboard.leaderboard_inputs(
-            [base, *leaderboard.entry_tables(args.entries)], study=args.study, spec=args.spec)
+            [base, *leaderboard.entry_tables(args.entries)], study=study, spec=args.spec)
     else:
         inputs = read_inputs(args.results, spec=args.spec, study=args.study)
     print(write_leaderboard(inputs, args.out or DEFAULT_LEADERBOARD_OUT, seed=args.seed,
@@ -510,6 +531,9 @@ def _add_paper(commands: argparse._SubParsersAction) -> None:
     leaderboard.add_argument("--workers", type=int, default=None,
                              help="runs at once (default: the usable CPUs)")
     leaderboard.add_argument("--quiet", action="store_true", help="no progress bars")
+    leaderboard.add_argument("--dry-run", action="store_true",
+                             help="with --method: print the plan (cells, seeds, runs, price "
+                                  "at measured speeds, where it writes) and train nothing")
     paper.set_defaults(handler=_paper)
     leaderboard.set_defaults(handler=_leaderboard)
 
@@ -523,6 +547,9 @@ def _compare(args: argparse.Namespace) -> int:
         import json
 
         index = Path(args.rerun) / "study.json"
+        if not Path(args.rerun).is_dir():
+            raise FileNotFoundError(f"{args.rerun}: no such directory (a study directory "
+                                    "from `railbench study run`)")
         if not index.exists():
             raise FileNotFoundError(f"{index}: not a study directory; name the record to "
                                     "compare with (RECORD)")

@@ -15,6 +15,7 @@ checkpoint (or reports that the run is done); a different spec is refused.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -549,6 +550,32 @@ def _segments(directory: Path, provenance_now: dict[str, Any],
                         "resumed_from_env_steps": None}]
 
 
+PROGRESS_FILE = "progress.json"
+"""The env steps a training run has reached, rewritten every :data:`PROGRESS_EVERY_S`
+between evaluations (status.json changes only at evaluations)."""
+PROGRESS_EVERY_S = 5.0
+
+
+def read_progress(directory: Path) -> int:
+    """The env steps a run has reached: its progress file's, or its status's if later."""
+    steps = int(read_status(directory).get("env_steps", 0))
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        steps = max(steps, int(json.loads((directory / PROGRESS_FILE).read_text())["env_steps"]))
+    return steps
+
+
+def _age_text(seconds: float) -> str:
+    return (f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
+            if seconds < 5400 else f"{seconds / 3600:.1f} h")
+
+
+def resume_message(name: str, segment: int, env_steps: int, age_s: float | None) -> str:
+    """The line a resumed run prints: which run, its segment, where it resumes, and how
+    long ago that checkpoint was written."""
+    age = f", checkpoint written {_age_text(age_s)} ago" if age_s is not None else ""
+    return f"resuming {name}: segment {segment}, from env step {env_steps}{age}"
+
+
 POLICIES_DIR = "policies"
 """Where a run keeps its policy files (:mod:`benchmark.core.policy`), listed with their
 checksums under ``policies`` in run.json."""
@@ -572,7 +599,8 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
               on_record: Callable[[EvaluationRecord], bool] | None = None,
               allow_dirty: bool | None = None,
               checkpoint_every_s: float | None = None,
-              keep_policies_at: Sequence[int] = DEFAULT_KEEP_POLICIES_AT) -> RunResult:
+              keep_policies_at: Sequence[int] = DEFAULT_KEEP_POLICIES_AT,
+              announce: bool = True) -> RunResult:
     """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one.
 
     ``on_record`` sees each evaluation record once it is written; returning True stops the
@@ -584,7 +612,10 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     data only, is refused (:class:`CheckpointError`) before anything is recorded. The
     policy of the first evaluation at or past each of ``keep_policies_at`` and the final
     one are kept in ``policies/`` with their sha256 in run.json (what is kept decides no
-    number, so it is not part of the run's identity)."""
+    number, so it is not part of the run's identity). ``announce``: say in one line when the
+    run resumes (which segment, from which env step, how old its checkpoint is). Between
+    evaluations the env steps so far are written to ``progress.json`` every few seconds
+    (for a study's progress bars)."""
     from benchmark.common import provenance
 
     directory = Path(directory)
@@ -602,6 +633,9 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
                                     resolve_checkpoint_every_s(checkpoint_every_s)) \
         if resumable else None
     checkpointed = checkpointer is not None and checkpointer.check()
+    checkpoint_age_s = (time.time() - (directory / "checkpoint.pt").stat().st_mtime
+                        if checkpointed else None)
+    (directory / PROGRESS_FILE).unlink(missing_ok=True)  # a killed segment's, past its checkpoint
     demos, demo_quality = load_demos(spec, progress=progress)
     previous_records = read_curve(directory)
     segments = _segments(directory, provenance.collect(command), previous_records,
@@ -646,8 +680,14 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
             stopped.append(stop)
             return stop
 
+        last_progress_write = time.monotonic()
+
         def progress(self, env_steps: int) -> None:
             bar.update(min(env_steps, spec.budget_env_steps) - bar.n)  # tqdm throttles redraws
+            now = time.monotonic()
+            if now - self.last_progress_write >= PROGRESS_EVERY_S:
+                self.last_progress_write = now
+                atomic_write_json(directory / PROGRESS_FILE, {"env_steps": env_steps})
 
         def keep_policy(self, env_steps: int, policy: Any, final: bool) -> None:
             kept = {entry["at"] for entry in policies}
@@ -681,6 +721,9 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
             # What was kept after the checkpoint is kept again as the run gets there.
             policies[:] = [entry for entry in policies if entry["env_steps"] <= env_steps]
             resumed_at.append(env_steps)
+            if announce:
+                tqdm.write(resume_message(directory.name, len(segments), env_steps,
+                                          checkpoint_age_s))
             segments[-1].update(from_env_steps=env_steps, from_wall_s=wall_s,
                                 resumed_from_env_steps=env_steps)
             atomic_write_json(directory / "run.json", run_record)

@@ -33,6 +33,8 @@ STARTS_FIRST = (
     "tests/study/test_study.py::test_a_failing_run_is_marked_and_the_rest_go_on",
     "tests/benchmark/test_tune_workers.py::test_a_killed_worker_trial",
     "tests/benchmark/test_leaderboard_entry.py::test_a_method_from_another_package_joins",
+    "tests/benchmark/test_leaderboard_entry.py::test_a_small_profile_ranks_the_entry",
+    "tests/benchmark/test_policies.py::test_a_video_is_written",
     "tests/study/test_study.py::test_two_runners_on_one_study_train_each_run_once",
     "tests/benchmark/test_tune_workers.py::test_two_workers_finish_one_study",
 )

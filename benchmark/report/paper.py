@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -216,6 +217,35 @@ def write_paper(inputs: PaperInputs, out: Path | str, *, seed: int = 0,
             written += plots.diagnostics_figure(task, inputs.results, inputs.cells,
                                                 figures_dir / f"diagnostics_{task}") or []
     return written
+
+
+STUDY_SUMMARY_REPS = 2000
+"""Bootstrap resamples of a study's readable summary (the paper's tables use more)."""
+
+
+def write_study_summary(results_path: Path | str, out: Path | str | None = None, *,
+                        seed: int = 0, reps: int = STUDY_SUMMARY_REPS) -> Path:
+    """A readable page beside a study's results table (``results.md`` by default): per task,
+    each cell's final success and learning speed with 95% intervals, then the claims'
+    verdict matrix; the paper (``railbench paper``) has the rest."""
+    results_path = Path(results_path)
+    inputs = read_inputs(results_path, spec=None)
+    lines = [re.sub(r" \(learning-curve bands \d+\)", "",
+                    line.replace("`railbench paper`", "`railbench study run --build-results`"))
+             for line in provenance(inputs, seed=seed, reps=reps)]
+    lines.append("The whole paper from this table: `railbench paper --results "
+                 f"{results_path.as_posix()}` (tables, figures, evidence for each verdict).")
+    summary = summaries(inputs.cells, seed=seed, reps=reps)
+    speed = {metric: summaries(inputs.cells, seed=seed, reps=reps, metric=metric)
+             for metric in SPEED_METRICS}
+    tables: list[Table] = []
+    for task in sorted({t for t, _, _ in inputs.grid}, key=task_sort_key):
+        tables += final_success_tables(task, inputs.grid, summary, inputs.unfinished,
+                                       inputs.demo_success, speed)
+    tables.append(verdict_matrix(evaluate_claims(inputs.results, inputs.cells, seed=seed,
+                                                 reps=reps)))
+    out = Path(out) if out is not None else results_path.with_suffix(".md")
+    return atomic_write_text(out, _markdown_file("Study results", lines, tables))
 
 
 def block_markers(name: str) -> tuple[str, str]:

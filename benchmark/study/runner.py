@@ -34,6 +34,7 @@ from benchmark.runs import (
     check_code_committed,
     find_run_directories,
     identity_config,
+    read_progress,
     read_run_record,
     read_status,
     recorded_run_id,
@@ -521,7 +522,7 @@ class _RunBars:
         spec = job.spec
         label = " ".join(filter(None, (spec.method, spec.task, spec.demo_level, f"s{spec.seed}")))
         try:  # a resumed run's bar starts where its record stands
-            done_steps = int(read_status(Path(job.directory)).get("env_steps", 0))
+            done_steps = read_progress(Path(job.directory))
         except (OSError, ValueError):
             done_steps = 0
         self.bars[job.spec.run_id] = tqdm(total=spec.budget_env_steps, desc=label, unit="step",
@@ -533,9 +534,9 @@ class _RunBars:
         for bar in self.bars.values():
             try:
                 status = read_status(bar.directory)  # type: ignore[attr-defined]
+                steps = min(read_progress(bar.directory), bar.total)  # type: ignore[attr-defined]
             except (OSError, ValueError):
                 continue
-            steps = min(int(status.get("env_steps", 0)), bar.total)
             if steps == bar.n:
                 continue  # redraw only on news (logs of non-terminals stay short)
             bar.n = steps
@@ -637,6 +638,9 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
                spec.plugins, command, p.keep_policies_at)
         for p in planned
         if read_status(run_directory(out_dir, p))["state"] != "done")
+    resuming = sum(_has_started(Path(job.directory)) for job in jobs)
+    print(f"study {spec.name}: {len(planned) - len(jobs)} of {len(planned)} runs done; "
+          f"resuming {resuming}, starting {len(jobs) - resuming}", flush=True)
     outcomes: list[RunOutcome] = []
     grid = tqdm(total=len(planned), initial=len(planned) - len(jobs), unit="run",
                 desc=label or f"study {spec.name}", disable=not progress, position=0)
@@ -692,6 +696,11 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     return StudyReport(out_dir, outcomes, study_status(out_dir), stopped_by_time,
                        reused=len(copied_runs(out_dir, reuse)), reused_now=reused_now,
                        not_fitting=tuple(not_fitting))
+
+
+def _has_started(directory: Path) -> bool:
+    """Whether a run has something to resume from (a checkpoint or recorded evaluations)."""
+    return (directory / "checkpoint.pt").exists() or (directory / "curve.jsonl").exists()
 
 
 def _take_fitting(jobs: collections.deque[RunJob], left_s: float, out_dir: Path,

@@ -79,3 +79,71 @@ def test_a_method_from_another_package_joins_the_leaderboard(tmp_path: Path) -> 
     # Rerunning resumes: every run is done, nothing is trained again, the table is the same.
     subprocess.run(command, cwd=tmp_path, env=env, check=True, timeout=600)
     assert out.read_text() == text
+
+
+TINY_PUSH = """\
+schema_version = 1
+name = "tinypush"
+tasks = ["Push"]
+demo_levels = ["expert", "poor"]
+seeds = [0]
+budget_env_steps = 200
+demo_episodes = 5
+[evaluation]
+every_env_steps = 100
+episodes = 2
+[methods.ddpg-her]
+overrides = {hidden_sizes = [16, 16], updates_per_cycle = 2}
+"""
+
+
+def test_a_dry_run_prints_the_plan_and_trains_nothing(tmp_path: Path, monkeypatch,
+                                                      capsys) -> None:
+    from benchmark.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tinypush.toml").write_text(TINY_PUSH)
+    assert main(["leaderboard", "--method", "bc", "--profile", "tinypush.toml",
+                 "--entries", "entries", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert ("leaderboard entry bc under the tinypush protocol: 2 cells x 1 seeds (0) = 2 runs "
+            "(each task at the expert and poor demonstrations)") in out
+    assert "cells: Push/expert, Push/poor" in out
+    assert "to train: 2 runs, 2 of them unpriced, the rest about 0.0 core-minutes at measured " \
+        "speeds (Push: unpriced on Push: no run in results/ to measure)" in out
+    assert "writes: entries/bc/" in out and "dry run: nothing trained" in out
+    assert not (tmp_path / "entries").exists() and not (tmp_path / "runs").exists()
+
+
+def test_a_method_without_demos_plans_one_cell_per_task(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tinypush.toml").write_text(TINY_PUSH)
+    plan = leaderboard.plan_entry("ddpg-her-bc", profile="tinypush.toml", root="e")
+    assert (plan.cells, plan.runs) == ((("Push", "expert"), ("Push", "poor")), 2)
+    plan = leaderboard.plan_entry("ddpg-her", profile="tinypush.toml", root="e")
+    assert (plan.cells, plan.runs, plan.uses_demos) == ((("Push", None),), 1, False)
+
+
+@pytest.mark.slow
+def test_a_small_profile_ranks_the_entry_against_its_own_reference_runs(
+        tmp_path: Path, monkeypatch, capsys) -> None:
+    from benchmark.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "tinypush.toml").write_text(TINY_PUSH)
+    out = tmp_path / "leaderboard.md"
+    assert main(["leaderboard", "--method", "ddpg-her-bc", "--profile", "tinypush.toml", "--entries",
+                 "entries", "--out", str(out), "--workers", "1", "--quiet",
+                 "--reps", "200"]) == 0
+    # No record of the profile: its reference methods were trained first, where the main
+    # job writes, and the entry is ranked beside them in the profile's study alone.
+    assert (tmp_path / "runs" / "studies" / "tinypush" / "results.parquet").exists()
+    text = out.read_text()
+    ranked = [line.split("|")[2].strip() for line in text.splitlines()
+              if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
+    assert sorted(ranked) == ["ddpg-her", "ddpg-her-bc"]
+    assert main(["leaderboard", "--method", "ddpg-her-bc", "--profile", "tinypush.toml", "--entries",
+                 "entries", "--study", "reduced", "--out", str(out)]) == 2
+    assert "ranked in study 'tinypush'; another study would leave it out" in \
+        capsys.readouterr().err

@@ -504,3 +504,18 @@ def test_beats_gail_at_equal_env_steps_reads_gails_curve_at_rails_budget():
     at_budget = claims[("e", "success at rail's budget")]
     assert at_budget.verdict.verdict == SUPPORTED
     assert "(X's success_at_110k) = +0.70" in at_budget.evidence
+
+
+def test_a_study_summary_sits_beside_its_results_table(tmp_path):
+    from benchmark.report.paper import write_study_summary
+
+    results = tmp_path / "results.parquet"
+    synthetic_study().to_parquet(results, index=False)
+    path = write_study_summary(results, reps=200)
+    assert path == tmp_path / "results.md"
+    text = path.read_text()
+    assert text.startswith("# Study results\n")
+    assert f"`railbench paper --results {results.as_posix()}`" in text
+    assert "### Push: final success, IQM [95% CI] (seeds)" in text
+    assert "### Push: auc (higher is better), IQM [95% CI]" in text
+    assert "### Claims: verdict per metric and task" in text and "learning-curve" not in text

@@ -186,3 +186,24 @@ def test_a_video_of_an_unknown_format_is_refused_before_anything_runs(tmp_path) 
 
     with pytest.raises(VideoError, match=r"written as \.gif or \.mp4; got suffix '\.avi'"):
         check_video_path(tmp_path / "x.avi")
+
+
+def test_the_progress_file_moves_between_evaluations(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(runs, "PROGRESS_EVERY_S", 0.0)
+    progress = []
+    original = runs.atomic_write_json
+
+    def spy(path, data):
+        if Path(path).name == runs.PROGRESS_FILE:
+            progress.append(data["env_steps"])
+        original(path, data)
+
+    monkeypatch.setattr(runs, "atomic_write_json", spy)
+    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=400,
+                        config_overrides=TINY_DDPG, eval_every_env_steps=200, eval_episodes=1)
+    runs.train_run(spec, tmp_path / "run", progress=False)
+    # Reach: 2 episodes of 50 steps a cycle, evaluations every 200 env steps: the file
+    # heard of every cycle, evaluations (0, 200, 400) or not (100, 300).
+    assert progress == [0, 100, 200, 300, 400]
+    assert [r.env_steps for r in runs.read_curve(tmp_path / "run")] == [0, 200, 400]
+    assert runs.read_progress(tmp_path / "run") == 400

@@ -325,6 +325,20 @@ def test_max_hours_stops_cleanly_and_the_rerun_completes(tmp_path: Path) -> None
     assert curves(out) == curves(ref_out)
 
 
+def test_a_rerun_says_what_it_resumes_and_from_where(tmp_path: Path, capfd) -> None:
+    slow = fake_spec(tmp_path, name="slow", seeds=(0, 1), budget=400, sleep_per_cycle_s=0.25)
+    out = tmp_path / "study"
+    run_study(slow, out, workers=1, max_hours=0.8 / 3600, progress=False)
+    assert "study slow: 0 of 2 runs done; resuming 0, starting 2" in capfd.readouterr().out
+    (run_dir,) = [d for d in (out / "runs").iterdir() if read_status(d)["state"] == "running"]
+    at = checkpoint_env_steps(run_dir)
+    run_study(slow, out, workers=1, progress=False)
+    printed = capfd.readouterr().out
+    assert "study slow: 0 of 2 runs done; resuming 1, starting 1" in printed
+    assert re.search(rf"resuming {run_dir.name}: segment 2, from env step {at}, checkpoint "
+                     rf"written \d+ s ago", printed), printed
+
+
 def test_claims_exclude_a_second_holder(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     with claim_run(run_dir) as first:
