@@ -308,9 +308,8 @@ def _study_run(args: argparse.Namespace) -> int:
                        reuse=reuse, fit=args.fit,
                        speeds_from=args.speeds_from or [COMMITTED_RECORD])
     if args.build_results:
-        from benchmark.results import build_results_table
-
         from benchmark.report.paper import write_study_summary
+        from benchmark.results import build_results_table
 
         table = report.out_dir / "results.parquet"
         try:
