@@ -133,8 +133,8 @@ def test_a_small_profile_ranks_the_entry_against_its_own_reference_runs(
     monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
     (tmp_path / "tinypush.toml").write_text(TINY_PUSH)
     out = tmp_path / "leaderboard.md"
-    assert main(["leaderboard", "--method", "ddpg-her-bc", "--profile", "tinypush.toml", "--entries",
-                 "entries", "--out", str(out), "--workers", "1", "--quiet",
+    assert main(["leaderboard", "--method", "ddpg-her-bc", "--profile", "tinypush.toml",
+                 "--entries", "entries", "--out", str(out), "--workers", "1", "--quiet",
                  "--reps", "200"]) == 0
     # No record of the profile: its reference methods were trained first, where the main
     # job writes, and the entry is ranked beside them in the profile's study alone.
@@ -143,7 +143,7 @@ def test_a_small_profile_ranks_the_entry_against_its_own_reference_runs(
     ranked = [line.split("|")[2].strip() for line in text.splitlines()
               if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
     assert sorted(ranked) == ["ddpg-her", "ddpg-her-bc"]
-    assert main(["leaderboard", "--method", "ddpg-her-bc", "--profile", "tinypush.toml", "--entries",
-                 "entries", "--study", "reduced", "--out", str(out)]) == 2
+    assert main(["leaderboard", "--method", "ddpg-her-bc", "--profile", "tinypush.toml",
+                 "--entries", "entries", "--study", "reduced", "--out", str(out)]) == 2
     assert "ranked in study 'tinypush'; another study would leave it out" in \
         capsys.readouterr().err
