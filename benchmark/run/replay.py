@@ -99,19 +99,15 @@ def choose_policy(run_dir: Path, record: Mapping[str, Any], at: str | int = FINA
     return entry
 
 
-def _recorded(run_dir: Path, env_steps: int, episodes: int) -> float | None:
+def recorded_success(run_dir: Path, env_steps: int) -> tuple[float | None, int | None]:
+    """The success the run recorded at ``env_steps`` and over how many test episodes
+    (None, None where it has no evaluation there)."""
     from benchmark.runs import read_curve
 
     for record in read_curve(run_dir):
-        if record.env_steps == env_steps and record.episodes == episodes:
-            return record.success_rate
-    return None
-
-
-def _recorded_episodes(run_dir: Path, env_steps: int) -> int | None:
-    from benchmark.runs import read_curve
-
-    return next((r.episodes for r in read_curve(run_dir) if r.env_steps == env_steps), None)
+        if record.env_steps == env_steps:
+            return record.success_rate, record.episodes
+    return None, None
 
 
 def play_frames(env: Any, policy: LoadedPolicy, seeds: Sequence[int], caption: str
@@ -149,8 +145,8 @@ def evaluate_run(run_dir: Path | str, at: str | int = FINAL, episodes: int | Non
     tasks.get_spec(target)
     policy = load_policy(run_dir / entry["file"], task=spec["task"], sha256=entry["sha256"])
     same_task = target == spec["task"]
-    count = episodes or _recorded_episodes(run_dir, entry["env_steps"]) or \
-        int(spec.get("eval_episodes", 20))
+    recorded, recorded_episodes = recorded_success(run_dir, int(entry["env_steps"]))
+    count = episodes or recorded_episodes or int(spec.get("eval_episodes", 20))
     seeds = evaluation_seeds(int(spec["seed"]), count)
     env = tasks.make(target)
     policy.check_env(env, target)
@@ -158,7 +154,7 @@ def evaluate_run(run_dir: Path | str, at: str | int = FINAL, episodes: int | Non
     env.close()
     replay = Replay(str(run_dir), entry["label"], int(entry["env_steps"]), spec["task"], target,
                     spec["method"], spec.get("demo_level"), int(spec["seed"]), summary, count,
-                    _recorded(run_dir, entry["env_steps"], count) if same_task else None)
+                    recorded if same_task and count == recorded_episodes else None)
     if video is not None:
         render_env = tasks.make(target, render_mode="rgb_array")
         caption = (f"{target} | {spec['method']} | demos {spec.get('demo_level') or '-'} | "

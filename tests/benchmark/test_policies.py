@@ -207,3 +207,85 @@ def test_the_progress_file_moves_between_evaluations(tmp_path, monkeypatch) -> N
     assert progress == [0, 100, 200, 300, 400]
     assert [r.env_steps for r in runs.read_curve(tmp_path / "run")] == [0, 200, 400]
     assert runs.read_progress(tmp_path / "run") == 400
+
+
+def test_an_mp4_is_written_whole(tmp_path) -> None:
+    pytest.importorskip("imageio_ffmpeg")
+    import imageio_ffmpeg
+    import numpy as np
+
+    from benchmark.run.video import captioned, write_video
+
+    frames = [captioned(np.full((64, 48, 3), 20 * i, np.uint8), f"frame {i}") for i in range(7)]
+    path = write_video(tmp_path / "v.mp4", frames, fps=5)
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    assert tuple(meta["size"]) == (48, 64 + 36) and sum(1 for _ in reader) == 7
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]  # no temp file left
+
+
+SHOWCASE_SPEC = """\
+schema_version = 1
+name = "show"
+tasks = ["Push"]
+demo_levels = ["expert"]
+seeds = [0]
+budget_env_steps = 200
+demo_episodes = 4
+[evaluation]
+every_env_steps = 100
+episodes = 2
+keep_policies_at = [100]
+[methods.ddpg-her]
+overrides = {hidden_sizes = [8], batch_size = 8, updates_per_cycle = 1}
+[methods.ddpg-her-bc]
+overrides = {hidden_sizes = [8], batch_size = 8, updates_per_cycle = 1}
+"""
+
+SHOWCASE_CHILD = """
+import json, sys
+import mujoco
+try:
+    context = mujoco.GLContext(64, 64); context.make_current(); context.free()
+except Exception as error:
+    print(json.dumps({"no_gl": repr(error)})); raise SystemExit(0)
+from PIL import Image
+from benchmark.run.showcase import render_grid
+video, still = render_grid(sys.argv[1], "Push", sys.argv[2], at=(100, "final"), size=32)
+gif = Image.open(video)
+print(json.dumps({"frames": gif.n_frames, "size": list(gif.size),
+                  "still": list(Image.open(still).size)}))
+"""
+
+
+def test_the_showcase_grid_has_a_row_per_method_and_a_column_per_policy(
+        tmp_path, monkeypatch) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from benchmark.run.showcase import plan_tiles
+    from benchmark.run.video import CAPTION_HEIGHT
+    from benchmark.study import run_study
+
+    monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
+    spec = tmp_path / "show.toml"
+    spec.write_text(SHOWCASE_SPEC)
+    study = tmp_path / "study"
+    run_study(spec, study, workers=1, progress=False)
+    rows = plan_tiles(study, "Push", (100, "final"))
+    assert [[(t.method, t.label, t.env_steps) for t in row] for row in rows] == [
+        [("ddpg-her", "100", 100), ("ddpg-her", "final", 200)],
+        [("ddpg-her-bc", "100", 100), ("ddpg-her-bc", "final", 200)]]
+    assert rows[0][1].episodes == 2 and rows[0][1].success is not None
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl",
+           "RAILBENCH_CACHE": str(tmp_path / "cache")}
+    result = subprocess.run([sys.executable, "-c", SHOWCASE_CHILD, str(study),
+                             str(tmp_path / "Push.gif")], env=env, capture_output=True,
+                            text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    got = json.loads(result.stdout.strip().splitlines()[-1])
+    if "no_gl" in got:
+        pytest.skip(f"no EGL context here: {got['no_gl']}")
+    assert got["frames"] == 51  # the reset frame and Push's 50 steps
+    assert got["size"] == got["still"] == [2 * 32, 2 * (32 + CAPTION_HEIGHT)]
