@@ -33,7 +33,7 @@ for k in 0 1; do
     fi
     # shellcheck disable=SC2086  # METHODS is a list of words
     (cd "$TREE" && MUJOCO_GL=disable OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH="$TREE" \
-        setsid nohup "$PY" -m benchmark.tune_cli work --protocol ablations/tuning.toml \
+        setsid nohup "$PY" -m benchmark.cli tune work --protocol ablations/tuning.toml \
         --storage "sqlite:///$RUNS/tuning.db" --out "$RUNS" --worker "$k" \
         --methods $METHODS >> "$RUNS/worker-$k.log" 2>&1 < /dev/null & echo $! > "$pid_file")
     echo "worker $k started (pid $(cat "$pid_file")), log $RUNS/worker-$k.log"

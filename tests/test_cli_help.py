@@ -41,3 +41,18 @@ def test_every_option_has_help_in_plain_text(words: tuple[str, ...],
     text = parser.format_help()
     assert parser.prog == "railbench" + "".join(f" {w}" for w in words)
     assert "``" not in text and not re.search(r":(func|class|data|mod):", text), text
+
+
+def test_the_tree_is_the_command_groups_in_order() -> None:
+    """Each command group's module registers its commands in one place (``add_commands``);
+    the tree is theirs, in :data:`benchmark.cli.GROUPS` order, and nothing else."""
+    registered: list[str] = []
+    for group in cli.GROUPS:
+        commands = argparse.ArgumentParser().add_subparsers()
+        group.add_commands(commands)
+        registered += list(commands.choices)
+    (tree,) = [action for action in cli.build_parser()._actions
+               if isinstance(action, argparse._SubParsersAction)]
+    assert registered == list(tree.choices) and len(set(registered)) == len(registered)
+    delegated = {words[0] for words in cli.DELEGATED}
+    assert delegated == {"tune", "verify", "report"} and delegated <= set(registered)

@@ -11,18 +11,19 @@ from pathlib import Path
 import pytest
 
 from benchmark import cli
+from benchmark.cli.outputs import outside_record
 from tests.test_cli_help import ALL_PARSERS
 
 
 def test_a_default_in_the_record_moves_under_runs(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
-    assert cli.outside_record("results/runs") == Path("runs/results/runs")
-    assert cli.outside_record("results/studies/reduced/results.parquet") == \
+    assert outside_record("results/runs") == Path("runs/results/runs")
+    assert outside_record("results/studies/reduced/results.parquet") == \
         Path("runs/results/studies/reduced/results.parquet")
-    assert cli.outside_record("paper") == Path("runs/paper")
-    assert cli.outside_record("runs/studies/x") == Path("runs/studies/x")
-    assert cli.outside_record("resultsX/y") == Path("resultsX/y")  # a prefix is not the record
-    assert cli.outside_record(tmp_path / "results" / "a") == Path("runs/results/a")
+    assert outside_record("paper") == Path("runs/paper")
+    assert outside_record("runs/studies/x") == Path("runs/studies/x")
+    assert outside_record("resultsX/y") == Path("resultsX/y")  # a prefix is not the record
+    assert outside_record(tmp_path / "results" / "a") == Path("runs/results/a")
 
 
 def _run(directory: Path) -> None:

@@ -22,6 +22,7 @@ EXTRAS: dict[str, tuple[str, str]] = {
     "minari": ("minari", "the Minari export of the demonstration datasets"),
     "stable_baselines3": ("sb3", "the stable-baselines3 baseline of the training bench"),
     "mutmut": ("mutation", "mutation testing"),
+    "imageio_ffmpeg": ("video", "MP4 videos of kept policies"),
 }
 """Module -> (the extra that installs it, what it is for)."""
 

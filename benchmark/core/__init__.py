@@ -1,6 +1,7 @@
 """The shared goal-conditioned off-policy core: replay with hindsight relabelling,
 input normalisers, actor/critic networks, DDPG, the adversarial discriminator,
-and the run plumbing (:class:`~benchmark.core.training.OffPolicyRun`)."""
+the run plumbing (:class:`~benchmark.core.training.OffPolicyRun`) and the evaluation protocol
+every method follows (:mod:`benchmark.core.evaluation`)."""
 
 from benchmark.core.config import (
     DDPGConfig,

@@ -31,6 +31,13 @@ import torch
 from benchmark.common.seeding import numpy_generator, torch_generator, training_episode_seed
 from benchmark.core.config import DDPGConfig
 from benchmark.core.ddpg import DDPGAgent, EnvDims, GreedyPolicy
+from benchmark.core.evaluation import (
+    EvaluationConfig,
+    EvaluationRecord,
+    Evaluator,
+    MeanAccumulator,
+    Recorder,
+)
 from benchmark.core.phases import phase
 from benchmark.core.replay import (
     EpisodeArrays,
@@ -38,13 +45,6 @@ from benchmark.core.replay import (
     TransitionBatch,
     env_reward_function,
     sample_her_transitions,
-)
-from benchmark.evaluation import (
-    EvaluationConfig,
-    EvaluationRecord,
-    Evaluator,
-    MeanAccumulator,
-    Recorder,
 )
 
 EnvFactory = Callable[[], gym.Env]
@@ -56,7 +56,7 @@ such an ``arrays`` mapping (``benchmark.demos.datasets.DemoDataset``); or per-ep
 
 
 class Checkpointer(Protocol):
-    """Where a run keeps its resumable state (e.g. ``benchmark.runs.FileCheckpointer``).
+    """Where a run keeps its resumable state (e.g. ``benchmark.run.checkpoint.FileCheckpointer``).
 
     A checkpointer may also have ``due() -> bool`` (:class:`TimedCheckpointer`): the run
     then checkpoints between evaluations too, at its next clean point, when it says so."""
@@ -87,7 +87,7 @@ def checkpoint_due(checkpointer: Checkpointer | None) -> bool:
 
 @runtime_checkable
 class ResumeRecorder(Protocol):
-    """A :data:`Recorder` that hears where a run resumed (``benchmark.runs.train_run``'s
+    """A :data:`Recorder` that hears where a run resumed (``benchmark.run.train.train_run``'s
     records it in the run's segments)."""
 
     def __call__(self, record: EvaluationRecord) -> bool | None: ...

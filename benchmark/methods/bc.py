@@ -11,7 +11,7 @@
   split by transition would leak); after every epoch the validation loss is
   measured, training stops after ``patience`` epochs without improvement
   (:class:`EarlyStopping`) and the weights of the best epoch are kept.
-- *Evaluation.* The protocol's test episodes (``benchmark.evaluation.Evaluator``),
+- *Evaluation.* The protocol's test episodes (``benchmark.core.evaluation.Evaluator``),
   once, after training. BC takes no env steps: its single record has
   ``env_steps = 0`` and belongs on a learning curve as a horizontal line.
   ``budget_env_steps`` is accepted for the uniform interface and ignored.
@@ -31,12 +31,12 @@ import torch
 from benchmark.common.seeding import numpy_generator, torch_generator
 from benchmark.core.config import require
 from benchmark.core.ddpg import EnvDims
+from benchmark.core.evaluation import EvaluationConfig, EvaluationRecord, Evaluator, Recorder
 from benchmark.core.networks import Actor
 from benchmark.core.normalizer import ObsGoalNormalizer
 from benchmark.core.policy import TANH_TORCH, policy_payload
 from benchmark.core.replay import EpisodeArrays
 from benchmark.core.training import Demos, EnvFactory, as_episode_arrays
-from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Evaluator, Recorder
 from benchmark.methods.registry import register_method
 
 if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in

@@ -12,8 +12,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from benchmark.core.config import DDPGConfig
+from benchmark.core.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.core.training import Checkpointer, Demos, EnvFactory, OffPolicyRun
-from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
 
 if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in

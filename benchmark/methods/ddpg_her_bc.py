@@ -22,6 +22,7 @@ import torch
 
 from benchmark.core.config import DDPGConfig
 from benchmark.core.ddpg import ActorLoss, ActorLossInputs, deterministic_policy_loss
+from benchmark.core.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.core.replay import TransitionBatch
 from benchmark.core.training import (
     Checkpointer,
@@ -30,7 +31,6 @@ from benchmark.core.training import (
     OffPolicyRun,
     as_episode_arrays,
 )
-from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
 
 if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in

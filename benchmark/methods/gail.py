@@ -50,6 +50,13 @@ from benchmark.common.seeding import numpy_generator, torch_generator, training_
 from benchmark.core.config import DiscriminatorConfig, config_to_dict, require
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
+from benchmark.core.evaluation import (
+    EvaluationConfig,
+    EvaluationRecord,
+    Evaluator,
+    MeanAccumulator,
+    Recorder,
+)
 from benchmark.core.networks import MLP
 from benchmark.core.normalizer import ObsGoalNormalizer
 from benchmark.core.onpolicy import (
@@ -69,13 +76,6 @@ from benchmark.core.training import (
     as_episode_arrays,
     checkpoint_due,
     episode_horizon,
-)
-from benchmark.evaluation import (
-    EvaluationConfig,
-    EvaluationRecord,
-    Evaluator,
-    MeanAccumulator,
-    Recorder,
 )
 from benchmark.methods.registry import register_method
 
@@ -329,6 +329,15 @@ def rollout_advantages(rewards: np.ndarray, values: np.ndarray, gamma: float,
     return advantages.T, returns.T
 
 
+def generator_rewards(imitation: np.ndarray, config: GAILConfig
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The discriminator's reward ``-log(1 - D)`` (>= 0) clipped above at
+    ``max_imitation_reward``, and what the policy optimises: that, standardised over the
+    rollout when ``normalize_rewards``."""
+    clipped = np.minimum(imitation, config.max_imitation_reward)
+    return clipped, standardize(clipped) if config.normalize_rewards else clipped
+
+
 def standardize(values: np.ndarray, eps: float = 1e-8) -> np.ndarray:
     """``(x - mean) / (std + eps)`` over all entries."""
     return (values - values.mean()) / (values.std() + eps)
@@ -563,9 +572,8 @@ class GAIL:
                     d_inputs(flat_obs[agent], flat_goal[agent], flat_action[agent])))
 
             # Generator reward and GAE (values of the inputs the policy saw).
-            imitation = trainer.reward(d_inputs(flat_obs, flat_goal, flat_action)).numpy()
-            imitation = np.minimum(imitation, config.max_imitation_reward)
-            rewards = standardize(imitation) if config.normalize_rewards else imitation
+            imitation, rewards = generator_rewards(
+                trainer.reward(d_inputs(flat_obs, flat_goal, flat_action)).numpy(), config)
             inputs = torch.from_numpy(rollout.inputs)
             with torch.no_grad():
                 values = value_function(inputs).numpy()

@@ -46,6 +46,7 @@ import torch
 from benchmark.core.config import DDPGConfig, DiscriminatorConfig, config_to_dict, require
 from benchmark.core.ddpg import DDPGAgent, TorchBatch
 from benchmark.core.discriminator import DiscriminatorTrainer, discriminator_inputs
+from benchmark.core.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.core.replay import EpisodeReplayBuffer, TransitionBatch
 from benchmark.core.training import (
     Checkpointer,
@@ -54,7 +55,6 @@ from benchmark.core.training import (
     OffPolicyRun,
     as_episode_arrays,
 )
-from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 from benchmark.methods.registry import register_method
 
 if TYPE_CHECKING:  # optuna is the optional "tune" extra; a trial is only passed in

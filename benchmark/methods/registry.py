@@ -34,7 +34,7 @@ import types
 from collections.abc import Callable
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
-from benchmark.evaluation import EvaluationConfig, EvaluationRecord, Recorder
+from benchmark.core.evaluation import EvaluationConfig, EvaluationRecord, Recorder
 
 ENTRY_POINT_GROUP = "railbench.methods"
 """Entry-point group of third-party methods."""

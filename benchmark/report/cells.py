@@ -1,7 +1,7 @@
 """The results table, read for the paper: finished runs, their learning curves and final
 success, and the grid of cells (task x method x demonstration level) they fall in.
 
-Every paper output reads the table built by :mod:`benchmark.results` through this module,
+Every paper output reads the table built by :mod:`benchmark.report.results` through this module,
 so the choices made here hold for all of them:
 
 - only runs whose ``run_state`` is ``done`` count (an unfinished run would pull its cell

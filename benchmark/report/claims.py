@@ -271,7 +271,7 @@ def _worst(verdicts: Sequence[Verdict], missing: str) -> Verdict:
 # --- the claims ----------------------------------------------------------------------------
 
 
-def _at_rails_budget(cells: Mapping[CellKey, Cell], control: str) -> str | None:
+def at_rails_budget(cells: Mapping[CellKey, Cell], control: str) -> str | None:
     """The metric reading ``control``'s curve at rail's budget on the cells both ran (None
     when rail's budgets differ between those cells, or without common cells)."""
     budgets = {cell.budget_env_steps for (t, m, lv), cell in cells.items()
@@ -290,7 +290,7 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
     for control in controls:
         own_metric, control_metric = metric, None
         if metric == AT_RAILS_BUDGET:
-            own_metric, control_metric = FINAL, _at_rails_budget(cells, control)
+            own_metric, control_metric = FINAL, at_rails_budget(cells, control)
             if control_metric is None and control in methods_with_runs:
                 verdicts.append(Verdict(INCONCLUSIVE, f"no single rail budget on the cells "
                                                       f"of rail and {control}"))

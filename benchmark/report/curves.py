@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from benchmark.common.fileio import atomic_output, atomic_write_bytes
-from benchmark.evaluation import EvaluationRecord
-from benchmark.runs import find_run_directories, read_curve, read_run_record, read_status
+from benchmark.core.evaluation import EvaluationRecord
+from benchmark.run.directory import find_run_directories, read_curve, read_run_record, read_status
 
 LAST_EVALUATIONS = 5
 """Evaluations averaged for the 'last-k mean' (single evaluations are noisy)."""

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from benchmark.common.fileio import atomic_write_text
-from benchmark.runs import read_curve
+from benchmark.run.directory import read_curve
 
 COLUMNS: dict[str, str] = {
     "d_expert": "D demo",

@@ -26,8 +26,8 @@ import numpy as np
 import pandas as pd
 
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
-from benchmark.results import run_rows
-from benchmark.runs import find_run_directories
+from benchmark.report.results import run_rows
+from benchmark.run.directory import find_run_directories
 
 LAST_EVALUATIONS = 5
 CURVE_FROM_ENV_STEPS = 50_000

@@ -53,7 +53,7 @@ class StudyRuns:
 
     root: Path
     table: pd.DataFrame
-    """Rows as :func:`benchmark.results.run_rows` builds them (finished runs only)."""
+    """Rows as :func:`benchmark.report.results.run_rows` builds them (finished runs only)."""
     copies: int
     """Finished runs left out as copies of another study's runs."""
     name: str | None
@@ -68,8 +68,8 @@ def read_runs(root: Path | str, *,
     the curve of the same-named run of one of these study directories)."""
     import json
 
-    from benchmark.results import run_rows
-    from benchmark.runs import find_run_directories, read_status
+    from benchmark.report.results import run_rows
+    from benchmark.run.directory import find_run_directories, read_status
     from benchmark.study.runner import is_copy
 
     root = Path(root)

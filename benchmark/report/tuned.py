@@ -194,7 +194,11 @@ def tuning_objectives(root: Path | str | None = None,
     """Each method's :class:`TuningObjective` from ``<root>/Push/<method>.toml`` (default:
     the tuner's ``ablations/tuned``); ``None`` for a method without a tuned file. Errors name
     the file and the field."""
-    from benchmark.tune import DEFAULT_TUNED_ROOT, load_tuning_record, tuned_params_path
+    from benchmark.study.tuned_params import (
+        DEFAULT_TUNED_ROOT,
+        load_tuning_record,
+        tuned_params_path,
+    )
 
     root = DEFAULT_TUNED_ROOT if root is None else root
     objectives: dict[str, TuningObjective | None] = {}

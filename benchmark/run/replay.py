@@ -19,8 +19,8 @@ import numpy as np
 
 import tasks
 from benchmark.common.seeding import evaluation_seeds
+from benchmark.core.evaluation import TestEpisodesSummary, run_test_episodes
 from benchmark.core.policy import LoadedPolicy, PolicyFileError, load_policy
-from benchmark.evaluation import TestEpisodesSummary, run_test_episodes
 from benchmark.run.video import captioned, check_video_path, write_video
 
 FINAL = "final"
@@ -102,7 +102,7 @@ def choose_policy(run_dir: Path, record: Mapping[str, Any], at: str | int = FINA
 def recorded_success(run_dir: Path, env_steps: int) -> tuple[float | None, int | None]:
     """The success the run recorded at ``env_steps`` and over how many test episodes
     (None, None where it has no evaluation there)."""
-    from benchmark.runs import read_curve
+    from benchmark.run.directory import read_curve
 
     for record in read_curve(run_dir):
         if record.env_steps == env_steps:

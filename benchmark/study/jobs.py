@@ -17,8 +17,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from benchmark.evaluation import DEFAULT_KEEP_POLICIES_AT
-from benchmark.runs import RunSpec, read_status, resolve_checkpoint_every_s, train_run
+from benchmark.core.evaluation import DEFAULT_KEEP_POLICIES_AT
+from benchmark.run.checkpoint import resolve_checkpoint_every_s
+from benchmark.run.directory import read_status
+from benchmark.run.spec import RunSpec
+from benchmark.run.train import train_run
 from benchmark.study.spec import import_plugins
 
 CLAIM_FILE = "claim.lock"

@@ -44,13 +44,13 @@ import tasks
 from benchmark.common.extras import require_task_extra
 from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import config_from_mapping
-from benchmark.evaluation import (
+from benchmark.core.evaluation import (
     DEFAULT_EVAL_EPISODES,
     DEFAULT_EVAL_EVERY_ENV_STEPS,
     DEFAULT_KEEP_POLICIES_AT,
 )
 from benchmark.methods.registry import get_method
-from benchmark.runs import RunSpec, merge_tables
+from benchmark.run.spec import RunSpec, merge_tables
 
 STUDY_SCHEMA_VERSION = 1
 ABLATIONS_DIR = ablations.ABLATIONS_DIR
@@ -95,11 +95,25 @@ class MethodEntry:
     """Env-step budget for this method (default: the study's; 0 for ``bc``)."""
     evaluation: EvaluationSpec | None = None
     """Evaluation protocol for this method (default: the study's)."""
+    seeds_per_cell: Mapping[str, tuple[int, ...]] = dataclasses.field(default_factory=dict)
+    """Only these cells, each at its own seeds: ``{"Push/expert" = [3, 4, 5]}`` (``Push``
+    for a method without demonstrations), replacing the levels and the study's seeds (a
+    power plan's extra seeds, ``ablations/power.toml``)."""
 
     def levels_on(self, task: str, study_levels: tuple[str, ...]) -> tuple[str, ...]:
         """The demonstration levels this method runs at on ``task``."""
+        if self.seeds_per_cell:
+            return tuple(dict.fromkeys(cell.split("/", 1)[1] for cell in self.seeds_per_cell
+                                       if cell.split("/", 1)[0] == task and "/" in cell))
         default = self.demo_levels if self.demo_levels is not None else study_levels
         return self.demo_levels_per_task.get(task, default)
+
+    def seeds_on(self, task: str, level: str | None,
+                 study_seeds: tuple[int, ...]) -> tuple[int, ...]:
+        """The seeds of this method's cell ``task``/``level`` (the study's, or its own)."""
+        if not self.seeds_per_cell:
+            return study_seeds
+        return tuple(self.seeds_per_cell.get(f"{task}/{level}" if level else task, ()))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,6 +249,8 @@ def parse_study_spec(data: Mapping[str, Any], source: str = "<spec>") -> StudySp
         methods[name] = _check_method_tasks(methods[name], tuple(task_names),
                                             f"{source}: methods.{name}")
         for task in methods[name].tasks or task_names:
+            if methods[name].seeds_per_cell:
+                continue  # the cells are named one by one
             if method.uses_demos and not methods[name].levels_on(task, spec.demo_levels):
                 raise _fail(source, f"methods.{name}.demo_levels",
                             f"the method uses demonstrations: give demo levels (on {task}) here "
@@ -266,7 +282,20 @@ def _check_method_tasks(entry: MethodEntry, study_tasks: tuple[str, ...],
             raise StudySpecError(f"{where}.demo_levels_per_task.{task}: expected a list of "
                                  f"levels; got {task_levels!r}")
         levels[task] = tuple(task_levels)
-    return dataclasses.replace(entry, demo_levels_per_task=levels)
+    seeds: dict[str, tuple[int, ...]] = {}
+    for cell, cell_seeds in dict(entry.seeds_per_cell).items():
+        task = cell.split("/", 1)[0]
+        if task not in (entry.tasks or study_tasks):
+            raise StudySpecError(f"{where}.seeds_per_cell.{cell}: expected 'task/level' (or "
+                                 f"'task' without demonstrations) of a task this method runs "
+                                 f"on ({list(entry.tasks or study_tasks)})")
+        if not isinstance(cell_seeds, list | tuple) or not all(
+                isinstance(seed, int) and not isinstance(seed, bool)
+                and 0 <= seed < TUNING_SEED_MIN for seed in cell_seeds):
+            raise StudySpecError(f"{where}.seeds_per_cell.{cell}: expected a list of seeds in "
+                                 f"[0, {TUNING_SEED_MIN}); got {cell_seeds!r}")
+        seeds[cell] = tuple(cell_seeds)
+    return dataclasses.replace(entry, demo_levels_per_task=levels, seeds_per_cell=seeds)
 
 
 def _check_values(spec: StudySpec, source: str) -> None:
@@ -331,7 +360,7 @@ def resolve_spec_path(spec: str | Path) -> Path:
 
 
 def _tuned_overrides(task: str, method: str, level: str | None) -> dict[str, Any]:
-    from benchmark.tune import load_tuned_params
+    from benchmark.study.tuned_params import load_tuned_params
 
     return dict(load_tuned_params(task, method, level, root=TUNED_DIR))
 
@@ -353,7 +382,7 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
             for level in levels:
                 overrides = merge_tables(
                     _tuned_overrides(task, name, level) if entry.tuned else {}, entry.overrides)
-                for seed in spec.seeds:
+                for seed in entry.seeds_on(task, level, spec.seeds):
                     run = RunSpec(method=name, task=task, seed=seed, budget_env_steps=budget,
                                   demo_level=level, demo_episodes=spec.demo_episodes,
                                   demo_seed=spec.demo_seed, config_overrides=overrides,
@@ -368,7 +397,10 @@ def expand_runs(spec: StudySpec) -> list[PlannedRun]:
                     label = "-".join(filter(None, (task, name, level)))
                     planned.append(PlannedRun(run, f"{label}-s{seed}-{run.run_id}",
                                               tuple(evaluation.keep_policies_at)))
-    return sorted(planned, key=lambda p: spec.seeds.index(p.spec.seed))  # stable
+    order = sorted({p.spec.seed for p in planned}, key=lambda s: (s not in spec.seeds,
+                                                                   spec.seeds.index(s)
+                                                                   if s in spec.seeds else s))
+    return sorted(planned, key=lambda p: order.index(p.spec.seed))  # stable
 
 
 def spec_digest(spec: StudySpec) -> str:
@@ -412,7 +444,8 @@ def study_spec_toml(spec: StudySpec, header: str = "") -> str:
         for field in dataclasses.fields(MethodEntry):
             value = getattr(entry, field.name)
             if value is None or value == field.default or (
-                    field.name in ("overrides", "demo_levels_per_task") and not value):
+                    field.name in ("overrides", "demo_levels_per_task", "seeds_per_cell")
+                    and not value):
                 continue
             if field.name == "evaluation":
                 value = {k: v for k, v in dataclasses.asdict(value).items() if v is not None}

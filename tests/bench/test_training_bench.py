@@ -44,9 +44,9 @@ from benchmark.common.seeding import numpy_generator, torch_generator
 from benchmark.core.config import DDPGConfig
 from benchmark.core.ddpg import DDPGAgent, EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.core.replay import EpisodeArrays, EpisodeReplayBuffer, env_reward_function
 from benchmark.core.training import configure_torch
-from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import get_method
 from benchmark.methods.rail import RAILConfig, RAILLearner, VariableRewardSchedule
 from tasks.demonstrator import expert_policy, run_episode

@@ -12,8 +12,8 @@ import torch
 
 import tasks
 from benchmark.core.config import config_from_mapping
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.core.replay import EpisodeArrays
-from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import bc
 from benchmark.methods.registry import get_method
 from tasks.demonstrator import expert_policy, run_episode
@@ -332,7 +332,7 @@ def test_bc_training_loop_by_hand(monkeypatch) -> None:
 
 
 def test_bc_evaluates_on_the_final_seeds_after_its_fit(monkeypatch) -> None:
-    from benchmark.evaluation import evaluation_seeds, run_test_episodes
+    from benchmark.core.evaluation import evaluation_seeds, run_test_episodes
 
     config = dataclasses.replace(bc.BCConfig(), hidden_sizes=(8,), max_epochs=1)
     evaluation = EvaluationConfig(episodes=1, final_episodes=2)

@@ -14,11 +14,20 @@ import pytest
 import torch
 
 import tasks
-from benchmark import runs
+from benchmark.core.config import config_to_dict
 from benchmark.core.discriminator import DiscriminatorTrainer
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.core.training import OffPolicyRun, as_episode_arrays
-from benchmark.evaluation import EvaluationConfig
 from benchmark.methods.rail import RAILConfig, VariableRewardSchedule
+from benchmark.run.checkpoint import (
+    CHECKPOINT_EVERY_ENV,
+    DEFAULT_CHECKPOINT_EVERY_S,
+    CheckpointError,
+    FileCheckpointer,
+    resolve_checkpoint_every_s,
+)
+from benchmark.run.spec import RunSpec, config_digest
+from benchmark.run.train import train_run
 from benchmark.study.jobs import RunJob
 from tasks.demonstrator import expert_policy, run_episode
 
@@ -36,14 +45,14 @@ class RunsCode:
         return (exec, (f"open({str(self.marker)!r}, 'w').close()",))
 
 
-def _tiny_spec(seed: int) -> runs.RunSpec:
-    return runs.RunSpec(method="ddpg-her", task="Reach", seed=seed, budget_env_steps=100,
+def _tiny_spec(seed: int) -> RunSpec:
+    return RunSpec(method="ddpg-her", task="Reach", seed=seed, budget_env_steps=100,
                         config_overrides=TINY, eval_every_env_steps=100, eval_episodes=1)
 
 
 def _started_run(directory: Path, seed: int) -> None:
     """A run stopped after its first evaluation (env step 0), checkpoint saved."""
-    result = runs.train_run(_tiny_spec(seed), directory, progress=False,
+    result = train_run(_tiny_spec(seed), directory, progress=False,
                             on_record=lambda record: True)
     assert result.stopped_early
 
@@ -57,23 +66,23 @@ def test_a_checkpoint_whose_pickle_runs_code_is_refused_without_running_it(
     planted = run_dir / "checkpoint.pt"
     torch.save({"state": RunsCode(marker)}, planted)  # a zip torch.save wrote, as ours
 
-    with pytest.raises(runs.CheckpointError) as refused:
-        runs.FileCheckpointer.of_run(run_dir).load()
+    with pytest.raises(CheckpointError) as refused:
+        FileCheckpointer.of_run(run_dir).load()
     message = str(refused.value)
     assert "\n" not in message
     assert "refused unread" in message and "builtins.exec" in message
     assert f"delete {planted}" in message and "from env step 0" in message
     assert not marker.exists()
-    with pytest.raises(runs.CheckpointError, match="refused unread"):
-        runs.train_run(_tiny_spec(0), run_dir, progress=False)
+    with pytest.raises(CheckpointError, match="refused unread"):
+        train_run(_tiny_spec(0), run_dir, progress=False)
     assert not marker.exists()
     # Refused before anything was recorded: the run's files are as they were.
     assert {name: (run_dir / name).read_bytes() for name in before} == before
 
     raw = tmp_path / "raw.pt"  # a bare pickle, not a torch.save file
     raw.write_bytes(pickle.dumps(RunsCode(marker)))
-    with pytest.raises(runs.CheckpointError, match="unreadable checkpoint"):
-        runs.FileCheckpointer(raw).load()
+    with pytest.raises(CheckpointError, match="unreadable checkpoint"):
+        FileCheckpointer(raw).load()
     assert not marker.exists()
 
     # The control: the payload is real, a full unpickle runs it.
@@ -87,20 +96,20 @@ def test_a_checkpoint_of_another_run_is_refused_naming_both_runs(tmp_path: Path)
     a, b = _tiny_spec(0), _tiny_spec(1)
     status_b = (tmp_path / "b" / "status.json").read_bytes()
     shutil.copy(tmp_path / "a" / "checkpoint.pt", tmp_path / "b" / "checkpoint.pt")
-    with pytest.raises(runs.CheckpointError) as refused:
-        runs.train_run(b, tmp_path / "b", progress=False)
+    with pytest.raises(CheckpointError) as refused:
+        train_run(b, tmp_path / "b", progress=False)
     message = str(refused.value)
     assert "\n" not in message
-    digest = runs.config_digest(runs.config_to_dict(a.method_config()))
+    digest = config_digest(config_to_dict(a.method_config()))
     assert f"checkpoint of run {a.run_id} (config {digest}), not of this run {b.run_id}" \
         in message
     assert "rerun the same command to restart this run from env step 0" in message
     assert (tmp_path / "b" / "status.json").read_bytes() == status_b
     # Its own checkpoint loads; so does a's in a, and a config change is another run.
-    assert runs.FileCheckpointer.of_run(tmp_path / "a").load()["env_steps"] == 0
-    other_config = runs.FileCheckpointer(tmp_path / "a" / "checkpoint.pt", a.run_id,
+    assert FileCheckpointer.of_run(tmp_path / "a").load()["env_steps"] == 0
+    other_config = FileCheckpointer(tmp_path / "a" / "checkpoint.pt", a.run_id,
                                          "0" * 12)
-    with pytest.raises(runs.CheckpointError, match=r"\(config 0{12}\)"):
+    with pytest.raises(CheckpointError, match=r"\(config 0{12}\)"):
         other_config.load()
 
 
@@ -111,8 +120,8 @@ def test_an_old_format_checkpoint_is_refused_with_how_to_restart(tmp_path: Path)
                 "buffer": {"observations": np.zeros((2, 3), np.float32)},
                 "rngs": {"replay_rng": np.random.default_rng(0).bit_generator.state},
                 "scale": np.float64(0.5)}, old)
-    with pytest.raises(runs.CheckpointError) as refused:
-        runs.FileCheckpointer(old).load()
+    with pytest.raises(CheckpointError) as refused:
+        FileCheckpointer(old).load()
     message = str(refused.value)
     assert "\n" not in message
     assert "format before schema 2" in message
@@ -140,7 +149,7 @@ def test_checkpoint_state_loads_back_with_every_type_and_bit(tmp_path: Path) -> 
     inputs = torch.randn(2, 8, size, generator=torch.Generator().manual_seed(0))
     run.log(trainer.train_step(inputs[0], inputs[1]))
     state = run.state_dict()
-    checkpointer = runs.FileCheckpointer(tmp_path / "c.pt", "run", "config")
+    checkpointer = FileCheckpointer(tmp_path / "c.pt", "run", "config")
     checkpointer.save(state)
     _assert_identical(checkpointer.load(), state, "state")
     for env in [*run.envs, run.eval_env]:
@@ -149,7 +158,7 @@ def test_checkpoint_state_loads_back_with_every_type_and_bit(tmp_path: Path) -> 
     for bad, where in (({"a": {1, 2}}, r"state\['a'\]: a set"),
                        ({"b": [np.array(["x"], dtype=object)]}, r"state\['b'\]\[0\]: .*object")):
         with pytest.raises(TypeError, match=where):
-            runs.FileCheckpointer(tmp_path / "bad.pt").save(bad)
+            FileCheckpointer(tmp_path / "bad.pt").save(bad)
     assert not (tmp_path / "bad.pt").exists()
 
 
@@ -198,30 +207,30 @@ def test_no_checkpoint_is_read_by_a_full_unpickle() -> None:
 
 
 def test_time_between_checkpoints_is_configured_once(monkeypatch) -> None:
-    monkeypatch.delenv(runs.CHECKPOINT_EVERY_ENV, raising=False)
-    assert runs.resolve_checkpoint_every_s() == runs.DEFAULT_CHECKPOINT_EVERY_S == 120.0
-    assert runs.resolve_checkpoint_every_s(30) == 30.0
-    assert runs.resolve_checkpoint_every_s(0) is None  # at evaluations only
-    monkeypatch.setenv(runs.CHECKPOINT_EVERY_ENV, "45")
-    assert runs.resolve_checkpoint_every_s() == 45.0
+    monkeypatch.delenv(CHECKPOINT_EVERY_ENV, raising=False)
+    assert resolve_checkpoint_every_s() == DEFAULT_CHECKPOINT_EVERY_S == 120.0
+    assert resolve_checkpoint_every_s(30) == 30.0
+    assert resolve_checkpoint_every_s(0) is None  # at evaluations only
+    monkeypatch.setenv(CHECKPOINT_EVERY_ENV, "45")
+    assert resolve_checkpoint_every_s() == 45.0
     # A study's jobs carry the runner's setting to every worker.
     assert RunJob(_tiny_spec(0), "x").checkpoint_every_s == 45.0
-    monkeypatch.setenv(runs.CHECKPOINT_EVERY_ENV, "0")
+    monkeypatch.setenv(CHECKPOINT_EVERY_ENV, "0")
     assert RunJob(_tiny_spec(0), "x").checkpoint_every_s is None
-    monkeypatch.setenv(runs.CHECKPOINT_EVERY_ENV, "soon")
+    monkeypatch.setenv(CHECKPOINT_EVERY_ENV, "soon")
     with pytest.raises(ValueError, match="RAILBENCH_CHECKPOINT_EVERY_S='soon'"):
-        runs.resolve_checkpoint_every_s()
+        resolve_checkpoint_every_s()
     with pytest.raises(ValueError, match=">= 0 seconds"):
-        runs.resolve_checkpoint_every_s(-1.0)
+        resolve_checkpoint_every_s(-1.0)
 
 
 def test_time_checkpoints_are_no_part_of_a_runs_identity(tmp_path: Path) -> None:
     """The same run trained with and without checkpoints by time is one run, with one
     record (and the committed runs keep theirs: `railbench study status`)."""
-    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=300,
+    spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=300,
                         config_overrides=TINY, eval_every_env_steps=300, eval_episodes=1)
-    often = runs.train_run(spec, tmp_path / "often", progress=False, checkpoint_every_s=1e-9)
-    never = runs.train_run(spec, tmp_path / "never", progress=False, checkpoint_every_s=0)
+    often = train_run(spec, tmp_path / "often", progress=False, checkpoint_every_s=1e-9)
+    never = train_run(spec, tmp_path / "never", progress=False, checkpoint_every_s=0)
     recorded = [json.loads((tmp_path / name / "run.json").read_text())
                 for name in ("often", "never")]
     assert recorded[0]["run_id"] == recorded[1]["run_id"] == spec.run_id

@@ -313,20 +313,20 @@ def test_beating_gail_at_rails_budget_reads_gail_there():
 def test_rails_budget_must_be_one_whole_thousand_on_the_common_cells():
     gail = gail_cell()
     one = cells_of(speed_cell("rail", 20_000), gail)
-    assert claims._at_rails_budget(one, "gail") == "success_at_100k"
+    assert claims.at_rails_budget(one, "gail") == "success_at_100k"
     # a rail cell without a gail cell beside it does not count
     apart = cells_of(speed_cell("rail", 20_000),
                      speed_cell("rail", 20_000, level="expert", budget=50_000), gail)
-    assert claims._at_rails_budget(apart, "gail") == "success_at_100k"
+    assert claims.at_rails_budget(apart, "gail") == "success_at_100k"
     two = cells_of(speed_cell("rail", 20_000),
                    speed_cell("rail", 20_000, level="expert", budget=50_000), gail,
                    gail_cell("expert"))
-    assert claims._at_rails_budget(two, "gail") is None
-    assert claims._at_rails_budget(cells_of(cell("rail", "poor", [0.9] * 3), gail),
+    assert claims.at_rails_budget(two, "gail") is None
+    assert claims.at_rails_budget(cells_of(cell("rail", "poor", [0.9] * 3), gail),
                                    "gail") is None  # no budget recorded
     odd = cells_of(speed_cell("rail", 20_000, budget=100_500), gail)
-    assert claims._at_rails_budget(odd, "gail") is None
-    assert claims._at_rails_budget(cells_of(speed_cell("rail", 20_000)), "gail") is None
+    assert claims.at_rails_budget(odd, "gail") is None
+    assert claims.at_rails_budget(cells_of(speed_cell("rail", 20_000)), "gail") is None
     result = claims._comparison_claim("e", "beats GAIL", ["gail"], two, seed=0, reps=REPS,
                                       metric=AT_RAILS_BUDGET)
     assert result.evidence == "gail: no single rail budget"

@@ -9,7 +9,12 @@ import pytest
 
 import tasks
 from benchmark.common.seeding import evaluation_seeds
-from benchmark.evaluation import EvaluationConfig, Evaluator, MeanAccumulator, run_test_episodes
+from benchmark.core.evaluation import (
+    EvaluationConfig,
+    Evaluator,
+    MeanAccumulator,
+    run_test_episodes,
+)
 from tasks.demonstrator import expert_policy
 
 
@@ -62,7 +67,7 @@ def test_the_evaluation_at_the_budget_plays_final_episodes() -> None:
 
 
 def test_a_run_spec_records_final_episodes_only_when_set() -> None:
-    from benchmark.runs import RunSpec
+    from benchmark.run.spec import RunSpec
 
     plain = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=100)
     assert "eval_final_episodes" not in plain.to_dict()  # old run ids unchanged
@@ -79,7 +84,7 @@ def test_mean_accumulator() -> None:
 
 
 def test_a_diagnostic_may_not_overwrite_a_record_field() -> None:
-    from benchmark.evaluation import EvaluationRecord
+    from benchmark.core.evaluation import EvaluationRecord
 
     record = EvaluationRecord(env_steps=0, success_rate=0.0, mean_return=0.0,
                               mean_final_distance=0.0, wall_s=0.0, episodes=20,
@@ -90,7 +95,7 @@ def test_a_diagnostic_may_not_overwrite_a_record_field() -> None:
 
 def test_a_progress_recorder_hears_of_env_steps_between_evaluations() -> None:
     import tasks
-    from benchmark.evaluation import EvaluationConfig, ProgressRecorder
+    from benchmark.core.evaluation import EvaluationConfig, ProgressRecorder
     from benchmark.methods.registry import get_method
 
     class Recorder:

@@ -17,12 +17,14 @@ import pytest
 
 import tasks
 from ablations import ABLATIONS_DIR
-from benchmark import runs
 from benchmark.cli import main
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.demos import datasets
-from benchmark.evaluation import EvaluationConfig
 from benchmark.methods.rail import RAILConfig
 from benchmark.methods.registry import get_method
+from benchmark.run.directory import read_curve
+from benchmark.run.spec import RunSpec
+from benchmark.run.train import train_run
 from benchmark.study.spec import expand_runs, load_study_spec
 from tasks.demonstrator import expert_policy, run_episode
 
@@ -56,7 +58,7 @@ TINY = ["--set", "hidden_sizes=[16]", "--set", "batch_size=16", "--set", "update
 
 def _curve(directory: Path) -> list[dict]:
     return [{k: v for k, v in r.to_dict().items() if k != "wall_s"}
-            for r in runs.read_curve(directory)]
+            for r in read_curve(directory)]
 
 
 def test_train_on_fetch_push_from_the_cli_and_resume_bit_identically(
@@ -69,16 +71,16 @@ def test_train_on_fetch_push_from_the_cli_and_resume_bit_identically(
     record = json.loads((whole / "run.json").read_text())
     assert record["spec"]["task"] == "FetchPush-v4"
     assert record["demonstrations"]["path"].endswith("FetchPush-v4-expert-n2-s0.npz")
-    spec = runs.RunSpec(method="rail", task="FetchPush-v4", seed=0, budget_env_steps=200,
+    spec = RunSpec(method="rail", task="FetchPush-v4", seed=0, budget_env_steps=200,
                         demo_level="expert", demo_episodes=2, eval_every_env_steps=100,
                         eval_episodes=2, config_overrides={"hidden_sizes": [16],
                                                            "batch_size": 16,
                                                            "updates_per_cycle": 2})
     assert spec.run_id == record["run_id"]
     parts = tmp_path / "parts"
-    first = runs.train_run(spec, parts, progress=False, on_record=lambda r: r.env_steps >= 100)
+    first = train_run(spec, parts, progress=False, on_record=lambda r: r.env_steps >= 100)
     assert first.stopped_early
-    second = runs.train_run(spec, parts, progress=False)
+    second = train_run(spec, parts, progress=False)
     assert second.resumed_from_env_steps == 100
     assert [r["env_steps"] for r in _curve(parts)] == [0, 100, 200]
     assert _curve(parts) == _curve(whole)  # seeding, evaluation and resume as on our tasks

@@ -16,16 +16,19 @@ import pytest
 import torch
 
 import tasks
-from benchmark import runs
 from benchmark.common.seeding import training_episode_seed
 from benchmark.core.config import DiscriminatorConfig, config_from_mapping
 from benchmark.core.ddpg import EnvDims
 from benchmark.core.discriminator import DiscriminatorTrainer, imitation_reward_from_logits
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.core.normalizer import ObsGoalNormalizer
 from benchmark.core.onpolicy import gae_advantages
-from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import gail
 from benchmark.methods.registry import get_method, method_names
+from benchmark.run.checkpoint import FileCheckpointer, from_plain, to_plain
+from benchmark.run.directory import read_status
+from benchmark.run.spec import RunSpec
+from benchmark.run.train import train_run
 from tasks.demonstrator import expert_policy, run_episode
 
 
@@ -230,7 +233,7 @@ def test_recorder_can_stop_a_run() -> None:
 class MemoryCheckpointer:
     """Keeps the state as ``torch.save`` bytes of the file format (data only, read back
     with ``weights_only=True``): a copy, not live tensors. ``clock``/``every_s`` make it
-    ask for checkpoints by time, as ``runs.FileCheckpointer``."""
+    ask for checkpoints by time, as ``FileCheckpointer``."""
 
     def __init__(self, clock=None, every_s: float | None = None) -> None:
         self.saved: bytes | None = None
@@ -242,11 +245,11 @@ class MemoryCheckpointer:
     def load(self) -> dict | None:
         if self.saved is None:
             return None
-        return runs.from_plain(torch.load(io.BytesIO(self.saved), weights_only=True))
+        return from_plain(torch.load(io.BytesIO(self.saved), weights_only=True))
 
     def save(self, state: dict) -> None:
         buffer = io.BytesIO()
-        torch.save(runs.to_plain(state), buffer)
+        torch.save(to_plain(state), buffer)
         self.saved = buffer.getvalue()
         self.saves += 1
         self.saved_at.append(state["counters"]["env_steps"])
@@ -351,7 +354,7 @@ def test_a_checkpoint_by_time_between_evaluations_resumes_bit_identically() -> N
 
 def test_train_run_checkpoints_a_gail_run(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
-    spec = runs.RunSpec(method="gail", task="Push", seed=0, budget_env_steps=100,
+    spec = RunSpec(method="gail", task="Push", seed=0, budget_env_steps=100,
                         demo_level="expert", demo_episodes=2,
                         config_overrides={"hidden_sizes": (16,), "num_envs": 2,
                                           "episodes_per_env": 1, "update_epochs": 1,
@@ -361,11 +364,11 @@ def test_train_run_checkpoints_a_gail_run(tmp_path: Path, monkeypatch) -> None:
                                                             "batch_size": 16}},
                         eval_every_env_steps=100, eval_episodes=1)
     run_dir = tmp_path / "run"
-    result = runs.train_run(spec, run_dir, progress=False)
+    result = train_run(spec, run_dir, progress=False)
     assert [r.env_steps for r in result.records] == [0, 100]
-    status = runs.read_status(run_dir)
+    status = read_status(run_dir)
     assert status["state"] == "done" and status["resumable"] is True
-    state = runs.FileCheckpointer.of_run(run_dir).load()
+    state = FileCheckpointer.of_run(run_dir).load()
     assert state["counters"]["env_steps"] == 100
     assert [r["env_steps"] for r in state["modules"]["evaluator"]["records"]] == [0, 100]
     assert json.loads((run_dir / "run.json").read_text())["spec"]["method"] == "gail"

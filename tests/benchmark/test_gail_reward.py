@@ -1,5 +1,6 @@
-"""GAIL's reward and advantage path on hand-computed numbers: GAE over whole truncated
-episodes, per-rollout reward standardisation, the value function's explained variance."""
+"""GAIL's reward and advantage path on hand-computed numbers: the imitation reward's sign,
+its clipping and scaling, GAE over whole truncated episodes, per-rollout reward
+standardisation, the value function's explained variance."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from benchmark.methods import gail
 
@@ -117,3 +119,33 @@ def test_rollout_advantages_of_more_episodes_than_steps_and_longer_ones() -> Non
                                                     no, no, 0.9, 0.7)
         np.testing.assert_allclose(advantages[e], expected)
         np.testing.assert_allclose(returns[e], expected_returns)
+
+
+# --- the generator's reward: sign, clipping, scaling ------------------------------------------
+
+
+def test_the_imitation_reward_is_minus_log_one_minus_d_by_hand() -> None:
+    from benchmark.core.discriminator import imitation_reward_from_logits
+
+    logits = torch.tensor([0.0, 2.0, -2.0, 40.0])
+    # D = sigmoid(l): 0.5, 0.8808, 0.1192; -log(1 - D) = log 2, 2.1269, 0.1269; softplus(40)
+    # = 40 (no overflow where 1 - D underflows).
+    expected = [math.log(2.0), math.log(1 + math.e ** 2), math.log(1 + math.e ** -2), 40.0]
+    assert imitation_reward_from_logits(logits).tolist() == pytest.approx(expected, rel=1e-6)
+    # The sign: a transition the discriminator takes for a demonstration's pays more.
+    assert (imitation_reward_from_logits(logits[:3]) > 0).all()
+
+
+def test_the_generator_reward_is_clipped_then_standardised_by_hand() -> None:
+    from benchmark.methods.gail import GAILConfig, generator_rewards
+
+    raw = np.array([1.0, 2.0, 3.0, 20.0])
+    clipped, rewards = generator_rewards(raw, GAILConfig(max_imitation_reward=10.0,
+                                                         normalize_rewards=False))
+    assert clipped.tolist() == [1.0, 2.0, 3.0, 10.0] and rewards.tolist() == clipped.tolist()
+    clipped, rewards = generator_rewards(raw, GAILConfig(max_imitation_reward=10.0,
+                                                         normalize_rewards=True))
+    # Clipped first: [1, 2, 3, 10], mean 4, population std sqrt(50 / 4) = 3.5355.
+    assert clipped.tolist() == [1.0, 2.0, 3.0, 10.0]
+    assert rewards.tolist() == pytest.approx([-0.848528, -0.565685, -0.282843, 1.697056],
+                                             abs=1e-6)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmark import leaderboard
+from benchmark.study import leaderboard_entry
 from benchmark.study.spec import load_study_spec, parse_study_spec, study_spec_toml
 
 # Build with this environment's setuptools where it has one (fast, offline); otherwise in
@@ -49,7 +49,7 @@ def test_a_spec_written_in_code_reads_back_equal(tmp_path: Path) -> None:
 def test_an_entry_runs_the_profile_protocol_with_its_method_only(tmp_path: Path) -> None:
     profile = tmp_path / "tiny.toml"
     profile.write_text(TINY_PROFILE)
-    spec = leaderboard.entry_spec("ddpg-her", profile=profile)
+    spec = leaderboard_entry.entry_spec("ddpg-her", profile=profile)
     base = load_study_spec(profile)
     assert list(spec.methods) == ["ddpg-her"] and spec.name == base.name
     assert (spec.tasks, spec.seeds, spec.budget_env_steps, spec.evaluation) == \
@@ -118,9 +118,9 @@ def test_a_dry_run_prints_the_plan_and_trains_nothing(tmp_path: Path, monkeypatc
 def test_a_method_without_demos_plans_one_cell_per_task(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
     (tmp_path / "tinypush.toml").write_text(TINY_PUSH)
-    plan = leaderboard.plan_entry("ddpg-her-bc", profile="tinypush.toml", root="e")
+    plan = leaderboard_entry.plan_entry("ddpg-her-bc", profile="tinypush.toml", root="e")
     assert (plan.cells, plan.runs) == ((("Push", "expert"), ("Push", "poor")), 2)
-    plan = leaderboard.plan_entry("ddpg-her", profile="tinypush.toml", root="e")
+    plan = leaderboard_entry.plan_entry("ddpg-her", profile="tinypush.toml", root="e")
     assert (plan.cells, plan.runs, plan.uses_demos) == ((("Push", None),), 1, False)
 
 

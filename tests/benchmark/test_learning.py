@@ -12,7 +12,7 @@ import time
 import pytest
 
 import tasks
-from benchmark.evaluation import EvaluationConfig
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.methods import get_method
 
 pytestmark = pytest.mark.slow

@@ -12,10 +12,13 @@ import pytest
 import torch
 
 import tasks
-from benchmark import runs
 from benchmark.common.seeding import evaluation_seeds
+from benchmark.core.evaluation import run_test_episodes
 from benchmark.core.policy import PolicyFileError, file_sha256, load_policy
-from benchmark.evaluation import run_test_episodes
+from benchmark.run import train as run_train
+from benchmark.run.directory import PROGRESS_FILE, read_curve, read_progress
+from benchmark.run.spec import RunSpec
+from benchmark.run.train import train_run
 
 TINY_DDPG = {"hidden_sizes": (8,), "batch_size": 8, "updates_per_cycle": 1}
 TINY_GAIL = {"hidden_sizes": (16,), "num_envs": 2, "episodes_per_env": 1, "update_epochs": 1,
@@ -34,11 +37,11 @@ SPECS = {
 }
 
 
-def _train(tmp_path: Path, monkeypatch, name: str, keep=(100,)) -> tuple[runs.RunSpec, Path]:
+def _train(tmp_path: Path, monkeypatch, name: str, keep=(100,)) -> tuple[RunSpec, Path]:
     monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
-    spec = runs.RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS[name])
+    spec = RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS[name])
     directory = tmp_path / name
-    runs.train_run(spec, directory, progress=False, keep_policies_at=keep)
+    train_run(spec, directory, progress=False, keep_policies_at=keep)
     return spec, directory
 
 
@@ -49,7 +52,7 @@ def test_a_kept_policy_replays_its_recorded_evaluation(tmp_path, monkeypatch, na
     kept = {entry["label"]: entry for entry in record["policies"]}
     expected = {"100", "final"} if spec.budget_env_steps else {"final"}
     assert set(kept) == expected
-    curve = {r.env_steps: r for r in runs.read_curve(directory)}
+    curve = {r.env_steps: r for r in read_curve(directory)}
     for entry in kept.values():
         path = directory / entry["file"]
         assert entry["sha256"] == file_sha256(path) and entry["bytes"] == path.stat().st_size
@@ -65,7 +68,7 @@ def test_a_kept_policy_replays_its_recorded_evaluation(tmp_path, monkeypatch, na
 
 
 def test_policies_are_not_part_of_the_run_identity() -> None:
-    spec = runs.RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS["ddpg-her"])
+    spec = RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS["ddpg-her"])
     assert "keep_policies_at" not in spec.to_dict()
 
 
@@ -98,13 +101,13 @@ def test_a_changed_or_foreign_file_is_refused(tmp_path, monkeypatch) -> None:
 
 def test_a_resumed_run_keeps_each_policy_once(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
-    spec = runs.RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS["ddpg-her"])
+    spec = RunSpec(seed=3, eval_every_env_steps=100, eval_episodes=4, **SPECS["ddpg-her"])
     whole = tmp_path / "whole"
-    runs.train_run(spec, whole, progress=False, keep_policies_at=(100,))
+    train_run(spec, whole, progress=False, keep_policies_at=(100,))
     split = tmp_path / "split"
-    runs.train_run(spec, split, progress=False, keep_policies_at=(100,),
+    train_run(spec, split, progress=False, keep_policies_at=(100,),
                    on_record=lambda record: record.env_steps >= 100)  # stop at 100: resumable
-    runs.train_run(spec, split, progress=False, keep_policies_at=(100,))
+    train_run(spec, split, progress=False, keep_policies_at=(100,))
     listed = [json.loads((d / "run.json").read_text())["policies"] for d in (whole, split)]
     assert [e["label"] for e in listed[1]] == ["100", "final"]
     assert [(e["label"], e["sha256"]) for e in listed[0]] == [
@@ -119,7 +122,7 @@ def test_evaluate_gives_the_recorded_success_and_names_what_is_missing(
     from benchmark.cli import main
 
     _, directory = _train(tmp_path, monkeypatch, "ddpg-her")
-    curve = {r.env_steps: r for r in runs.read_curve(directory)}
+    curve = {r.env_steps: r for r in read_curve(directory)}
     assert main(["evaluate", str(directory), "--at", "100"]) == 0
     out = capsys.readouterr().out
     assert (f"policy 100 (100 env steps) on Reach: success {curve[100].success_rate:.2f} over 4 "
@@ -189,24 +192,24 @@ def test_a_video_of_an_unknown_format_is_refused_before_anything_runs(tmp_path) 
 
 
 def test_the_progress_file_moves_between_evaluations(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(runs, "PROGRESS_EVERY_S", 0.0)
+    monkeypatch.setattr(run_train, "PROGRESS_EVERY_S", 0.0)
     progress = []
-    original = runs.atomic_write_json
+    original = run_train.atomic_write_json
 
     def spy(path, data):
-        if Path(path).name == runs.PROGRESS_FILE:
+        if Path(path).name == PROGRESS_FILE:
             progress.append(data["env_steps"])
         original(path, data)
 
-    monkeypatch.setattr(runs, "atomic_write_json", spy)
-    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=400,
+    monkeypatch.setattr(run_train, "atomic_write_json", spy)
+    spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=400,
                         config_overrides=TINY_DDPG, eval_every_env_steps=200, eval_episodes=1)
-    runs.train_run(spec, tmp_path / "run", progress=False)
+    train_run(spec, tmp_path / "run", progress=False)
     # Reach: 2 episodes of 50 steps a cycle, evaluations every 200 env steps: the file
     # heard of every cycle, evaluations (0, 200, 400) or not (100, 300).
     assert progress == [0, 100, 200, 300, 400]
-    assert [r.env_steps for r in runs.read_curve(tmp_path / "run")] == [0, 200, 400]
-    assert runs.read_progress(tmp_path / "run") == 400
+    assert [r.env_steps for r in read_curve(tmp_path / "run")] == [0, 200, 400]
+    assert read_progress(tmp_path / "run") == 400
 
 
 def test_an_mp4_is_written_whole(tmp_path) -> None:

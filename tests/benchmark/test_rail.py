@@ -10,8 +10,8 @@ import torch
 
 import tasks
 from benchmark.core.config import config_to_dict
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.core.replay import EpisodeArrays, EpisodeReplayBuffer, sample_her_transitions
-from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import rail
 from benchmark.methods.registry import get_method, method_names
 from tasks.demonstrator import expert_policy, run_episode

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from benchmark import results
-from benchmark.evaluation import EvaluationRecord
+from benchmark.core.evaluation import EvaluationRecord
+from benchmark.report import results
 
 
 def _record(env_steps: int, episodes: int) -> EvaluationRecord:

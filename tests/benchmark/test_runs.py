@@ -8,10 +8,18 @@ from pathlib import Path
 import pytest
 
 import tasks
-from benchmark import runs
 from benchmark.cli import main
-from benchmark.evaluation import EvaluationConfig
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.methods.registry import get_method
+from benchmark.run.checkpoint import FileCheckpointer
+from benchmark.run.directory import read_status
+from benchmark.run.spec import RunSpec
+from benchmark.run.train import (
+    ALLOW_DIRTY_ENV,
+    UncommittedCodeError,
+    check_code_committed,
+    train_run,
+)
 
 EVALUATION = EvaluationConfig(every_env_steps=1000, episodes=3)
 SMALL = {"hidden_sizes": (32, 32), "batch_size": 32, "updates_per_cycle": 5}
@@ -53,7 +61,7 @@ class Recorder:
         self.resumed_at.append(env_steps)
 
 
-class CountingCheckpointer(runs.FileCheckpointer):
+class CountingCheckpointer(FileCheckpointer):
     """A file checkpointer that notes the env steps of each save and can die just after
     one (as a process killed right after writing that checkpoint)."""
 
@@ -74,7 +82,7 @@ def _curve(records) -> list[dict]:
 
 
 def _train(method: str, checkpointer, recorder=None):
-    config = runs.RunSpec(method=method, task="Reach", seed=3, budget_env_steps=3000,
+    config = RunSpec(method=method, task="Reach", seed=3, budget_env_steps=3000,
                           demo_level=None, config_overrides=SMALL).method_config()
     return get_method(method).train(lambda: tasks.make("Reach"), None, 3000, 3, config,
                                     evaluation=EVALUATION, recorder=recorder,
@@ -107,39 +115,39 @@ def test_resumed_run_equals_the_uninterrupted_run(tmp_path: Path) -> None:
 
 
 def test_train_run_writes_a_run_directory_and_refuses_another_spec(tmp_path: Path) -> None:
-    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=1000,
+    spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=1000,
                         config_overrides=SMALL, eval_every_env_steps=500, eval_episodes=2)
-    result = runs.train_run(spec, tmp_path, progress=False)
+    result = train_run(spec, tmp_path, progress=False)
     assert not result.already_done
     assert [r.env_steps for r in result.records] == [0, 500, 1000]
     recorded = json.loads((tmp_path / "run.json").read_text())
     assert recorded["run_id"] == spec.run_id
     assert recorded["method_config"]["hidden_sizes"] == [32, 32]
     assert "git" in json.dumps(recorded["provenance"])
-    assert runs.read_status(tmp_path)["state"] == "done"
-    again = runs.train_run(spec, tmp_path, progress=False)
+    assert read_status(tmp_path)["state"] == "done"
+    again = train_run(spec, tmp_path, progress=False)
     assert again.already_done and _curve(again.records) == _curve(result.records)
-    other = runs.RunSpec(method="ddpg-her", task="Reach", seed=1, budget_env_steps=1000)
+    other = RunSpec(method="ddpg-her", task="Reach", seed=1, budget_env_steps=1000)
     with pytest.raises(ValueError, match=r"holds another run.*seed"):
-        runs.train_run(other, tmp_path, progress=False)
+        train_run(other, tmp_path, progress=False)
     assert not list(tmp_path.glob(".*"))  # no temp files left behind
 
 
 def test_bad_specs_and_checkpoints_are_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="needs demonstrations"):
-        runs.RunSpec(method="rail", task="Push", seed=0, budget_env_steps=10)
+        RunSpec(method="rail", task="Push", seed=0, budget_env_steps=10)
     with pytest.raises(ValueError, match="uses no demonstrations"):
-        runs.RunSpec(method="ddpg-her", task="Push", seed=0, budget_env_steps=10,
+        RunSpec(method="ddpg-her", task="Push", seed=0, budget_env_steps=10,
                      demo_level="poor")
     with pytest.raises(ValueError, match="unknown method"):
-        runs.RunSpec(method="nope", task="Push", seed=0, budget_env_steps=10)
+        RunSpec(method="nope", task="Push", seed=0, budget_env_steps=10)
     with pytest.raises(ValueError, match="not_a_field"):
-        runs.RunSpec(method="ddpg-her", task="Push", seed=0, budget_env_steps=10,
+        RunSpec(method="ddpg-her", task="Push", seed=0, budget_env_steps=10,
                      config_overrides={"not_a_field": 1}).method_config()
     broken = tmp_path / "checkpoint.pt"
     broken.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="unreadable checkpoint"):
-        runs.FileCheckpointer(broken).load()
+        FileCheckpointer(broken).load()
 
 
 def test_cli_lists_methods_and_trains(tmp_path: Path, capsys) -> None:
@@ -163,8 +171,9 @@ def test_run_id_follows_the_resolved_method_config(monkeypatch) -> None:
     """A change of a method's defaults is a new run (not one the study thinks is done)."""
     import dataclasses
 
+    from benchmark.core.config import config_to_dict
     from benchmark.methods.registry import get_method
-    from benchmark.runs import RunSpec, config_to_dict, recorded_run_id
+    from benchmark.run.spec import RunSpec, recorded_run_id
 
     spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=100)
     before = spec.run_id
@@ -182,7 +191,7 @@ def test_run_id_follows_the_resolved_method_config(monkeypatch) -> None:
 
 
 def test_stale_temp_files_of_atomic_writes_are_removed(tmp_path) -> None:
-    from benchmark.runs import remove_stale_temp_files
+    from benchmark.run.directory import remove_stale_temp_files
 
     (tmp_path / "status.json").write_text("{}")
     stale = [tmp_path / ".status.json.k3j2h1g0", tmp_path / ".curve.jsonl.abcdefgh"]
@@ -197,24 +206,24 @@ def test_stale_temp_files_of_atomic_writes_are_removed(tmp_path) -> None:
 def test_uncommitted_code_is_refused_unless_allowed(tmp_path: Path, monkeypatch) -> None:
     from benchmark.common import provenance
 
-    monkeypatch.delenv(runs.ALLOW_DIRTY_ENV, raising=False)
+    monkeypatch.delenv(ALLOW_DIRTY_ENV, raising=False)
     monkeypatch.setattr(provenance, "uncommitted_code", lambda: ["benchmark/core/ddpg.py"])
-    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=100,
+    spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=100,
                         config_overrides=SMALL, eval_every_env_steps=100, eval_episodes=1)
-    with pytest.raises(runs.UncommittedCodeError, match=r"ddpg\.py.*--allow-dirty"):
-        runs.train_run(spec, tmp_path, progress=False)
+    with pytest.raises(UncommittedCodeError, match=r"ddpg\.py.*--allow-dirty"):
+        train_run(spec, tmp_path, progress=False)
     assert not (tmp_path / "run.json").exists()  # nothing recorded
-    assert not runs.train_run(spec, tmp_path, progress=False, allow_dirty=True).already_done
+    assert not train_run(spec, tmp_path, progress=False, allow_dirty=True).already_done
     monkeypatch.setattr(provenance, "uncommitted_code", lambda: [])
-    runs.check_code_committed()  # a clean tree passes
+    check_code_committed()  # a clean tree passes
     monkeypatch.setattr(provenance, "uncommitted_code", lambda: None)
-    runs.check_code_committed()  # no git: nothing to compare, nothing refused
+    check_code_committed()  # no git: nothing to compare, nothing refused
 
 
 def test_a_resumed_run_keeps_each_segments_provenance(tmp_path: Path, monkeypatch) -> None:
     from benchmark.common import provenance
 
-    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=1000,
+    spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=1000,
                         config_overrides=SMALL, eval_every_env_steps=500, eval_episodes=1)
     commits = iter(["first", "second"])
     real_collect = provenance.collect
@@ -225,11 +234,11 @@ def test_a_resumed_run_keeps_each_segments_provenance(tmp_path: Path, monkeypatc
         return facts
 
     monkeypatch.setattr(provenance, "collect", collect)
-    first = runs.train_run(spec, tmp_path, progress=False,
+    first = train_run(spec, tmp_path, progress=False,
                            on_record=lambda r: r.env_steps >= 500)
     assert first.stopped_early and first.resumed_from_env_steps is None
     seen: list[int] = []
-    second = runs.train_run(spec, tmp_path, progress=False,
+    second = train_run(spec, tmp_path, progress=False,
                             on_record=lambda r: seen.append(r.env_steps))
     assert seen == [1000]  # the resumed run trained on from its checkpoint at 500
     assert second.resumed_from_env_steps == 500
@@ -241,13 +250,14 @@ def test_a_resumed_run_keeps_each_segments_provenance(tmp_path: Path, monkeypatc
     assert [s["resumed_from_env_steps"] for s in segments] == [None, 500]
     assert segments[1]["from_wall_s"] > 0.0
     assert recorded["provenance"]["git"]["commit"] == "first"
-    assert runs.read_status(tmp_path)["state"] == "done"
+    assert read_status(tmp_path)["state"] == "done"
 
 
 def test_an_option_added_at_its_neutral_value_keeps_recorded_runs_identity() -> None:
     """A record written before ``discriminator_agent_actions`` existed is the run today's
     default config plans; the option set to anything else is another run."""
-    from benchmark.runs import RunSpec, config_to_dict, recorded_run_id
+    from benchmark.core.config import config_to_dict
+    from benchmark.run.spec import RunSpec, recorded_run_id
 
     spec = RunSpec(method="rail", task="Push", seed=0, budget_env_steps=100,
                    demo_level="expert")
@@ -263,7 +273,7 @@ def test_an_option_added_at_its_neutral_value_keeps_recorded_runs_identity() -> 
 
 
 def test_run_directories_are_found_and_read_in_one_place(tmp_path: Path) -> None:
-    from benchmark.runs import find_run_directories, read_run_record
+    from benchmark.run.directory import find_run_directories, read_run_record
 
     for name in ("b/run", "a/run"):
         (tmp_path / name).mkdir(parents=True)
@@ -281,4 +291,4 @@ def test_run_directories_are_found_and_read_in_one_place(tmp_path: Path) -> None
     package = Path(__file__).resolve().parents[2] / "benchmark"
     finders = [str(p.relative_to(package)) for p in package.rglob("*.py")
                if 'rglob("run.json")' in p.read_text()]
-    assert finders == ["runs.py"]
+    assert finders == ["run/directory.py"]

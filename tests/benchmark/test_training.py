@@ -10,8 +10,8 @@ import pytest
 import tasks
 from benchmark.common.seeding import training_episode_seed
 from benchmark.core.config import DDPGConfig
+from benchmark.core.evaluation import EvaluationConfig
 from benchmark.core.training import OffPolicyRun, as_episode_arrays
-from benchmark.evaluation import EvaluationConfig
 from benchmark.methods import get_method
 from benchmark.methods.ddpg_her_bc import DDPGHERBCConfig
 from tasks.demonstrator import expert_policy, run_episode

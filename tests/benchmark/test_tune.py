@@ -10,10 +10,19 @@ from pathlib import Path
 
 import pytest
 
-from benchmark import runs, tune
+from benchmark.cli.tune import study_main
+from benchmark.common.seeding import TUNING_SEED_MIN
 from benchmark.core.config import config_to_dict
 from benchmark.methods import registry
 from benchmark.methods.registry import get_method, method_names
+from benchmark.run import train as run_train
+from benchmark.run.directory import read_curve, read_status
+from benchmark.run.spec import RunSpec
+from benchmark.run.train import NonFiniteLossError
+from benchmark.study.tuned_params import load_tuned_params
+from benchmark.tune.output import toml_dumps
+from benchmark.tune.search import TuneConfig, objective_value, reference_params, search_space_for
+from benchmark.tune.study import StudyMismatchError, describe_storage, open_storage, tune
 
 requires_optuna = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
                                      reason="needs the 'tune' extra (optuna)")
@@ -25,16 +34,16 @@ TINY = {"method": "ddpg-her", "task": "Reach", "budget_env_steps": 200,
         "base_overrides": SMALL}
 
 
-def _config(tmp_path: Path, **changes) -> tune.TuneConfig:
-    return tune.TuneConfig(**{**TINY, "out_dir": tmp_path / "out",
+def _config(tmp_path: Path, **changes) -> TuneConfig:
+    return TuneConfig(**{**TINY, "out_dir": tmp_path / "out",
                               "tuned_root": tmp_path / "tuned", **changes})
 
 
-def _study(config: tune.TuneConfig):
+def _study(config: TuneConfig):
     import optuna
 
     return optuna.load_study(study_name=config.resolved_study_name,
-                             storage=tune.open_storage(config.resolved_storage))
+                             storage=open_storage(config.resolved_storage))
 
 
 def _demo_level(method: str) -> str | None:
@@ -65,13 +74,13 @@ def _corner_trials(space) -> list:
 def test_search_spaces_give_valid_configs_for_every_method(method: str) -> None:
     import optuna
 
-    space = tune.search_space_for(method)
+    space = search_space_for(method)
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
     trials = [study.ask() for _ in range(8)] + _corner_trials(space)
     for trial in trials:
         overrides = space(trial)
         assert overrides
-        config = runs.RunSpec(method=method, task="Push", seed=tune.TUNING_SEED_MIN,
+        config = RunSpec(method=method, task="Push", seed=TUNING_SEED_MIN,
                               budget_env_steps=0, demo_level=_demo_level(method),
                               config_overrides=overrides).method_config()
         as_dict = config_to_dict(config)
@@ -86,7 +95,7 @@ def test_ablations_search_only_the_fields_their_switches_use() -> None:
     import optuna
 
     def names(method: str) -> set[str]:
-        return set(tune.search_space_for(method)(optuna.create_study().ask()))
+        return set(search_space_for(method)(optuna.create_study().ask()))
 
     vr = {"imitation_weight_max", "imitation_weight_min"}
     assert vr | {"demo_batch_size", "discriminator"} <= names("rail")
@@ -105,7 +114,7 @@ def test_ddpg_based_methods_search_the_core_alike_and_gail_keeps_its_discriminat
 
     def distributions(method: str) -> dict:
         trial = optuna.create_study().ask()
-        tune.search_space_for(method)(trial)
+        search_space_for(method)(trial)
         return trial.distributions
 
     reference = distributions("ddpg-her")
@@ -113,9 +122,9 @@ def test_ddpg_based_methods_search_the_core_alike_and_gail_keeps_its_discriminat
         for name in ("actor_lr", "critic_lr"):
             assert distributions(method)[name] == reference[name]
     # Overrides replace whole top-level fields: GAIL's D table keeps its own penalty (1, not 10).
-    trial = optuna.trial.FixedTrial({**tune.reference_params("gail"), "discriminator.lr": 5e-4})
-    overrides = tune.search_space_for("gail")(trial)
-    config = runs.RunSpec(method="gail", task="Push", seed=tune.TUNING_SEED_MIN,
+    trial = optuna.trial.FixedTrial({**reference_params("gail"), "discriminator.lr": 5e-4})
+    overrides = search_space_for("gail")(trial)
+    config = RunSpec(method="gail", task="Push", seed=TUNING_SEED_MIN,
                           budget_env_steps=0, demo_level="expert",
                           config_overrides=overrides).method_config()
     defaults = get_method("gail").config_type()
@@ -124,7 +133,7 @@ def test_ddpg_based_methods_search_the_core_alike_and_gail_keeps_its_discriminat
 
 def test_a_method_without_a_search_space_is_a_clear_error(monkeypatch) -> None:
     class Bare:
-        config_type = tune.TuneConfig  # any dataclass: never trained here
+        config_type = TuneConfig  # any dataclass: never trained here
         uses_demos = False
 
         def train(self, *args, **kwargs):
@@ -132,9 +141,9 @@ def test_a_method_without_a_search_space_is_a_clear_error(monkeypatch) -> None:
 
     monkeypatch.setitem(registry._REGISTRY, "bare", Bare())
     with pytest.raises(ValueError, match="method 'bare' declares no search space"):
-        tune.search_space_for("bare")
+        search_space_for("bare")
     with pytest.raises(ValueError, match="unknown method"):
-        tune.search_space_for("no-such-method")
+        search_space_for("no-such-method")
 
 
 # ----- config --------------------------------------------------------------------------------
@@ -154,20 +163,20 @@ def test_tuning_seeds_must_lie_outside_the_evaluation_seeds(tmp_path: Path) -> N
 
 def test_objective_is_the_mean_of_the_last_evaluations_over_seeds() -> None:
     # seed A: last 3 of [0, .5, 1, .5] -> 2/3; seed B has only 2 evaluations -> 0.125.
-    value = tune.objective_value([[0.0, 0.5, 1.0, 0.5], [0.0, 0.25]], last_evaluations=3)
+    value = objective_value([[0.0, 0.5, 1.0, 0.5], [0.0, 0.25]], last_evaluations=3)
     assert value == pytest.approx((2 / 3 + 0.125) / 2)
     with pytest.raises(ValueError, match="at least one evaluation"):
-        tune.objective_value([[0.5], []])
+        objective_value([[0.5], []])
 
 
 @requires_optuna
 def test_storage_is_a_journal_file_or_an_rdb_url(tmp_path: Path) -> None:
     import optuna
 
-    assert isinstance(tune.open_storage(tmp_path / "j.log"), optuna.storages.JournalStorage)
-    rdb = tune.open_storage(f"sqlite:///{tmp_path / 'tune.db'}")
+    assert isinstance(open_storage(tmp_path / "j.log"), optuna.storages.JournalStorage)
+    rdb = open_storage(f"sqlite:///{tmp_path / 'tune.db'}")
     assert isinstance(rdb, optuna.storages.RDBStorage)
-    masked = tune.describe_storage("postgresql://tuner:secret@db.example/optuna")
+    masked = describe_storage("postgresql://tuner:secret@db.example/optuna")
     assert "secret" not in masked and "tuner" in masked and "db.example" in masked
     config = _config(tmp_path)
     assert config.resolved_storage == str(tmp_path / "out" / "ddpg-her-Reach" / "journal.log")
@@ -179,15 +188,15 @@ def test_a_study_writes_the_best_params_and_a_rerun_continues_it(tmp_path: Path)
     from optuna.trial import TrialState
 
     config = _config(tmp_path, trials=2)
-    result = tune.tune(config, progress=False, command=["pytest"])
+    result = tune(config, progress=False, command=["pytest"])
     study = _study(config)
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2
     first_params = [t.params for t in study.trials]
     for trial in study.trials:  # each trial's value is its run's curve, as the protocol says
-        curve = runs.read_curve(config.trial_directory(trial.number) / "seed10000")
+        curve = read_curve(config.trial_directory(trial.number) / "seed10000")
         assert [r.env_steps for r in curve] == [0, 100, 200]
         assert trial.intermediate_values == {i: r.success_rate for i, r in enumerate(curve)}
-        assert trial.value == pytest.approx(tune.objective_value([[r.success_rate
+        assert trial.value == pytest.approx(objective_value([[r.success_rate
                                                                    for r in curve]]))
     document = tomllib.loads(result.tuned_file.read_text())
     assert result.tuned_file == tmp_path / "tuned" / "Reach" / "ddpg-her.toml"
@@ -198,36 +207,36 @@ def test_a_study_writes_the_best_params_and_a_rerun_continues_it(tmp_path: Path)
     assert document["tuning"]["trials_complete"] == 2
     assert document["tuning"]["seeds"] == [10_000]
     assert document["tuning"]["provenance"]["command"] == "pytest"
-    assert tune.load_tuned_params("Reach", "ddpg-her", root=tmp_path / "tuned") \
+    assert load_tuned_params("Reach", "ddpg-her", root=tmp_path / "tuned") \
         == study.best_params
     assert result.importance_plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert set(result.importances) == set(study.best_params)
 
-    again = tune.tune(config, progress=False)  # the study is complete: nothing is redone
+    again = tune(config, progress=False)  # the study is complete: nothing is redone
     assert len(_study(config).trials) == 2
     assert again.best_params == result.best_params
     assert not config.trial_directory(2).exists()
 
-    more = tune.tune(dataclasses.replace(config, trials=3), progress=False)
+    more = tune(dataclasses.replace(config, trials=3), progress=False)
     trials = _study(config).trials
     assert [t.number for t in trials] == [0, 1, 2] and more.trials_complete == 3
     assert [t.params for t in trials[:2]] == first_params
 
-    with pytest.raises(tune.StudyMismatchError, match=r"budget_env_steps=200"):
-        tune.tune(dataclasses.replace(config, budget_env_steps=300), progress=False)
+    with pytest.raises(StudyMismatchError, match=r"budget_env_steps=200"):
+        tune(dataclasses.replace(config, budget_env_steps=300), progress=False)
 
 
 @requires_optuna
 def test_a_resumed_study_samples_what_an_unbroken_one_does(tmp_path: Path) -> None:
     resumed = _config(tmp_path / "a", trials=1)
-    tune.tune(resumed, progress=False)
-    tune.tune(dataclasses.replace(resumed, trials=2), progress=False)
+    tune(resumed, progress=False)
+    tune(dataclasses.replace(resumed, trials=2), progress=False)
     unbroken = _config(tmp_path / "b", trials=2)
-    tune.tune(unbroken, progress=False)
+    tune(unbroken, progress=False)
     assert [t.params for t in _study(resumed).trials] \
         == [t.params for t in _study(unbroken).trials]
     other = _config(tmp_path / "c", trials=1, sampler_seed=1)
-    tune.tune(other, progress=False)
+    tune(other, progress=False)
     assert _study(other).trials[0].params != _study(unbroken).trials[0].params
 
 
@@ -238,36 +247,36 @@ def test_the_pruner_stops_a_trial_which_is_recorded_as_pruned(tmp_path: Path) ->
 
     config = _config(tmp_path, trials=1, seeds=(10_000, 10_001))
     # No success rate reaches 1.1: pruned at its first report.
-    result = tune.tune(config, progress=False,
+    result = tune(config, progress=False,
                        pruner=optuna.pruners.ThresholdPruner(lower=1.1))
     (trial,) = _study(config).trials
     assert trial.state == TrialState.PRUNED and list(trial.intermediate_values) == [0]
     first_seed = config.trial_directory(0) / "seed10000"
-    assert [r.env_steps for r in runs.read_curve(first_seed)] == [0]  # training stopped
-    assert runs.read_status(first_seed)["state"] == "running"  # stopped early, not done
+    assert [r.env_steps for r in read_curve(first_seed)] == [0]  # training stopped
+    assert read_status(first_seed)["state"] == "running"  # stopped early, not done
     assert not (config.trial_directory(0) / "seed10001").exists()  # nor run the next seed
     assert (result.trials_pruned, result.trials_complete, result.tuned_file) == (1, 0, None)
     assert not (tmp_path / "tuned").exists()
-    tune.tune(config, progress=False)  # a pruned trial counts toward the budget
+    tune(config, progress=False)  # a pruned trial counts toward the budget
     assert len(_study(config).trials) == 1
 
 
 @requires_optuna
 def test_a_trial_whose_losses_diverge_scores_zero(tmp_path: Path, monkeypatch) -> None:
-    real_check = runs.check_finite_losses
+    real_check = run_train.check_finite_losses
 
     def nan_at_100_steps(record) -> None:  # as if a loss had become NaN by env step 100
         if record.env_steps == 100:
-            raise runs.NonFiniteLossError("non-finite critic_loss at env step 100")
+            raise NonFiniteLossError("non-finite critic_loss at env step 100")
         real_check(record)
 
-    monkeypatch.setattr(runs, "check_finite_losses", nan_at_100_steps)
+    monkeypatch.setattr(run_train, "check_finite_losses", nan_at_100_steps)
     config = _config(tmp_path, trials=1)
-    result = tune.tune(config, progress=False)
+    result = tune(config, progress=False)
     (trial,) = _study(config).trials
     assert trial.value == 0.0 and "seed10000: non-finite" in trial.user_attrs["diverged"]
     assert (result.trials_complete, result.trials_diverged) == (1, 1)
-    assert runs.read_status(config.trial_directory(0) / "seed10000")["state"] == "failed"
+    assert read_status(config.trial_directory(0) / "seed10000")["state"] == "failed"
 
 
 @requires_optuna
@@ -275,13 +284,13 @@ def test_the_command_line_runs_a_study(tmp_path: Path, capsys) -> None:
     argv = ["--method", "ddpg-her", "--task", "Reach", "--trials", "1", "--steps", "100",
             "--eval-every", "100", "--eval-episodes", "1", "--seeds", "10000",
             "--out", str(tmp_path / "out"), "--tuned-dir", str(tmp_path / "tuned"), "--quiet"]
-    assert tune.main(argv) == 0
+    assert study_main(argv) == 0
     output = capsys.readouterr().out
     assert "1 complete, 0 pruned" in output and "ddpg-her.toml" in output
-    params = tune.load_tuned_params("Reach", "ddpg-her", root=tmp_path / "tuned")
+    params = load_tuned_params("Reach", "ddpg-her", root=tmp_path / "tuned")
     assert set(params) == {"actor_lr", "critic_lr", "batch_size", "polyak", "noise_std",
                            "random_action_probability"}
-    assert tune.main([*argv[:4], "--seeds", "3"]) == 2
+    assert study_main([*argv[:4], "--seeds", "3"]) == 2
     assert "tuning seeds must be >= 10000" in capsys.readouterr().err
 
 
@@ -303,18 +312,18 @@ def test_tuned_files_round_trip_and_bad_ones_name_the_file_and_field(tmp_path: P
         "method": "rail", "task": "Push", "demo_levels": ["poor"], "none_is_left_out": None,
         "optuna_params": {"discriminator.lr": 3e-4}, "empty": {},
         "note": 'quotes " and \\ and ü', "best_value": math.inf}}
-    text = tune._toml_dumps(document)
+    text = toml_dumps(document)
     path = _write(tmp_path, "rail-poor.toml", text)
     del document["tuning"]["none_is_left_out"]
     assert tomllib.loads(text) == document
-    assert tune.load_tuned_params("Push", "rail", "poor", root=tmp_path) == params
+    assert load_tuned_params("Push", "rail", "poor", root=tmp_path) == params
 
     with pytest.raises(FileNotFoundError,
                        match=r"no file .*rail-expert\.toml or .*/rail\.toml.*nox -s tune"):
-        tune.load_tuned_params("Push", "rail", "expert", root=tmp_path)
+        load_tuned_params("Push", "rail", "expert", root=tmp_path)
     with pytest.raises(ValueError, match=r"tuning\.demo_levels.*'poor'"):
         _write(tmp_path, "rail-good.toml", text)
-        tune.load_tuned_params("Push", "rail", "good", root=tmp_path)
+        load_tuned_params("Push", "rail", "good", root=tmp_path)
     cases = {
         r"\[params\]: unknown config field\(s\) \['not_a_field'\]":
             text.replace("demo_batch_size = 64", "not_a_field = 64"),
@@ -326,30 +335,30 @@ def test_tuned_files_round_trip_and_bad_ones_name_the_file_and_field(tmp_path: P
     for message, bad_text in cases.items():
         _write(tmp_path, "rail-poor.toml", bad_text)
         with pytest.raises(ValueError, match=message) as error:
-            tune.load_tuned_params("Push", "rail", "poor", root=tmp_path)
+            load_tuned_params("Push", "rail", "poor", root=tmp_path)
         assert str(path) in str(error.value)
 
 
 def test_a_method_file_serves_every_level_and_a_transfer_file_another_task(
         tmp_path: Path) -> None:
     def document(tuning: dict) -> str:
-        return tune._toml_dumps({"schema_version": 1, "params": {"actor_lr": 2e-4},
+        return toml_dumps({"schema_version": 1, "params": {"actor_lr": 2e-4},
                                  "tuning": {"method": "rail", **tuning}})
 
     _write(tmp_path, "rail.toml", document({"task": "Push", "demo_levels": ["expert", "poor"]}))
     for level in ("expert", "good", "poor"):  # tuned over two levels: used at every level
-        assert tune.load_tuned_params("Push", "rail", level, root=tmp_path) == {"actor_lr": 2e-4}
+        assert load_tuned_params("Push", "rail", level, root=tmp_path) == {"actor_lr": 2e-4}
     # A level's own file wins over the method's.
     _write(tmp_path, "rail-good.toml", document({"task": "Push", "demo_levels": ["good"]})
            .replace("0.0002", "0.0005"))
-    assert tune.load_tuned_params("Push", "rail", "good", root=tmp_path) == {"actor_lr": 5e-4}
-    assert tune.load_tuned_params("Push", "rail", "poor", root=tmp_path) == {"actor_lr": 2e-4}
+    assert load_tuned_params("Push", "rail", "good", root=tmp_path) == {"actor_lr": 5e-4}
+    assert load_tuned_params("Push", "rail", "poor", root=tmp_path) == {"actor_lr": 2e-4}
     # Parameters tuned on Push, used on PickAndPlace: the file says both.
     moved = tmp_path / "PickAndPlace" / "rail.toml"
     moved.parent.mkdir()
     moved.write_text(document({"task": "Push", "applied_to_task": "PickAndPlace"}))
-    assert tune.load_tuned_params("PickAndPlace", "rail", "poor", root=tmp_path) \
+    assert load_tuned_params("PickAndPlace", "rail", "poor", root=tmp_path) \
         == {"actor_lr": 2e-4}
     moved.write_text(document({"task": "Push"}))
     with pytest.raises(ValueError, match=r"'tuning\.task'.*'Push', asked for 'PickAndPlace'"):
-        tune.load_tuned_params("PickAndPlace", "rail", "poor", root=tmp_path)
+        load_tuned_params("PickAndPlace", "rail", "poor", root=tmp_path)

@@ -1,4 +1,4 @@
-"""Carrying a tuning protocol's state across machines (benchmark.tune_state): a snapshot
+"""Carrying a tuning protocol's state across machines (benchmark.tune.state): a snapshot
 holds the storage and the finished runs only, and a restore puts them back without
 overwriting live state."""
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import optuna
 import pytest
 
-from benchmark import tune_state
-from benchmark.tune_cli import main
+from benchmark.cli.tune import main
+from benchmark.tune import state as tune_state
 
 
 def _run(directory: Path, state: str, curve: str) -> None:
@@ -83,8 +83,8 @@ def _curve(directory: Path, wall_s: float) -> None:
 def test_core_hours_count_every_attempt_even_of_runs_a_machine_lost(tmp_path) -> None:
     from types import SimpleNamespace
 
-    from benchmark.tune import ATTEMPT_WALL_ATTR
-    from benchmark.tune_report import trials_core_hours
+    from benchmark.tune.report import trials_core_hours
+    from benchmark.tune.search import ATTEMPT_WALL_ATTR
 
     def trial(directory: str, wall: float | None = None, state=optuna.trial.TrialState.FAIL,
               **attrs) -> SimpleNamespace:
@@ -107,7 +107,7 @@ def test_core_hours_count_every_attempt_even_of_runs_a_machine_lost(tmp_path) ->
 
 
 def test_a_requeued_trial_is_not_marked_surplus(tmp_path) -> None:
-    from benchmark.tune import _requeue
+    from benchmark.tune.study import _requeue
 
     study = optuna.create_study()
     study.enqueue_trial({"x": 1.0})

@@ -13,7 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from benchmark import runs, tune, tune_protocol
+from benchmark.run.directory import read_curve
+from benchmark.study.tuned_params import load_tuned_params
+from benchmark.tune import protocol as tune_protocol
+from benchmark.tune.search import ATTEMPT_WALL_ATTR, evaluations_per_run, reference_params, run_auc
+from benchmark.tune.study import open_storage
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
                                 reason="needs the 'tune' extra (optuna)")
@@ -66,7 +70,7 @@ def _worker(protocol: Path, storage: str, out: Path, index: int,
     env = {**os.environ, "MUJOCO_GL": "disable", "RAILBENCH_ALLOW_DIRTY": "1"}
     log = (out.parent / f"worker-{index}.log").open("w")
     return subprocess.Popen(
-        [sys.executable, "-m", "benchmark.tune_cli", "work", "--protocol", str(protocol),
+        [sys.executable, "-m", "benchmark.cli", "tune", "work", "--protocol", str(protocol),
          "--storage", storage, "--out", str(out), "--worker", str(index), *extra],
         stdout=log, stderr=subprocess.STDOUT, env=env)
 
@@ -77,7 +81,7 @@ def _study(protocol: Path, storage: str):
     config = tune_protocol.tune_config(tune_protocol.load_protocol(protocol), "ddpg-her",
                                        storage=storage)
     return optuna.load_study(study_name=config.resolved_study_name,
-                             storage=tune.open_storage(storage))
+                             storage=open_storage(storage))
 
 
 def _log(out: Path, index: int) -> str:
@@ -116,15 +120,15 @@ def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path) -> None
     params = [tuple(sorted(t.params.items())) for t in finished]
     assert len(set(params)) == 4  # no configuration ran twice
     assert study.trials[0].user_attrs["reference"]  # trial 0: the reference parameters
-    assert study.trials[0].params == tune.reference_params("ddpg-her")
+    assert study.trials[0].params == reference_params("ddpg-her")
     assert sum(bool(t.user_attrs.get("reference")) for t in study.trials) == 1  # enqueued once
     directories = [t.user_attrs["directory"] for t in finished]
     assert len(set(directories)) == 4
     for trial in finished:
-        curve = runs.read_curve(out / "ddpg-her-Reach" / trial.user_attrs["directory"]
+        curve = read_curve(out / "ddpg-her-Reach" / trial.user_attrs["directory"]
                                 / "seed10000")
         assert [r.env_steps for r in curve] == [0, 100, 200, 300]
-        assert trial.value == pytest.approx(tune.run_auc(
+        assert trial.value == pytest.approx(run_auc(
             [r.env_steps for r in curve], [r.success_rate for r in curve], 300))
 
 
@@ -139,7 +143,7 @@ def test_a_killed_worker_trial_is_failed_and_retried_and_nothing_finished_is_los
     first = _worker(protocol, storage, out, 0, *beat)
     victim_run = out / "ddpg-her-Reach" / "trial-0001" / "seed10000"
     deadline = time.monotonic() + 180
-    while not runs.read_curve(victim_run):  # trial 1 has begun training: kill mid-trial
+    while not read_curve(victim_run):  # trial 1 has begun training: kill mid-trial
         assert first.poll() is None and time.monotonic() < deadline, _log(out, 0)
         time.sleep(0.2)
     first.send_signal(signal.SIGKILL)
@@ -163,7 +167,7 @@ def test_a_killed_worker_trial_is_failed_and_retried_and_nothing_finished_is_los
     assert retry.user_attrs["directory"] == "trial-0001"
     assert not (out / "ddpg-her-Reach" / "trial-0002").exists()
     for seed in (10000, 10001):
-        curve = runs.read_curve(out / "ddpg-her-Reach" / "trial-0001" / f"seed{seed}")
+        curve = read_curve(out / "ddpg-her-Reach" / "trial-0001" / f"seed{seed}")
         assert sorted({r.env_steps for r in curve}) == [0, 100, 200, 300]
     assert "nothing left to run" in _log(out, 1)
 
@@ -225,13 +229,13 @@ def test_a_trial_priced_over_the_time_left_is_not_started(tmp_path: Path,
 def test_run_auc_is_the_metric_and_grows_to_it_as_the_run_trains() -> None:
     steps, success = [0, 100, 200, 300], [0.0, 0.5, 1.0, 1.0]
     # Trapezoids over [0, 300] / 300: (25 + 75 + 100) / 300.
-    assert tune.run_auc(steps, success, 300) == pytest.approx(200 / 300)
+    assert run_auc(steps, success, 300) == pytest.approx(200 / 300)
     # So far (through 100 env steps): only the first trapezoid, still over the budget.
-    assert tune.run_auc(steps[:2], success[:2], 300, upto=100) == pytest.approx(25 / 300)
-    assert tune.run_auc(steps[:1], success[:1], 300, upto=0) == 0.0
-    assert tune.run_auc([0], [0.42], 0) == 0.42  # offline: its one evaluation's success
-    assert tune.evaluations_per_run(300, 100) == 4 and tune.evaluations_per_run(250, 100) == 4
-    assert tune.evaluations_per_run(0, 5000) == 1
+    assert run_auc(steps[:2], success[:2], 300, upto=100) == pytest.approx(25 / 300)
+    assert run_auc(steps[:1], success[:1], 300, upto=0) == 0.0
+    assert run_auc([0], [0.42], 0) == 0.42  # offline: its one evaluation's success
+    assert evaluations_per_run(300, 100) == 4 and evaluations_per_run(250, 100) == 4
+    assert evaluations_per_run(0, 5000) == 1
 
 
 def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
@@ -240,7 +244,7 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
 
     import optuna
 
-    from benchmark import tune_report
+    from benchmark.tune import report as tune_report
 
     path = _protocol(tmp_path, trials=2, seeds=(10000,))
     path.write_text(path.read_text() + 'transfer_to = ["Push"]\n')
@@ -251,15 +255,15 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     written = tune_report.report(protocol, storage=storage, runs_dir=runs_dir,
                                  out_dir=tmp_path / "out", tuned_root=tmp_path / "tuned",
                                  command=["pytest"])
-    study = optuna.load_study(study_name="ddpg-her-Reach", storage=tune.open_storage(storage))
+    study = optuna.load_study(study_name="ddpg-her-Reach", storage=open_storage(storage))
     reference, other = study.trials
-    assert reference.params == tune.reference_params("ddpg-her")
+    assert reference.params == reference_params("ddpg-her")
     for trial in study.trials:  # the pruner saw the objective so far, ending at the value
-        curve = runs.read_curve(runs_dir / "ddpg-her-Reach" / trial.user_attrs["directory"]
+        curve = read_curve(runs_dir / "ddpg-her-Reach" / trial.user_attrs["directory"]
                                 / "seed10000")
         steps, success = [r.env_steps for r in curve], [r.success_rate for r in curve]
         assert trial.intermediate_values == pytest.approx(
-            {k: tune.run_auc(steps[:k + 1], success[:k + 1], 300, upto=steps[k])
+            {k: run_auc(steps[:k + 1], success[:k + 1], 300, upto=steps[k])
              for k in range(4)})
         assert trial.intermediate_values[3] == pytest.approx(trial.value)
     document = tomllib.loads((tmp_path / "tuned" / "Reach" / "ddpg-her.toml").read_text())
@@ -267,13 +271,13 @@ def test_the_report_writes_tuned_files_table_and_figures_from_the_storage(
     assert document["tuning"]["protocol"]["trials"] == 2
     assert document["tuning"]["reference_value"] == reference.value
     assert document["tuning"]["best_value"] == max(reference.value, other.value)
-    moved = tune.load_tuned_params("Push", "ddpg-her", root=tmp_path / "tuned")
+    moved = load_tuned_params("Push", "ddpg-her", root=tmp_path / "tuned")
     assert moved == document["params"]
     table = (tmp_path / "out" / "tuning.md").read_text()
     row = next(line for line in table.splitlines() if line.startswith("| ddpg-her |"))
     cells = [cell.strip() for cell in row.split("|")[1:-1]]
     assert cells[1] == "300" and cells[2] == "2/0/0"
-    attempts = sum(t.user_attrs[tune.ATTEMPT_WALL_ATTR] for t in study.trials) / 3600
+    attempts = sum(t.user_attrs[ATTEMPT_WALL_ATTR] for t in study.trials) / 3600
     hours = sum(tune_report.run_core_hours(runs_dir / "ddpg-her-Reach" / f"trial-000{k}")
                 for k in (0, 1))
     assert attempts > hours > 0  # an attempt's wall holds its runs' and their setup
@@ -305,8 +309,8 @@ def test_the_report_records_the_tree_as_it_was_before_its_first_write(
     # same method twice stands in for two: two tuned files written by one report.
     import dataclasses
 
-    from benchmark import tune_report
     from benchmark.common import provenance
+    from benchmark.tune import report as tune_report
 
     path = _protocol(tmp_path, trials=1, seeds=(10000,))
     protocol = tune_protocol.load_protocol(path)
@@ -329,7 +333,7 @@ def test_the_report_records_the_tree_as_it_was_before_its_first_write(
 
 
 def test_the_report_writes_no_tuned_file_before_the_trial_count(tmp_path: Path) -> None:
-    from benchmark import tune_report
+    from benchmark.tune import report as tune_report
 
     path = _protocol(tmp_path, trials=1, seeds=(10000,))
     storage = str(tmp_path / "journal.log")

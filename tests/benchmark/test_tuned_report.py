@@ -622,7 +622,7 @@ def test_a_reference_that_did_not_complete_is_not_subtracted(tmp_path) -> None:
 
 
 def test_the_committed_tuned_files_give_every_method_its_objective() -> None:
-    from benchmark.tune_protocol import load_protocol
+    from benchmark.tune.protocol import load_protocol
 
     protocol = load_protocol()
     objectives = tuned.tuning_objectives()

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmark import tune, tune_protocol
 from benchmark.study import spec as study_spec
+from benchmark.tune import protocol as tune_protocol
+from benchmark.tune.output import toml_dumps
 
 requires_optuna = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
                                      reason="needs the 'tune' extra (optuna)")
@@ -48,7 +49,7 @@ def _tuned_files(root: Path) -> dict[tuple[str, str], dict]:
                 tuning["applied_to_task"] = task
             path = root / task / f"{method}.toml"
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(tune.toml_dumps({"schema_version": 1, "params": params[method],
+            path.write_text(toml_dumps({"schema_version": 1, "params": params[method],
                                              "tuning": tuning}))
             files[task, method] = params[method]
     return files

@@ -1,4 +1,4 @@
-"""Replaying a recorded run's first steps at its commit (benchmark.verify)."""
+"""Replaying a recorded run's first steps at its commit (benchmark.measure.reproduction)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from benchmark import runs, verify
 from benchmark.common import provenance
+from benchmark.measure import reproduction as verify
+from benchmark.run.spec import RunSpec
+from benchmark.run.train import train_run
 
 
 def test_the_train_command_carries_the_spec() -> None:
@@ -26,11 +28,11 @@ def test_the_train_command_carries_the_spec() -> None:
 @pytest.mark.skipif(bool(provenance.uncommitted_code()),
                     reason="replays at HEAD, which differs from the working tree's code")
 def test_a_run_of_the_commit_reproduces_and_a_tampered_one_does_not(tmp_path: Path) -> None:
-    spec = runs.RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=200,
+    spec = RunSpec(method="ddpg-her", task="Reach", seed=0, budget_env_steps=200,
                         config_overrides={"hidden_sizes": [16, 16], "updates_per_cycle": 4},
                         eval_every_env_steps=100, eval_episodes=2)
     directory = tmp_path / "run"
-    runs.train_run(spec, directory, progress=False)
+    train_run(spec, directory, progress=False)
     result = verify.verify_run(directory, 200)
     assert result.reproduced and result.compared == 3, result.detail
     curve = directory / "curve.jsonl"

@@ -7,8 +7,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from benchmark import cli, verify
+from benchmark import cli
 from benchmark.common import provenance
+from benchmark.measure import reproduction as verify
 
 
 def _run(study: Path, name: str, *, method: str = "rail", task: str = "Push",

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.core.evaluation import EvaluationConfig, EvaluationRecord
 from benchmark.core.training import announce_resume
-from benchmark.evaluation import EvaluationConfig, EvaluationRecord
 from benchmark.methods.registry import register_method
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmark.runs import read_status
+from benchmark.run.directory import read_status
 from tests.study.test_study import REPO, _env, _study_command, fake_spec
 
 

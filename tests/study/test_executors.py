@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmark.results import collect_results
+from benchmark.report.results import collect_results
 from benchmark.study import run_study
 from tests.study.test_study import curves, fake_spec
 

@@ -63,13 +63,16 @@ def test_study_run_prints_the_counts_last_and_the_way_to_train_instead(
         tmp_path: Path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)  # results/studies/fake is the committed record here
     _record(tmp_path)
+    capsys.readouterr()  # the record's own study lines
     spec = str(fake_spec(tmp_path, seeds=(0, 1, 2)))
     assert cli.main(["study", "run", spec, "--quiet", "--workers", "1",
                      "--build-results"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0].startswith("study directory: runs/studies/fake; reusing the finished "
                                "runs of results/studies/fake")
-    assert lines[1] == "wrote runs/studies/fake/results.parquet"
+    assert lines[1] == "study fake: 2 of 3 runs done; resuming 0, starting 1"
+    assert lines[2] == "wrote runs/studies/fake/results.parquet"
+    assert lines[3].startswith("wrote runs/studies/fake/results.md (per cell final success")
     assert lines[-3] == ("reused 2 finished runs copied from results/studies/fake (2 this "
                          "time); trained 1 here (1 this time)")
     assert f"railbench study run {spec} --no-reuse [--tasks T" in lines[-2]
@@ -84,8 +87,9 @@ def test_study_run_prints_the_counts_last_and_the_way_to_train_instead(
     assert cli.main(["study", "run", spec, "--quiet", "--workers", "1", "--no-reuse",
                      "--seeds", "0"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
-    assert out[0] == "study directory: runs/studies/fake-retrain; training every run from " \
-                     "scratch (--no-reuse)"
+    assert out[0] == ("study directory: runs/studies/fake-retrain; copying no finished runs "
+                      "in (--no-reuse): each run is trained here, or resumed from its "
+                      "checkpoint")
     assert out[-2] == "reused no runs (--no-reuse); trained 1 here (1 this time)"
     assert out[-1].endswith("railbench compare runs/studies/fake-retrain results/studies/fake")
 
@@ -96,6 +100,7 @@ def test_adopt_says_why_runs_were_left_out(tmp_path: Path, capsys) -> None:
     run_study(fake_spec(tmp_path, name="other", seeds=(0,), budget=100), other, workers=1,
               progress=False)
     mark_committed(other)
+    capsys.readouterr()  # the set-up study's own lines
     unfinished = record.parent / "unfinished"
     shutil.copytree(next((record / "runs").iterdir()), unfinished / "run")
     (unfinished / "run" / "status.json").write_text(json.dumps({"state": "interrupted"}))

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmark.results import build_results_table, collect_results, read_results_table
-from benchmark.runs import FileCheckpointer, read_curve, read_run_record, read_status
+from benchmark.report.results import build_results_table, collect_results, read_results_table
+from benchmark.run.checkpoint import FileCheckpointer
+from benchmark.run.directory import read_curve, read_run_record, read_status
 from benchmark.study import claim_run, is_claimed, read_index, run_study, study_status
 from benchmark.study.spec import (
     ABLATIONS_DIR,
@@ -517,7 +518,7 @@ def test_cli_study_status_and_results(tmp_path: Path) -> None:
 
 
 def test_adopted_runs_are_not_trained_again(tmp_path: Path) -> None:
-    from benchmark.runs import train_run
+    from benchmark.run.train import train_run
     from benchmark.study import adopt_runs
 
     log = tmp_path / "trains.log"
@@ -539,7 +540,9 @@ def test_adopted_runs_are_not_trained_again(tmp_path: Path) -> None:
 def test_a_run_whose_override_equals_the_default_is_adopted(tmp_path: Path) -> None:
     import dataclasses
 
-    from benchmark.runs import read_status, recorded_run_id, train_run
+    from benchmark.run.directory import read_status
+    from benchmark.run.spec import recorded_run_id
+    from benchmark.run.train import train_run
     from benchmark.study import adopt_runs
 
     spec = fake_spec(tmp_path, seeds=(0,))
@@ -565,7 +568,8 @@ def test_a_run_whose_override_equals_the_default_is_adopted(tmp_path: Path) -> N
 
 def test_runs_from_uncommitted_code_are_not_adopted_and_status_names_them(
         tmp_path: Path) -> None:
-    from benchmark.runs import read_run_record, train_run, uncommitted_segments
+    from benchmark.run.directory import read_run_record, uncommitted_segments
+    from benchmark.run.train import train_run
     from benchmark.study import adopt_runs
     from benchmark.study.runner import run_directory
 
@@ -659,7 +663,7 @@ def test_fit_starts_only_the_runs_whose_price_fits_in_the_time_left(tmp_path: Pa
 
 
 def test_a_method_measured_on_another_task_is_priced_by_the_tasks_speed_ratio() -> None:
-    from benchmark.study.runner import MeasuredSpeeds
+    from benchmark.study.pricing import MeasuredSpeeds
 
     speeds = MeasuredSpeeds()
     speeds.add("Push", "rail", 100, 100.0)        # 1.0 s a step

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import tasks
-from benchmark import runs
 from benchmark.demos import datasets, quality
 from benchmark.demos import report as demo_report
+from benchmark.run.train import train_run
 from benchmark.study.spec import expand_runs, parse_study_spec
 from tasks import registry
 from tasks.demonstrator import push_action, reach_action
@@ -132,7 +132,7 @@ def test_a_variant_gets_demos_a_study_a_report_and_a_training_run(
     assert "## PushNear" in text and "the levels of Push" in text
     assert [row.level for row in files.rows] == list(quality.LEVELS)
     # One short training run, in a run directory.
-    run = runs.train_run(planned.spec, tmp_path / "run", progress=False)
+    run = train_run(planned.spec, tmp_path / "run", progress=False)
     assert [r.env_steps for r in run.records] == [0, 100, 200]
     record = json.loads((tmp_path / "run" / "run.json").read_text())
     assert record["spec"]["task"] == VARIANT

@@ -1,5 +1,7 @@
-"""Join the leaderboard: run a registered method under the standard protocol, then rebuild
-``results/leaderboard.md`` from every results table that shares that protocol.
+"""Joining the leaderboard: a registered method's study under the standard protocol, planned
+(:func:`plan_entry`) and run (:func:`run_entry`); ``railbench leaderboard --method`` then
+builds its results table and ranks it beside every table of that protocol
+(``results/leaderboard.md``; the ranking: :mod:`benchmark.report.leaderboard`).
 
 The protocol is a profile's (``reduced`` by default: Push at 200k env steps and
 PickAndPlace at 150k, 3 seeds, the expert and poor demonstrations, the same evaluation),
@@ -21,9 +23,7 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
-import pandas as pd
-
-from benchmark.study.runner import MeasuredSpeeds
+from benchmark.study.pricing import MeasuredSpeeds
 from benchmark.study.spec import (
     MethodEntry,
     StudySpec,
@@ -154,15 +154,16 @@ def plan_entry(method: str, plugins: Sequence[str] = (), *,
     priced at its own finished runs' speed (in the entry's folder or the record), else, as
     a stand-in, at the median speed of the record's methods on that task (said so)."""
     from benchmark.methods.registry import get_method
-    from benchmark.runs import read_status
-    from benchmark.study.runner import _finished_speeds, run_directory
+    from benchmark.run.directory import read_status
+    from benchmark.study.pricing import finished_speeds
+    from benchmark.study.runner import run_directory
     from benchmark.study.spec import expand_runs
 
     spec = entry_spec(method, plugins, profile)
     out = Path(root) / method
     planned = expand_runs(spec)
-    own = _finished_speeds([out])
-    record = _finished_speeds([Path("results")])
+    own = finished_speeds([out])
+    record = finished_speeds([Path("results")])
     record_dir = Path("results/studies") / spec.name
     todo = [p for p in planned if read_status(run_directory(out, p))["state"] != "done"]
     reused = [p for p in todo if read_status(run_directory(record_dir, p))["state"] == "done"]
@@ -179,24 +180,34 @@ def plan_entry(method: str, plugins: Sequence[str] = (), *,
                      tuple(sources.values()), out, reference_table(profile))
 
 
+def train_reference(profile: str | Path = DEFAULT_PROFILE, *, workers: int | None = None,
+                    progress: bool = True, max_hours: float | None = None) -> Path | None:
+    """With no results table of the profile's reference methods (:func:`reference_table`;
+    e.g. the smoke profile), train them first, where the main job would
+    (``runs/studies/<name>``), so an entry is ranked within its own protocol: that study
+    directory (its results table is the caller's to build). None when a table exists."""
+    from benchmark.study.runner import run_study
+
+    if reference_table(profile) is not None:
+        return None
+    name = load_study_spec(resolve_spec_path(profile)).name
+    reference = SCRATCH_STUDIES / name
+    run_study(resolve_spec_path(profile), reference, workers=workers, progress=progress,
+              max_hours=max_hours, label=f"{name} reference methods")
+    return reference
+
+
 def run_entry(method: str, plugins: Sequence[str] = (), *, profile: str | Path = DEFAULT_PROFILE,
               root: Path | str = DEFAULT_ROOT, workers: int | None = None,
               progress: bool = True, max_hours: float | None = None) -> Path:
-    """Train (or resume) the method's leaderboard study and build its results table; the
-    table's path. Runs of the protocol that the committed record of the profile
-    (``results/studies/<profile>``) already holds are reused, so only missing cells train."""
+    """Train (or resume) the method's leaderboard study; its study directory (whose results
+    table the caller builds: ``railbench leaderboard`` does). Runs of the protocol that the
+    committed record of the profile (``results/studies/<profile>``) already holds are
+    reused, so only missing cells train. Run :func:`train_reference` first."""
     from benchmark.common.fileio import atomic_write_text
-    from benchmark.results import build_results_table
-    from benchmark.study import run_study
+    from benchmark.study.runner import run_study
 
     spec = entry_spec(method, plugins, profile)
-    if reference_table(profile) is None:
-        # No record of the profile's reference methods (e.g. the smoke profile): train them
-        # first, where the main job would, so the entry is ranked within its own protocol.
-        reference = SCRATCH_STUDIES / spec.name
-        run_study(resolve_spec_path(profile), reference, workers=workers, progress=progress,
-                  max_hours=max_hours, label=f"{spec.name} reference methods")
-        build_results_table(reference)
     out = Path(root) / method
     spec_file = atomic_write_text(out / "spec.toml", study_spec_toml(
         spec, f"Written by `railbench leaderboard --method {method}`: the {spec.name} "
@@ -211,40 +222,10 @@ def run_entry(method: str, plugins: Sequence[str] = (), *, profile: str | Path =
     if failed:
         raise RuntimeError(f"{failed} run(s) of {method} failed; see "
                            f"`railbench study status {out}`")
-    return build_results_table(out)
-
-
-def combined_results(paths: Sequence[Path | str]) -> pd.DataFrame:
-    """The rows of several results tables of one protocol, as one table."""
-    from benchmark.results import read_results_table
-
-    tables = [read_results_table(path) for path in paths if Path(path).exists()]
-    if not tables:
-        raise FileNotFoundError(f"no results table among {', '.join(map(str, paths))}")
-    return pd.concat(tables, ignore_index=True)
+    return out
 
 
 def entry_tables(root: Path | str = DEFAULT_ROOT) -> list[Path]:
     """The results tables of every method that joined the leaderboard."""
     return sorted(Path(root).glob("*/results.parquet"))
 
-
-def leaderboard_inputs(paths: Sequence[Path | str], study: str | None = None,
-                       spec: str | None = "auto"):
-    """The paper module's inputs from several tables of one protocol (the profile's study
-    and the entries'), their files and checksums named in the provenance; ``spec``'s
-    planned cells join the grid as ``no runs`` (see ``paper.planned_cells``)."""
-    import hashlib
-
-    from benchmark.report import cells
-    from benchmark.report.paper import planned_cells, prepare
-
-    present = [Path(path) for path in paths if Path(path).exists()]
-    results = combined_results(present)
-    cells.check_columns(results)
-    selected = cells.select_study(results, study)
-    source = ", ".join(f"`{path.as_posix()}` (sha256 "
-                       f"{hashlib.sha256(path.read_bytes()).hexdigest()[:16]})"
-                       for path in present)
-    planned, label = planned_cells(spec, selected)
-    return prepare(selected, source=source, planned=planned, spec_label=label)

@@ -17,14 +17,14 @@ from typing import Any
 import pandas as pd
 
 from benchmark.common.fileio import atomic_write_bytes
-from benchmark.runs import (
+from benchmark.run.directory import (
     find_run_directories,
     read_curve,
     read_run_record,
     read_status,
-    recorded_run_id,
     uncommitted_segments,
 )
+from benchmark.run.spec import recorded_run_id
 
 RESULTS_SCHEMA_VERSION = 1
 KEY_COLUMNS = ["study", "task", "method", "demo_level", "seed", "env_steps"]

@@ -4,7 +4,7 @@ Writes, each file atomically:
 
 - ``<tuned>/<task>/<method>.toml`` per method whose study is done (the protocol's trial
   count complete or pruned, none running; until then the table says how far it is and no
-  file is written): the best trial's parameters (``benchmark.tune.write_tuned``), with the
+  file is written): the best trial's parameters (``benchmark.tune.study.write_tuned``), with the
   protocol recorded in ``[tuning.protocol]``, and its importance plot; for each task in
   the method's ``transfer_to``, ``<tuned>/<task2>/<method>.toml``, the same parameters
   marked ``applied_to_task`` (tuned on ``task``);
@@ -34,17 +34,10 @@ from pathlib import Path
 from typing import Any
 
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
-from benchmark.tune import (
-    ATTEMPT_WALL_ATTR,
-    DEFAULT_TUNED_ROOT,
-    TuneConfig,
-    describe_storage,
-    open_storage,
-    reference_trial,
-    tuned_params_path,
-    write_tuned,
-)
-from benchmark.tune_protocol import TuningProtocol, search_space_table, tune_config
+from benchmark.study.tuned_params import DEFAULT_TUNED_ROOT, tuned_params_path
+from benchmark.tune.protocol import TuningProtocol, search_space_table, tune_config
+from benchmark.tune.search import ATTEMPT_WALL_ATTR, TuneConfig
+from benchmark.tune.study import describe_storage, open_storage, reference_trial, write_tuned
 
 DEFAULT_OUT = Path("results/tuning")
 
@@ -242,7 +235,7 @@ def write_transfer(source: Path, method: str, task: str, tuned_root: Path) -> Pa
     """``<tuned_root>/<task>/<method>.toml``: ``source``'s parameters, for another task."""
     import tomllib
 
-    from benchmark.tune import toml_dumps
+    from benchmark.tune.output import toml_dumps
 
     document = tomllib.loads(source.read_text())
     document["tuning"]["applied_to_task"] = task

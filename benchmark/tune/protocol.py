@@ -6,15 +6,15 @@ seeds, each seed >= ``TUNING_SEED_MIN``), the trial count, the sampler and the p
 objective, and the trial budget as one fraction of each method's budget in a grid study
 (``grid``, e.g. ``reduced``): every method gets the same share of the budget it is judged
 at. :func:`load_protocol` reads and validates it (errors name the file and the field);
-:func:`tune_configs` turns it into one :class:`benchmark.tune.TuneConfig` per method.
+:func:`tune_configs` turns it into one :class:`benchmark.tune.search.TuneConfig` per
+method.
 
-``railbench tune work --protocol P --storage URL --out DIR --worker K`` (benchmark.tune_cli)
-is one worker: it
-works the methods in the order given, per method running trials until the study holds its
-trial count (finished or running, so workers sharing the storage stop exactly there), then
-moves on; after the last method it goes round once more, for trials that failed meanwhile
-(a dead worker's, retried). Rerunning it continues. :func:`price` computes the price line
-from measured speeds; ``railbench tune spaces`` writes the search-space table.
+``railbench tune work --protocol P --storage URL --out DIR --worker K`` (benchmark.cli.tune)
+is one worker: it works the methods in the order given, per method running trials until the
+study holds its trial count (finished or running, so workers sharing the storage stop exactly
+there), then moves on; after the last method it goes round once more, for trials that
+failed meanwhile (a dead worker's, retried). Rerunning it continues. :func:`price` computes
+the price line from measured speeds; ``railbench tune spaces`` writes the search-space table.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from benchmark.common.seeding import TUNING_SEED_MIN
-from benchmark.tune import DEFAULT_TUNED_ROOT, OBJECTIVES, TuneConfig, search_space_for
+from benchmark.study.tuned_params import DEFAULT_TUNED_ROOT
+from benchmark.tune.search import OBJECTIVES, TuneConfig, search_space_for
 
 PROTOCOL_SCHEMA_VERSION = 1
 DEFAULT_PROTOCOL = Path("ablations/tuning.toml")
@@ -214,7 +215,7 @@ def tune_config(protocol: TuningProtocol, method: str, *, storage: str | None = 
     """The study of one method under the protocol; ``worker`` offsets the sampler seed (each
     worker of a shared study samples its own points)."""
     from benchmark.methods.registry import get_method
-    from benchmark.tune import evaluations_per_run
+    from benchmark.tune.search import evaluations_per_run
 
     budget = protocol.budgets[method]
     levels = protocol.demo_levels if get_method(method).uses_demos else ()
@@ -265,7 +266,8 @@ def work(protocol: TuningProtocol, *, storage: str, out_dir: Path | str, worker:
     cut short would train its unfinished run again on the next machine)."""
     import optuna
 
-    from benchmark.tune import make_objective, open_study, run_one_trial
+    from benchmark.tune.search import make_objective
+    from benchmark.tune.study import open_study, run_one_trial
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     order = list(methods or protocol.methods)
@@ -300,7 +302,7 @@ def _out_of_time(study: Any, trials: int, deadline: float | None, log: Any,
 
     from optuna.trial import TrialState
 
-    from benchmark.tune import count_trials
+    from benchmark.tune.study import count_trials
 
     if count_trials(study, TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING) >= trials:
         return False  # nothing to start (run_one_trial says so)
@@ -346,7 +348,7 @@ def search_space_table(protocol: TuningProtocol) -> str:
     """Markdown: each method's searched parameters, their ranges and reference values."""
     import optuna
 
-    from benchmark.tune import reference_params
+    from benchmark.tune.search import reference_params
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     lines = [f"# Search spaces of the tuning protocol (`{protocol.path}`)", "",

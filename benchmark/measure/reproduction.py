@@ -43,8 +43,8 @@ from pathlib import Path
 
 from benchmark.common import provenance
 from benchmark.common.fileio import atomic_write_text
-from benchmark.results import test_episodes
-from benchmark.runs import find_run_directories, read_curve, read_run_record
+from benchmark.report.results import test_episodes
+from benchmark.run.directory import find_run_directories, read_curve, read_run_record
 from benchmark.study.spec import toml_value
 
 
@@ -289,7 +289,7 @@ def quick_check_runs(study: Path | str = QUICK_STUDY) -> list[Path]:
     recorded on (the first by directory name; a run trained in one segment, from a clean
     commit), so that a machine of either model has a run it must repeat bit for bit."""
     from benchmark.report.curves import indexed_directories
-    from benchmark.runs import read_status, uncommitted_segments
+    from benchmark.run.directory import read_status, uncommitted_segments
 
     study = Path(study)
     listed = indexed_directories(study)
