@@ -14,10 +14,20 @@ A survivor is described by its function and the source lines the mutation change
 (``Class.method: old -> new``), not by mutmut's mutant number, which shifts when the code
 or mutmut's operators change.
 
+Each module's entry records the SHA-256 of the module file's bytes as mutation-tested
+(``sha256``). Whenever the results are written, each entry is checked against the file as
+it is now: one whose file changed since (or moved, or whose run recorded no hash:
+*unverified*) is marked ``stale`` (why, and the last commit that touched the file), and the
+report gives its numbers only as of the last run, before the module changed, with the
+command that refreshes it. tests/measure/test_mutation_staleness.py fails on a module whose
+file differs from its recorded hash and is not marked.
+
 ``python -m benchmark.measure.mutation_report run [--module NAME ...] [--incremental]``
 tests the named modules (default: all) and re-renders the report with the others' stored
-results; ``collect`` re-reads stored modules from their scratch copies; ``render`` only
-re-renders the report; ``list`` prints the modules.
+results; ``run --refresh-staleness`` (``nox -s mutation -- --refresh-staleness``, or
+``render --refresh-staleness``) mutates nothing: it re-checks every module's hash and
+rewrites the results and the report; ``collect`` re-reads stored modules from their scratch
+copies; ``render`` only re-renders the report; ``list`` prints the modules.
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ import argparse
 import dataclasses
 import difflib
 import fnmatch
+import hashlib
 import json
 import os
 import shutil
@@ -33,7 +44,7 @@ import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -275,6 +286,88 @@ def _numbered(descriptions: Sequence[str]) -> list[str]:
     return out
 
 
+# --- staleness: is a module's file still the one that was tested? ------------------------
+
+CHANGED, UNVERIFIED, MOVED = "changed", "unverified", "moved"
+"""Why an entry is stale: its file's hash differs from the recorded one; the run recorded no
+hash (results older than the field); the recorded path is no file any more."""
+
+
+def module_sha256(path: str | Path, root: Path = ROOT) -> str | None:
+    """SHA-256 of a module file's bytes (``path`` relative to ``root``); None where it is
+    no file."""
+    file = root / path
+    return hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else None
+
+
+def last_commit(path: str, root: Path = ROOT) -> str | None:
+    """The last commit that touched ``path`` (``git log -1 --format=%h -- PATH``); None
+    outside a git checkout, without git, or where git knows no commit of it."""
+    try:
+        completed = subprocess.run(["git", "--no-optional-locks", "log", "-1", "--format=%h",
+                                    "--", path], cwd=root, capture_output=True, text=True,
+                                   timeout=10, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return completed.stdout.strip() or None
+
+
+def staleness(path: str, entry: Mapping[str, Any], root: Path = ROOT,
+              commit_of: Callable[[str], str | None] | None = None) -> dict[str, Any] | None:
+    """None where ``entry`` (the results of ``path``) is current: its recorded hash is the
+    file's now. Otherwise ``{"reason": CHANGED | UNVERIFIED | MOVED, "last_commit": commit}``,
+    the commit being the last that touched the file (None outside git); ``commit_of`` (default
+    :func:`last_commit` in ``root``) finds it."""
+    now = module_sha256(path, root)
+    recorded = entry.get("sha256")
+    if now is not None and recorded == now:
+        return None
+    reason = MOVED if now is None else CHANGED if recorded else UNVERIFIED
+    commit = (commit_of or (lambda p: last_commit(p, root)))(path)
+    return {"reason": reason, "last_commit": commit}
+
+
+def mark_staleness(results: dict[str, Any], root: Path = ROOT,
+                   commit_of: Callable[[str], str | None] | None = None) -> dict[str, Any]:
+    """Every entry of ``results`` checked against its file now (in place, returned): a stale
+    one gets its ``stale`` mark (:func:`staleness`), a current one loses it."""
+    for path, entry in results.get("modules", {}).items():
+        mark = staleness(path, entry, root, commit_of)
+        if mark is None:
+            entry.pop("stale", None)
+        else:
+            entry["stale"] = mark
+    return results
+
+
+def stale_label(entry: Mapping[str, Any]) -> str | None:
+    """How the report names an entry's state: None where it is current (a recorded hash, no
+    stale mark); an entry without a hash that was never checked is unverified."""
+    mark = entry.get("stale")
+    if mark is None:
+        return None if entry.get("sha256") else "stale: unverified (the run recorded no hash)"
+    since = mark.get("last_commit")
+    if mark["reason"] == CHANGED:
+        return f"stale since {since}" if since else "stale (code changed since the run)"
+    if mark["reason"] == MOVED:
+        return "stale (file moved or removed since the run" + (f"; {since})" if since else ")")
+    return ("stale: unverified (the run recorded no hash"
+            + (f"; the file was last changed in {since})" if since else ")"))
+
+
+def module_name(path: str, entry: Mapping[str, Any]) -> str | None:
+    """The target name of an entry (``report/metrics``): recorded with it, else the target
+    of that path; None for a path no target lists any more."""
+    by_path = {t.path: t.name for t in TARGETS}
+    return entry.get("module") or by_path.get(path)
+
+
+def refresh_command(path: str, entry: Mapping[str, Any]) -> str:
+    """The command that tests the entry's module again."""
+    name = module_name(path, entry)
+    return f"nox -s mutation -- --module {name}" if name else "nox -s mutation"
+
+
 # --- the equivalence list and the report ----------------------------------------------------
 
 
@@ -297,7 +390,9 @@ def load_equivalents(path: Path = EQUIVALENT) -> dict[str, dict[str, str]]:
     return equivalents
 
 
-def load_results(path: Path = RESULTS) -> dict[str, Any]:
+def load_results(path: Path | None = None) -> dict[str, Any]:
+    """The stored results (default: :data:`RESULTS`, read when called)."""
+    path = RESULTS if path is None else path
     return json.loads(path.read_text(encoding="utf-8")) if path.exists() else {"modules": {}}
 
 
@@ -305,9 +400,23 @@ def _escape(text: str) -> str:
     return text.replace("|", "\\|").replace("`", "'")
 
 
+def _as_of(entry: Mapping[str, Any], when: str = "") -> str:
+    """How a stale entry's numbers are qualified (``when``: the run, in parentheses)."""
+    run = f"as of the last run{f' ({when})' if when else ''}"
+    if (entry.get("stale") or {}).get("reason", UNVERIFIED) == UNVERIFIED:
+        return f"{run}, which recorded no hash"
+    return f"{run}, before the module changed"
+
+
 def render(results: Mapping[str, Any], equivalents: Mapping[str, Mapping[str, str]]) -> str:
-    """The Markdown report."""
+    """The Markdown report. A stale entry (:func:`stale_label`) gets no numbers in the main
+    table: they are given apart, as of its last run, with the command that refreshes it."""
     modules = results.get("modules", {})
+    listed_paths = [t.path for t in TARGETS]
+    others = sorted(path for path in modules if path not in listed_paths)
+    labels = {path: stale_label(entry) for path, entry in modules.items()}
+    stale_paths = [p for p in [*listed_paths, *others] if labels.get(p)]
+    current = [p for p in listed_paths if p in modules and not labels[p]]
     out = ["# Mutation testing", "",
            "Generated by `nox -s mutation` (`python -m benchmark.measure.mutation_report "
            "run`) from `results/audit/mutation.json` and the equivalence list "
@@ -317,6 +426,14 @@ def render(results: Mapping[str, Any], equivalents: Mapping[str, Mapping[str, st
            "past mutmut's limit: *timeout*). Survived: every test passed; a survivor is "
            "either *equivalent* (listed with its reason: no test can tell it from the "
            "original) or *unexplained*. Untested: no selected test runs the function.", "",
+           "Each run records the SHA-256 of the module's file. A module whose file differs "
+           "from it now, has moved, or whose run recorded none (*unverified*: it may have "
+           "changed since, nothing tells) is *stale*: its numbers are not the module's as "
+           "it is now and are given only as of its last run, under *Not current*, with the "
+           "command that tests it again (`python -m benchmark.measure.mutation_report "
+           "render --refresh-staleness` re-checks the hashes without mutmut).", "",
+           f"Modules: {len(current)} current, {len(stale_paths)} stale, "
+           f"{sum(p not in modules for p in listed_paths)} not run yet.", "",
            "| module | scope | tests | mutants | killed | survived | equivalent | "
            "unexplained | untested | timeout | other | run | minutes |",
            "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- "
@@ -324,40 +441,83 @@ def render(results: Mapping[str, Any], equivalents: Mapping[str, Mapping[str, st
     unexplained: list[tuple[str, str]] = []
     listed: list[tuple[str, str, str]] = []
     stale: list[tuple[str, str]] = []
-    for target in TARGETS:
-        entry = modules.get(target.path)
+    stale_rows: list[str] = []
+    for path in [*listed_paths, *others]:
+        entry = modules.get(path)
         if entry is None:
-            out.append(f"| `{target.path}` | {target.scope} | "
+            target = next(t for t in TARGETS if t.path == path)
+            out.append(f"| `{path}` | {target.scope} | "
                        f"{', '.join(Path(t).name for t in target.tests)} | not run yet |"
                        + " |" * 9)
             continue
-        known = equivalents.get(target.path, {})
+        known = equivalents.get(path, {})
         survivors = entry["survivors"]
         equivalent = [s for s in survivors if s in known]
-        unexplained += [(target.path, s) for s in survivors if s not in known]
-        listed += [(target.path, s, known[s]) for s in equivalent]
-        stale += [(target.path, s) for s in known if s not in survivors]
+        qualifier = f" ({_as_of(entry)})" if labels[path] else ""
+        shown = f"`{path}`{qualifier}"
+        unexplained += [(shown, s) for s in survivors if s not in known]
+        listed += [(shown, s, known[s]) for s in equivalent]
+        stale += [(shown, s) for s in known if s not in survivors]
         c = entry["counts"]
         total = sum(c.values())
-        out.append(f"| `{target.path}` | {entry['scope']} | "
-                   f"{', '.join(Path(t).name for t in entry['tests'])} | {total} | "
+        tests = ", ".join(Path(t).name for t in entry["tests"])
+        if labels[path]:
+            if path in listed_paths:
+                out.append(f"| `{path}` | {entry['scope']} | {tests} | stale: see *Not "
+                           "current* |" + " |" * 9)
+            when = f"{entry['run']} {entry['date']}"
+            stale_rows.append(
+                f"| `{path}` | {labels[path]} | {_as_of(entry, when)}: {total} mutants, "
+                f"{c[KILLED]} killed, {c[SURVIVED]} "
+                f"survived ({len(equivalent)} equivalent, {c[SURVIVED] - len(equivalent)} "
+                f"unexplained), {c[UNTESTED]} untested, {c[TIMEOUT]} timeout, {c[OTHER]} "
+                f"other | `{refresh_command(path, entry)}` |")
+            continue
+        out.append(f"| `{path}` | {entry['scope']} | {tests} | {total} | "
                    f"{c[KILLED]} | {c[SURVIVED]} | {len(equivalent)} | "
                    f"{c[SURVIVED] - len(equivalent)} | {c[UNTESTED]} | {c[TIMEOUT]} | "
                    f"{c[OTHER]} | {entry['run']} {entry['date']} | "
                    f"{entry['seconds'] / 60:.1f} |")
+    if stale_rows:
+        out += ["", "## Not current: stale modules", "",
+                "| module | state | numbers, as of the last run | refresh with |",
+                "| --- | --- | --- | --- |", *stale_rows]
     out += ["", "## Unexplained survivors", ""]
-    out += [f"- `{path}`: `{_escape(s)}`" for path, s in unexplained] or ["None."]
+    out += [f"- {shown}: `{_escape(s)}`" for shown, s in unexplained] or [
+        "None." if not stale_rows else
+        "None (the stale modules' as of their last run, not as they are now)."]
     out += ["", "## Equivalent survivors", "",
             "| module | mutant | why no test can kill it |", "| --- | --- | --- |"]
-    out += [f"| `{path}` | `{_escape(s)}` | {_escape(reason)} |" for path, s, reason in listed]
+    out += [f"| {shown} | `{_escape(s)}` | {_escape(reason)} |" for shown, s, reason in listed]
     if stale:
         out += ["", "## Stale equivalence entries (no longer survivors)", ""]
-        out += [f"- `{path}`: `{_escape(s)}`" for path, s in stale]
+        out += [f"- {shown}: `{_escape(s)}`" for shown, s in stale]
     return "\n".join(out) + "\n"
 
 
 def write_report(results: Mapping[str, Any]) -> None:
     atomic_write_text(REPORT, render(results, load_equivalents()))
+
+
+def save(results: dict[str, Any]) -> None:
+    """Every entry's staleness checked against the tree (:func:`mark_staleness`), then the
+    results and the report written."""
+    mark_staleness(results)
+    atomic_write_text(RESULTS, json.dumps(results, indent=1, ensure_ascii=False) + "\n")
+    write_report(results)
+
+
+def refresh_staleness() -> None:
+    """The stored results re-checked against the modules' files now and rewritten, with the
+    report: no mutmut run. Prints each stale module and what refreshes it."""
+    results = load_results()
+    save(results)
+    modules = results["modules"]
+    stale = [(path, stale_label(entry)) for path, entry in modules.items()
+             if stale_label(entry)]
+    print(f"{len(modules) - len(stale)} of {len(modules)} module(s) current", flush=True)
+    for path, label in stale:
+        print(f"    {path}: {label}; {refresh_command(path, modules[path])}", flush=True)
 
 
 # --- command line -------------------------------------------------------------------------
@@ -392,12 +552,13 @@ def run(names: Sequence[str], incremental: bool) -> None:
             continue
         counts, survivors = read_results(target, scratch)
         results["modules"][target.path] = {
-            "scope": target.scope, "tests": list(target.tests), "counts": counts,
-            "survivors": survivors, "seconds": round(seconds, 1),
+            "module": target.name, "scope": target.scope, "tests": list(target.tests),
+            "counts": counts, "survivors": survivors,
+            # the bytes mutmut mutated: the scratch copy's, taken before the run
+            "sha256": module_sha256(target.path, scratch), "seconds": round(seconds, 1),
             "run": "incremental" if reused else "fresh",
             "date": time.strftime("%Y-%m-%d", time.gmtime())}
-        atomic_write_text(RESULTS, json.dumps(results, indent=1, ensure_ascii=False) + "\n")
-        write_report(results)
+        save(results)
         print(f"    {counts} in {seconds / 60:.1f} min", flush=True)
     if failed:
         raise SystemExit(f"mutmut failed on {', '.join(failed)}; their stored results are "
@@ -406,7 +567,8 @@ def run(names: Sequence[str], incremental: bool) -> None:
 
 def collect(names: Sequence[str]) -> None:
     """Re-read the named targets' (default: all) counts and survivors from their scratch
-    copies (after a change of scope), keeping each run's time and date."""
+    copies (after a change of scope), keeping each run's time and date; the recorded hash
+    becomes the scratch copy's (the file those results are of)."""
     results = load_results()
     for target in TARGETS:
         entry = results["modules"].get(target.path)
@@ -415,8 +577,9 @@ def collect(names: Sequence[str]) -> None:
             continue
         entry["counts"], entry["survivors"] = read_results(target, scratch)
         entry["scope"] = target.scope
-    atomic_write_text(RESULTS, json.dumps(results, indent=1, ensure_ascii=False) + "\n")
-    write_report(results)
+        entry["module"] = target.name
+        entry["sha256"] = module_sha256(target.path, scratch)
+    save(results)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -428,13 +591,23 @@ def main(argv: Sequence[str] | None = None) -> None:
                             help="a module of `list` (repeatable; default: all)")
     run_parser.add_argument("--incremental", action="store_true",
                             help="reuse build/mutation/<module>/ and mutmut's kept verdicts")
-    commands.add_parser("render", help="re-render mutation.md from the stored results")
+    refresh_help = ("mutate nothing: mark each module whose file changed since its run (or "
+                    "whose run recorded no hash) stale, and rewrite mutation.json and .md")
+    run_parser.add_argument("--refresh-staleness", action="store_true", help=refresh_help)
+    render_parser = commands.add_parser("render",
+                                        help="re-render mutation.md from the stored results")
+    render_parser.add_argument("--refresh-staleness", action="store_true", help=refresh_help)
     collect_parser = commands.add_parser(
         "collect", help="re-read stored modules' results from build/mutation/ (scope changes)")
     collect_parser.add_argument("--module", action="append", default=[], metavar="NAME")
     commands.add_parser("list", help="the modules and their tests")
     args = parser.parse_args(argv)
-    if args.command == "run":
+    if args.command == "run" and args.refresh_staleness and (args.module or args.incremental):
+        parser.error("run --refresh-staleness mutates nothing: it takes no --module or "
+                     "--incremental")
+    if getattr(args, "refresh_staleness", False):
+        refresh_staleness()
+    elif args.command == "run":
         run(args.module, args.incremental)
     elif args.command == "collect":
         collect(args.module)

@@ -109,14 +109,15 @@ def trials_core_hours(trials: Sequence[Any], study_dir: Path) -> tuple[float, bo
 
 
 def run_code(trial_directory: Path) -> set[str]:
-    """Commits (``+dirty`` if uncommitted) of every segment of the runs of one trial."""
+    """Commits (``+dirty`` if uncommitted) of every segment of the runs of one trial;
+    ``unknown`` for a segment run outside a git checkout (its recorded commit is None)."""
     found = set()
     for run_file in sorted(trial_directory.glob("*/run.json")):
         record = json.loads(run_file.read_text())
         for segment in record.get("segments") or [{"provenance": record["provenance"]}]:
             git = segment["provenance"].get("git") or {}
-            found.add(f"{git.get('commit', 'unknown')[:12]}" + ("+dirty" if git.get("dirty")
-                                                                 else ""))
+            commit = git.get("commit") or "unknown"
+            found.add(commit[:12] + ("+dirty" if git.get("dirty") else ""))
     return found
 
 

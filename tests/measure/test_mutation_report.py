@@ -53,7 +53,7 @@ def test_report_marks_equivalent_unexplained_and_stale() -> None:
     results = {"mutmut": "3.10.0", "modules": {target.path: {
         "scope": "all", "tests": list(target.tests), "counts": counts,
         "survivors": ["f: a -> b", "g: x | y -> z"], "seconds": 90.0, "run": "fresh",
-        "date": "2026-01-01"}}}
+        "date": "2026-01-01", "sha256": "0" * 64}}}  # a hash, no stale mark: current
     text = mr.render(results, {target.path: {"f: a -> b": "same value", "h: old -> new": "r"}})
     row = next(line for line in text.splitlines() if line.startswith(f"| `{target.path}`"))
     cells = [cell.strip() for cell in row.split(" | ")]
