@@ -26,9 +26,11 @@ def install_project(session: nox.Session, *extras: str) -> None:
 @nox.session(python=PYTHON)
 def tests(session: nox.Session) -> None:
     """The pytest suite (what CI runs); with Gymnasium-Robotics, so the tests that compare
-    with FetchPush-v4 and train on it run too, Minari, so the export's round trip runs, and
-    the MP4 encoder, so a policy's video is written in both formats."""
-    install_project(session, "dev", "fetch", "ray", "tune", "minari", "video")
+    with FetchPush-v4 and train on it run too, Minari, so the export's round trip runs, the
+    MP4 encoder, so a policy's video is written in both formats, and the cluster extra's
+    PostgreSQL driver, so tuning workers share a study on a throwaway PostgreSQL server
+    (where the machine has PostgreSQL's initdb; else that test is skipped, saying so)."""
+    install_project(session, "dev", "fetch", "ray", "tune", "minari", "video", "cluster")
     # One pytest-xdist worker per CPU (the suite's heavy tests are single-threaded trainings
     # and subprocesses that wait); --dist loadgroup keeps an xdist_group on one worker (the
     # Ray tests share one Ray instance). `-- -n 0` runs it in this process.

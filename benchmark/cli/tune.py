@@ -183,8 +183,9 @@ def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentPars
                         help="where the tuned files go (default runs/tuned; the committed "
                              "ones the specs read: ablations/tuned)")
     work_parser.add_argument("--storage", required=True,
-                             help="RDB URL (sqlite:////abs/path.db, postgresql://...) or "
-                                  "journal file shared by the workers")
+                             help="RDB URL (sqlite:////abs/path.db on one machine; "
+                                  "postgresql://USER@HOST/DB, the cluster extra, on several) "
+                                  "or journal file shared by the workers")
     work_parser.add_argument("--out", type=Path, required=True,
                              help="trial run directories (<out>/<study>/trial-<k>/...)")
     work_parser.add_argument("--worker", type=int, default=0,

@@ -19,6 +19,7 @@ EXTRAS: dict[str, tuple[str, str]] = {
     "gymnasium_robotics": ("fetch", "the Gymnasium-Robotics Fetch envs"),
     "optuna": ("tune", "hyper-parameter tuning"),
     "ray": ("ray", "the Ray executor of the study runner"),
+    "psycopg": ("cluster", "a PostgreSQL storage shared by tuning workers on several machines"),
     "minari": ("minari", "the Minari export of the demonstration datasets"),
     "stable_baselines3": ("sb3", "the stable-baselines3 baseline of the training bench"),
     "mutmut": ("mutation", "mutation testing"),

@@ -36,8 +36,26 @@ class StudyMismatchError(ValueError):
 
 
 # ----- storage -------------------------------------------------------------------------------
+POSTGRESQL_SCHEMES = ("postgresql", "postgresql+psycopg")
+"""URL schemes served by the ``cluster`` extra's driver, psycopg (3): a bare
+``postgresql://`` is given to it, not to SQLAlchemy's default driver (psycopg2)."""
+
+
 def _is_url(storage: str) -> bool:
     return "://" in storage
+
+
+def rdb_url(storage: str) -> str:
+    """The SQLAlchemy URL of an RDB storage URL: ``postgresql://`` becomes
+    ``postgresql+psycopg://``, and either needs psycopg (:class:`MissingExtraError` naming
+    the ``cluster`` extra, one line, when it is not installed); others are kept as given."""
+    scheme, _, rest = storage.partition("://")
+    if scheme not in POSTGRESQL_SCHEMES:
+        return storage
+    from benchmark.common.extras import require_extra
+
+    require_extra("psycopg")
+    return f"postgresql+psycopg://{rest}"
 
 
 def open_storage(storage: str | Path, heartbeat_interval_s: int = 60,
@@ -45,13 +63,16 @@ def open_storage(storage: str | Path, heartbeat_interval_s: int = 60,
     """An RDB storage for a URL (with heartbeats: a dead worker's running trial is failed
     after ``heartbeat_grace_s`` and its parameters retried once), else a journal file
     storage at that path (there :func:`fail_dead_workers_trials` does the same for workers
-    on this host). SQLite waits up to 60 s for a lock held by another worker."""
+    on this host). SQLite waits up to 60 s for a lock held by another worker; a server's
+    connections are checked before each use (one dropped by the network or a server restart
+    is replaced, not failed). PostgreSQL (``postgresql://``) is :func:`rdb_url`'s."""
     import optuna
 
     storage = str(storage)
     if _is_url(storage):
-        engine_kwargs = {"connect_args": {"timeout": 60}} if storage.startswith("sqlite") \
-            else {}
+        url = rdb_url(storage)
+        engine_kwargs: dict[str, Any] = {"connect_args": {"timeout": 60}} \
+            if storage.startswith("sqlite") else {"pool_pre_ping": True}
         import sqlalchemy.exc
 
         for attempt in range(10):
@@ -59,13 +80,13 @@ def open_storage(storage: str | Path, heartbeat_interval_s: int = 60,
                 with warnings.catch_warnings():  # heartbeats are "experimental" (optuna 2.8)
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     return optuna.storages.RDBStorage(
-                        storage, engine_kwargs=engine_kwargs,
+                        url, engine_kwargs=engine_kwargs,
                         heartbeat_interval=heartbeat_interval_s, grace_period=heartbeat_grace_s,
                         heartbeat_stale_trial_callback=optuna.storages
                         .RetryHeartbeatStaleTrialCallback(max_retry=1))
             except (sqlalchemy.exc.OperationalError, sqlalchemy.exc.IntegrityError):
-                # Two workers creating a new database's tables at once: the loser retries
-                # (and finds them).
+                # Two workers creating a new database's tables at once (PostgreSQL: a
+                # unique violation in pg_type): the loser retries (and finds them).
                 if attempt == 9:
                     raise
                 time.sleep(0.5 + attempt)

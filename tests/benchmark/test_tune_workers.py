@@ -1,4 +1,6 @@
-"""The tuning protocol's workers: two processes on one study, and a worker killed mid-trial."""
+"""The tuning protocol's workers: two processes on one study, and a worker killed mid-trial,
+each on SQLite (workers on one disk) and on a throwaway PostgreSQL server (workers on several
+machines: tests/postgres.py; skipped, saying why, where PostgreSQL or psycopg is missing)."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from benchmark.study.tuned_params import load_tuned_params
 from benchmark.tune import protocol as tune_protocol
 from benchmark.tune.search import ATTEMPT_WALL_ATTR, evaluations_per_run, reference_params, run_auc
 from benchmark.tune.study import open_storage
+from tests.postgres import throwaway_server
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
                                 reason="needs the 'tune' extra (optuna)")
@@ -88,6 +91,22 @@ def _log(out: Path, index: int) -> str:
     return (out.parent / f"worker-{index}.log").read_text()
 
 
+@pytest.fixture(scope="module")
+def postgresql_server():
+    """One throwaway PostgreSQL server for this module's tests (a database each)."""
+    with throwaway_server() as server:
+        yield server
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def storage(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """The workers' RDB storage URL: a SQLite file, or a new database on the PostgreSQL
+    server (``postgresql://...``, as workers on other machines are given it)."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'tuning.db'}"
+    return request.getfixturevalue("postgresql_server").create_database()
+
+
 def test_the_protocol_derives_each_method_budget_from_its_grid(tmp_path: Path) -> None:
     protocol = tune_protocol.load_protocol(_protocol(tmp_path, trials=3, fraction=0.5))
     config = tune_protocol.tune_config(protocol, "ddpg-her", worker=2)
@@ -103,11 +122,11 @@ def test_the_protocol_derives_each_method_budget_from_its_grid(tmp_path: Path) -
         tune_protocol.load_protocol(bad)
 
 
-def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path) -> None:
+def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path,
+                                                         storage: str) -> None:
     from optuna.trial import TrialState
 
     protocol = _protocol(tmp_path, trials=4, seeds=(10000,))
-    storage = f"sqlite:///{tmp_path / 'tuning.db'}"
     out = tmp_path / "out"
     workers = [_worker(protocol, storage, out, index) for index in (0, 1)]
     for worker in workers:
@@ -133,11 +152,10 @@ def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path) -> None
 
 
 def test_a_killed_worker_trial_is_failed_and_retried_and_nothing_finished_is_lost(
-        tmp_path: Path) -> None:
+        tmp_path: Path, storage: str) -> None:
     from optuna.trial import TrialState
 
     protocol = _protocol(tmp_path, trials=2)
-    storage = f"sqlite:///{tmp_path / 'tuning.db'}"
     out = tmp_path / "out"
     beat = ("--heartbeat-interval", "1", "--heartbeat-grace", "3")
     first = _worker(protocol, storage, out, 0, *beat)
@@ -153,6 +171,10 @@ def test_a_killed_worker_trial_is_failed_and_retried_and_nothing_finished_is_los
                    if t.state == TrialState.COMPLETE}
     assert list(done_before) == [0]
     assert study.trials[1].state == TrialState.RUNNING  # left behind by the dead worker
+    # As if it had run on another machine (its process id tells nothing here): only its
+    # missing heartbeat can tell that it died.
+    study._storage.set_trial_user_attr(study.trials[1]._trial_id, "worker",
+                                       {"host": "another-machine", "pid": 1})
     time.sleep(4)  # past the heartbeat grace
     second = _worker(protocol, storage, out, 1, *beat)
     assert second.wait(timeout=240) == 0, _log(out, 1)

@@ -96,3 +96,19 @@ def test_the_ray_executor_without_ray(monkeypatch) -> None:
     _absent(monkeypatch, "ray")
     with pytest.raises(extras.MissingExtraError, match=r"extra 'ray' .*\.\[ray\]"):
         make_executor("ray", workers=1)
+
+
+def test_a_postgresql_storage_without_psycopg(monkeypatch, capsys, tmp_path: Path) -> None:
+    pytest.importorskip("optuna", reason="needs the 'tune' extra (optuna)")
+    from benchmark.tune.study import open_storage, rdb_url
+
+    _absent(monkeypatch, "psycopg")
+    with pytest.raises(extras.MissingExtraError, match=r"extra 'cluster' .*\.\[cluster\]"):
+        open_storage("postgresql://railbench@127.0.0.1:9/tuning")
+    assert rdb_url("sqlite:///x.db") == "sqlite:///x.db"  # other URLs need no psycopg
+    out = tmp_path / "runs"
+    code = main(["tune", "work", "--protocol", str(REPO / "ablations" / "tuning.toml"),
+                 "--storage", "postgresql://railbench@127.0.0.1:9/tuning", "--out", str(out)])
+    assert code == 2
+    assert _one_line_error(capsys, "cluster").startswith("railbench tune: error: ")
+    assert not out.exists()  # refused before anything was run
