@@ -81,20 +81,9 @@ def test_a_method_from_another_package_joins_the_leaderboard(tmp_path: Path) -> 
     assert out.read_text() == text
 
 
-TINY_PUSH = """\
-schema_version = 1
-name = "tinypush"
-tasks = ["Push"]
-demo_levels = ["expert", "poor"]
-seeds = [0]
-budget_env_steps = 200
-demo_episodes = 5
-[evaluation]
-every_env_steps = 100
-episodes = 2
-[methods.ddpg-her]
-overrides = {hidden_sizes = [16, 16], updates_per_cycle = 2}
-"""
+TINY_PUSH = TINY_PROFILE.replace('name = "tiny"', 'name = "tinypush"').replace(
+    'tasks = ["Reach"]', 'tasks = ["Push"]')
+"""The tiny profile on Push, where demonstration levels exist."""
 
 
 def test_a_dry_run_prints_the_plan_and_trains_nothing(tmp_path: Path, monkeypatch,

@@ -10,38 +10,13 @@ import pytest
 from benchmark.common import provenance
 from benchmark.tune import report as tune_report
 from benchmark.tune.protocol import load_protocol
+from tests.benchmark.test_tune_workers import GRID
+from tests.benchmark.test_tune_workers import PROTOCOL as WORKERS_PROTOCOL
 
-GRID = """schema_version = 1
-name = "tiny"
-tasks = ["Reach"]
-seeds = [0]
-budget_env_steps = 300
-[evaluation]
-every_env_steps = 100
-episodes = 2
-[methods.ddpg-her]
-"""
-
-PROTOCOL = """schema_version = 1
-task = "Reach"
-demo_levels = []
-seeds = [10000]
-trials = 1
-objective = "auc"
-budget_fraction = 1.0
-grid = "{grid}"
-[sampler]
-kind = "tpe"
-seed = 5
-n_startup_trials = 2
-multivariate = true
-constant_liar = true
-[pruner]
-kind = "median"
-n_startup_trials = 10
-warmup_fraction = 0.0
-[methods.ddpg-her]
-"""
+# The workers' protocol at one trial of the whole budget, with the method's defaults.
+PROTOCOL = WORKERS_PROTOCOL.replace("{seeds}", "[10000]").replace("{trials}", "1").replace(
+    "{fraction}", "1.0").replace("base_overrides = {{hidden_sizes = [32, 32], "
+                                 "updates_per_cycle = 5}}\n", "")
 
 
 def _provenance_outside_a_checkout(monkeypatch: pytest.MonkeyPatch) -> dict:
