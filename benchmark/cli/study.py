@@ -169,7 +169,8 @@ def _study_adopt(args: argparse.Namespace) -> int:
     from benchmark.study.runner import adopt_from
 
     seeds = None if args.policy_seeds == ["all"] else {int(seed) for seed in args.policy_seeds}
-    adoption = adopt_from(args.spec, args.out, args.source, policy_seeds=seeds)
+    adoption = adopt_from(args.spec, args.out, args.source, policy_seeds=seeds,
+                          with_policies=args.with_policies)
     for directory in adoption.adopted:
         print(f"adopted {directory}")
     skipped = adoption.explain()
@@ -257,4 +258,7 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
                        help="copy the kept policy files of runs of these seeds (default: 0, "
                             "as the committed records keep them; `all` for every seed); "
                             "run.json lists every run's policies either way")
+    adopt.add_argument("--with-policies", action="store_true",
+                       help="adopt only runs whose kept policy files are there (e.g. the "
+                            "showcase reusing the grid's runs that can be watched)")
     adopt.set_defaults(handler=_study_adopt)

@@ -227,6 +227,7 @@ ADOPT_SKIP_REASONS = {
     "unfinished": "unfinished",
     "uncommitted": "trained from code no commit holds",
     "present": "already in the study",
+    "no_policies": "without kept policy files (--with-policies)",
 }
 """Why :func:`adopt_from` leaves a run directory where it is, by key."""
 
@@ -246,13 +247,16 @@ class Adoption:
 
 
 def adopt_from(spec_file: Path | str, out_dir: Path | str, source: Path | str,
-               policy_seeds: Collection[int] | None = None) -> Adoption:
+               policy_seeds: Collection[int] | None = None,
+               with_policies: bool = False) -> Adoption:
     """Copy the finished run directories under ``source`` that are runs of the study (the
     same spec and resolved config, so the same numbers: :func:`equivalence_key`) into the
     study directory, where it has none yet; the run's own files and provenance are kept,
     its checkpoint is not, and its run.json names the copy's source (:data:`COPIED_FROM`).
     Its kept policies are copied for runs of ``policy_seeds`` (None: every seed; the
     committed records keep seed 0's); run.json lists them either way, with checksums.
+    ``with_policies``: only runs whose policy files are there (a study of videos reuses
+    what can be watched and trains the rest).
     A run whose overrides were written differently gets the planned spec and keeps the one
     it was trained with under ``adopted_from``. Every run left out is counted by reason."""
     import shutil
@@ -280,6 +284,10 @@ def adopt_from(spec_file: Path | str, out_dir: Path | str, source: Path | str,
         if uncommitted_segments(record):
             skipped["uncommitted"] += 1
             continue
+        policies = Path(directory) / POLICIES_DIR
+        if with_policies and not (record.get("policies") and policies.is_dir()):
+            skipped["no_policies"] += 1
+            continue
         target = run_directory(out_dir, planned)
         if target.exists() and read_status(target)["state"] != "pending":
             skipped["present"] += 1
@@ -288,7 +296,6 @@ def adopt_from(spec_file: Path | str, out_dir: Path | str, source: Path | str,
         staging = Path(tempfile.mkdtemp(prefix=".adopt-", dir=target.parent))
         for name in ("curve.jsonl", "status.json"):
             shutil.copy2(directory / name, staging / name)
-        policies = Path(directory) / POLICIES_DIR
         if policies.is_dir() and (policy_seeds is None
                                   or record["spec"]["seed"] in policy_seeds):
             shutil.copytree(policies, staging / POLICIES_DIR)

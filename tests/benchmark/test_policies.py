@@ -292,3 +292,24 @@ def test_the_showcase_grid_has_a_row_per_method_and_a_column_per_policy(
         pytest.skip(f"no EGL context here: {got['no_gl']}")
     assert got["frames"] == 51  # the reset frame and Push's 50 steps
     assert got["size"] == got["still"] == [2 * 32, 2 * (32 + CAPTION_HEIGHT)]
+
+
+def test_adopt_with_policies_takes_only_runs_that_can_be_watched(tmp_path, monkeypatch) -> None:
+    import shutil
+
+    from benchmark.study import run_study
+    from benchmark.study.runner import adopt_from
+    from tests.study.test_study import mark_committed
+
+    monkeypatch.setenv("RAILBENCH_CACHE", str(tmp_path / "cache"))
+    spec = tmp_path / "show.toml"
+    spec.write_text(SHOWCASE_SPEC)
+    study = tmp_path / "study"
+    run_study(spec, study, workers=1, progress=False)
+    mark_committed(study)  # as the record's runs are (this tree may be dirty)
+    watched, bare = sorted((study / "runs").iterdir())
+    shutil.rmtree(bare / "policies")  # as a run of the record trained before policies
+    adoption = adopt_from(spec, tmp_path / "videos", study, with_policies=True)
+    assert [d.name for d in adoption.adopted] == [watched.name]
+    assert adoption.skipped["no_policies"] == 1
+    assert (tmp_path / "videos" / "runs" / watched.name / "policies" / "final.pt").is_file()

@@ -108,7 +108,8 @@ def test_adopt_says_why_runs_were_left_out(tmp_path: Path, capsys) -> None:
     out = tmp_path / "study"
     adoption = adopt_from(spec, out, record.parent)
     assert len(adoption.adopted) == 2
-    assert adoption.skipped == {"other": 1, "unfinished": 1, "uncommitted": 0, "present": 0}
+    assert adoption.skipped == {"other": 1, "unfinished": 1, "uncommitted": 0, "present": 0,
+                                "no_policies": 0}
     assert cli.main(["study", "adopt", str(spec), "--out", str(out), "--from",
                      str(record.parent)]) == 0
     printed = capsys.readouterr().out.strip().splitlines()
