@@ -318,8 +318,11 @@ def _comparison_claim(key: str, claim: str, controls: Sequence[str],
                      + _reached_text(comparison) + (f"; {budgets}" if budgets else ""))
     verdict = verdicts[0] if len(verdicts) == 1 else combine(verdicts)
     missing = [control for control in controls if control not in methods_with_runs]
-    note = (f"no runs of {', '.join(missing)}"
-            if missing and verdict.verdict == INCONCLUSIVE else "")
+    few = [control for control, v in zip(controls, verdicts, strict=True)
+           if v.verdict == INCONCLUSIVE and v.reason.startswith(f"fewer than {MIN_SEEDS}")]
+    notes = ([f"no runs of {', '.join(missing)}"] if missing else []) + (
+        [f"fewer than {MIN_SEEDS} seeds of {', '.join(few)} in a cell"] if few else [])
+    note = "; ".join(notes) if verdict.verdict == INCONCLUSIVE else ""
     rule = comparison_rule(metric)
     rule = rule.replace("X", controls[0]) if len(controls) == 1 else (
         f"X in {', '.join(controls)}: " + SEVERAL_CONTROLS_RULE + "; comparison rule: " + rule)

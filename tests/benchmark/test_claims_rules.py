@@ -253,6 +253,8 @@ def test_several_controls_are_each_judged_and_combined():
                                       seed=0, reps=REPS)
     assert result.control == "rail-no-vr, rail-fixed-w"
     assert result.verdict == Verdict(I, "fewer than 3 seeds per cell of rail v rail-fixed-w")
+    # The verdict matrix says why beside the bare word.
+    assert result.note == "fewer than 3 seeds of rail-fixed-w in a cell"
     assert result.evidence == (
         "rail-no-vr, cells Push/expert (3 v 3 seeds): IQM rail - rail-no-vr = +0.50 "
         "[+0.50, +0.50]; P(rail > rail-no-vr) = 1.00 [1.00, 1.00]; "
