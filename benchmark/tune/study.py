@@ -58,6 +58,24 @@ def rdb_url(storage: str) -> str:
     return f"postgresql+psycopg://{rest}"
 
 
+SCHEMA_RACE_SQLSTATES = frozenset({"42P07", "42710", "23505"})
+"""PostgreSQL's duplicate_table, duplicate_object and unique_violation: what a worker sees
+when another created the same new database's tables (or their types) a moment before it."""
+
+
+def lost_schema_race(error: Exception) -> bool:
+    """Whether opening a storage failed only because another worker was creating the same
+    new database's tables at that moment (retrying then finds them): on PostgreSQL one of
+    :data:`SCHEMA_RACE_SQLSTATES`, on SQLite a lock held past the timeout. Any other error
+    (a wrong password, a missing database, no permission) is not retried."""
+    import sqlalchemy.exc
+
+    if isinstance(error, sqlalchemy.exc.OperationalError) and \
+            "locked" in str(error.orig).lower():
+        return True
+    return getattr(getattr(error, "orig", None), "sqlstate", None) in SCHEMA_RACE_SQLSTATES
+
+
 def open_storage(storage: str | Path, heartbeat_interval_s: int = 60,
                  heartbeat_grace_s: int = 300) -> optuna.storages.BaseStorage:
     """An RDB storage for a URL (with heartbeats: a dead worker's running trial is failed
@@ -84,10 +102,8 @@ def open_storage(storage: str | Path, heartbeat_interval_s: int = 60,
                         heartbeat_interval=heartbeat_interval_s, grace_period=heartbeat_grace_s,
                         heartbeat_stale_trial_callback=optuna.storages
                         .RetryHeartbeatStaleTrialCallback(max_retry=1))
-            except (sqlalchemy.exc.OperationalError, sqlalchemy.exc.IntegrityError):
-                # Two workers creating a new database's tables at once (PostgreSQL: a
-                # unique violation in pg_type): the loser retries (and finds them).
-                if attempt == 9:
+            except sqlalchemy.exc.DBAPIError as error:
+                if not lost_schema_race(error) or attempt == 9:
                     raise
                 time.sleep(0.5 + attempt)
     from optuna.storages.journal import JournalFileBackend

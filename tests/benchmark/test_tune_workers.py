@@ -19,7 +19,7 @@ from benchmark.run.directory import read_curve
 from benchmark.study.tuned_params import load_tuned_params
 from benchmark.tune import protocol as tune_protocol
 from benchmark.tune.search import ATTEMPT_WALL_ATTR, evaluations_per_run, reference_params, run_auc
-from benchmark.tune.study import open_storage
+from benchmark.tune.study import lost_schema_race, open_storage
 from tests.postgres import throwaway_server
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
@@ -120,6 +120,53 @@ def test_the_protocol_derives_each_method_budget_from_its_grid(tmp_path: Path) -
     assert "seeds = [3]" in bad.read_text()
     with pytest.raises(tune_protocol.ProtocolError, match=r"tuning\.toml\.seeds.*>= 10000"):
         tune_protocol.load_protocol(bad)
+
+
+OPEN_AT_ONCE = """
+import sys, time
+from benchmark.tune.study import open_storage
+start = float(sys.argv[2])
+time.sleep(max(0.0, start - time.time()))  # every process opens the storage at this moment
+open_storage(sys.argv[1])
+"""
+
+
+def test_processes_opening_a_new_database_at_once_all_get_the_storage(
+        postgresql_server) -> None:
+    """Workers started together against a new database race to create Optuna's tables; the
+    losers (duplicate table/type/row) retry and find them. Four processes, three databases:
+    the race that failed CI once (``relation "studies" already exists``) is met often."""
+    for _ in range(3):
+        url = postgresql_server.create_database(prefix="race")
+        start = time.time() + 3.0
+        processes = [subprocess.Popen([sys.executable, "-c", OPEN_AT_ONCE, url, str(start)],
+                                      stderr=subprocess.PIPE, text=True) for _ in range(4)]
+        for process in processes:
+            _, error = process.communicate(timeout=120)
+            assert process.returncode == 0, error
+
+
+def test_only_the_schema_race_is_retried() -> None:
+    import sqlalchemy.exc
+
+    class DriverError(Exception):
+        def __init__(self, sqlstate: str | None, text: str = "") -> None:
+            super().__init__(text)
+            self.sqlstate = sqlstate
+
+    def error(kind, sqlstate, text=""):
+        return kind("CREATE TABLE studies", {}, DriverError(sqlstate, text))
+
+    for sqlstate in ("42P07", "42710", "23505"):  # duplicate table, object, unique row
+        assert lost_schema_race(error(sqlalchemy.exc.ProgrammingError, sqlstate))
+        assert lost_schema_race(error(sqlalchemy.exc.IntegrityError, sqlstate))
+    assert lost_schema_race(error(sqlalchemy.exc.OperationalError, None,
+                                  "database is locked"))  # SQLite, another writer
+    assert not lost_schema_race(error(sqlalchemy.exc.ProgrammingError, "42501"))  # no right
+    assert not lost_schema_race(error(sqlalchemy.exc.OperationalError, "3D000",
+                                      'database "x" does not exist'))
+    assert not lost_schema_race(error(sqlalchemy.exc.OperationalError, "28P01",
+                                      "password authentication failed"))
 
 
 def test_two_workers_finish_one_study_at_its_trial_count(tmp_path: Path,
