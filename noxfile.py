@@ -137,11 +137,13 @@ def bench(session: nox.Session) -> None:
 @nox.session(python=PYTHON)
 def tune(session: nox.Session) -> None:
     """Optuna tuning (``railbench tune``). The protocol of ablations/tuning.toml (every
-    compared method on equal terms): ``nox -s tune -- work --storage URL --out DIR --worker
-    K`` is one worker (scripts/tune_workers.sh starts two, detached), ``-- report --storage
-    URL --runs DIR --out results/tuning --tuned-dir ablations/tuned`` writes
-    ablations/tuned/Push/<method>.toml, results/tuning/tuning.md and the figures (without
-    the two paths, under runs/), ``-- spaces`` the search-space table. One study of one
+    compared method on equal terms, successive halving to the full budget): ``nox -s tune --
+    halving --method M --out DIR [--dry-run]`` runs (or continues) a method's search and
+    ``-- halving-report --runs DIR --out results/tuning`` writes its record (docs/usage.md).
+    The superseded protocol (ablations/tuning-equal-2026.toml): ``-- work --protocol
+    ablations/tuning-equal-2026.toml --storage URL --out DIR --worker K`` is one worker
+    (scripts/tune_workers.sh starts two, detached), ``-- report --storage URL --runs DIR``
+    its tuned files and table, ``-- spaces`` the search-space table. One study of one
     method: ``nox -s tune -- --method rail --task Push --demos expert poor`` (``-- --help``
     lists the options: trials, env steps, seeds, objective, --storage for an RDB URL shared
     by workers); it

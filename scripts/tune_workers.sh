@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Start, or resume, the two tuning workers of ablations/tuning.toml: one per core, one
-# shared SQLite storage, detached (they outlive the shell that starts them). A worker
+# Start, or resume, the two tuning workers of the superseded protocol
+# (ablations/tuning-equal-2026.toml; its successor runs by `railbench tune halving`): one
+# per core, one shared SQLite storage, detached (they outlive the shell that starts them). A worker
 # already running (its pid file names a live process) is left alone. Rerun after a
 # session ended: finished trials are kept, a dead worker's trial is failed and retried in
 # its own directory (its finished runs kept, its unfinished one resumed from its
@@ -11,10 +12,10 @@
 #
 # TREE is a clean checkout (git worktree) of the commit to run, so every run records it.
 # On a fresh machine, first put the committed state back:
-#   railbench tune restore --state results/tuning/state --runs "$RUNS"
+#   railbench tune restore --state results/tuning/equal-2026/state --runs "$RUNS"
 # and before a session ends, commit it again:
 #   railbench tune snapshot --storage "sqlite:///$RUNS/tuning.db" --runs "$RUNS" \
-#       --state results/tuning/state
+#       --state results/tuning/equal-2026/state
 #
 # On a cluster (docs/usage.md, "On a cluster"), each node starts its own workers on one
 # PostgreSQL database, with worker indices no other node uses:
@@ -40,7 +41,7 @@ for k in $WORKERS; do
     fi
     # shellcheck disable=SC2086  # METHODS is a list of words
     (cd "$TREE" && MUJOCO_GL=disable OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH="$TREE" \
-        setsid nohup "$PY" -m benchmark.cli tune work --protocol ablations/tuning.toml \
+        setsid nohup "$PY" -m benchmark.cli tune work --protocol ablations/tuning-equal-2026.toml \
         --storage "$STORAGE" --out "$RUNS" --worker "$k" \
         --methods $METHODS >> "$RUNS/worker-$k.log" 2>&1 < /dev/null & echo $! > "$pid_file")
     echo "worker $k started (pid $(cat "$pid_file")), log $RUNS/worker-$k.log"

@@ -144,16 +144,50 @@ def study_main(argv: Sequence[str] | None = None, prog: str = PROG,
 
 
 # ----- the tuning protocol's commands -------------------------------------------------------
-PROTOCOL_ACTIONS = ("work", "spaces", "report", "snapshot", "restore")
-"""First words that run the tuning protocol's commands instead of one study."""
+PROTOCOL_ACTIONS = ("halving", "halving-report", "work", "spaces", "report", "snapshot",
+                    "restore")
+"""First words that run the tuning protocol's commands instead of one study: ``halving`` and
+``halving-report`` (the multi-fidelity protocol, ``ablations/tuning.toml``:
+:mod:`benchmark.tune.halving`), the others the superseded single-fidelity one's
+(``ablations/tuning-equal-2026.toml``: :mod:`benchmark.tune.protocol`)."""
 
 
 def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
     """The parser of the protocol's commands (work, spaces, report, snapshot, restore)."""
+    from benchmark.tune.halving import DEFAULT_HALVING_PROTOCOL, DEFAULT_SPEEDS_ROOT
+    from benchmark.tune.halving_report import DEFAULT_REPORT_OUT
+    from benchmark.tune.halving_search import DEFAULT_OUT as HALVING_OUT
     from benchmark.tune.protocol import DEFAULT_PROTOCOL
+    from benchmark.tune.search import DEFAULT_TUNED_OUT
 
     parser = argparse.ArgumentParser(prog=prog, description="The tuning protocol's commands.")
     actions = parser.add_subparsers(dest="action", required=True)
+    halving = actions.add_parser(
+        "halving", help="the multi-fidelity protocol: successive halving to the full budget, "
+                        "then the selection on two seeds (benchmark.tune.halving)")
+    halving_report = actions.add_parser(
+        "halving-report", help="tuning.md and rungs.png from the halving searches' state")
+    for sub in (halving, halving_report):
+        sub.add_argument("--protocol", type=Path, default=DEFAULT_HALVING_PROTOCOL,
+                         help="the halving protocol file (default: %(default)s)")
+    halving.add_argument("--method", dest="methods", nargs="+", default=None, metavar="M",
+                         help="the methods to search, in this order (default: the file's)")
+    halving.add_argument("--out", type=Path, default=HALVING_OUT,
+                         help="runs and state, <out>/<method>/ (default %(default)s); "
+                              "rerunning with the same --out continues")
+    halving.add_argument("--tuned-dir", type=Path, default=DEFAULT_TUNED_OUT,
+                         help="where the decided tuned files go (default %(default)s; the "
+                              "committed ones the specs read: ablations/tuned)")
+    halving.add_argument("--dry-run", action="store_true",
+                         help="print the plan and its price at measured speeds; run nothing")
+    halving.add_argument("--speeds", type=Path, nargs="+", default=[DEFAULT_SPEEDS_ROOT],
+                         help="run records whose wall times price the plan (default "
+                              "%(default)s)")
+    halving_report.add_argument("--runs", type=Path, default=HALVING_OUT,
+                                help="the searches' --out (default %(default)s)")
+    halving_report.add_argument("--out", type=Path, default=DEFAULT_REPORT_OUT,
+                                help="tuning.md and rungs.png (default %(default)s; the "
+                                     "committed record: results/tuning)")
     work_parser = actions.add_parser("work", help="one worker of the protocol's studies")
     spaces = actions.add_parser("spaces", help="write the search-space table")
     report = actions.add_parser("report", help="tuned files, table and figures from the "
@@ -218,6 +252,53 @@ def build_parser(prog: str = "railbench tune") -> argparse.ArgumentParser:
     return parser
 
 
+def _log(text: str) -> None:
+    import datetime
+
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    print(f"{stamp} {text}", flush=True)
+
+
+def halving_main(args: argparse.Namespace, command: Sequence[str]) -> int:
+    """``railbench tune halving|halving-report`` (:mod:`benchmark.tune.halving_search`,
+    :mod:`benchmark.tune.halving_report`). Bad protocol files print an error and return 2."""
+    from benchmark.tune import halving, halving_report, halving_search
+    from benchmark.tune.protocol import ProtocolError
+
+    try:
+        protocol = halving.load_halving_protocol(args.protocol)
+    except ProtocolError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.action == "halving-report":
+        for path in halving_report.report(protocol, runs_dir=args.runs, out_dir=args.out):
+            print(f"wrote {path}")
+        states = {m: halving_search.read_state(args.runs, m) for m in protocol.methods}
+        print("\n".join(halving_report.summary_lines(protocol, states)))
+        return 0
+    methods = list(args.methods or protocol.methods)
+    unknown = [m for m in methods if m not in protocol.methods]
+    if unknown:
+        print(f"error: {args.protocol}: methods {unknown} are not in the protocol (it has "
+              f"{list(protocol.methods)})", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        plans = [item for item in halving.price(protocol, args.speeds) if item.method in methods]
+        print(halving.plan_text(protocol, plans))
+        return 0
+    import torch
+
+    torch.set_num_threads(1)  # one core per search
+    for method in methods:
+        try:
+            halving_search.run_search(protocol, method, args.out, tuned_root=args.tuned_dir,
+                                      log=_log, command=command)
+        except halving_search.HalvingStateError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+    return 0
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int:
     """``railbench tune work|spaces|report ...`` (the protocol), else one study
     (:func:`study_main`)."""
@@ -230,6 +311,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int
     if not argv_list or argv_list[0] not in PROTOCOL_ACTIONS:
         return study_main(argv_list, prog, build_parser(prog))
     args = build_protocol_parser(prog).parse_args(argv_list)
+    if args.action in ("halving", "halving-report"):
+        return halving_main(args, [*prog.split(), *argv_list])
     if args.action in ("snapshot", "restore"):
         try:
             if args.action == "snapshot":

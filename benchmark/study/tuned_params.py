@@ -45,7 +45,7 @@ def load_tuned_params(task: str, method: str, demo_level: str | None = None,
         raise FileNotFoundError(f"no tuned parameters for {method} on {task} (no file {looked}); "
                                 f"make them with `nox -s tune -- --method "
                                 f"{method} --task {task}{demos}` (or the tuning protocol: "
-                                "`railbench tune report`, ablations/tuning.toml)")
+                                "`railbench tune halving`, ablations/tuning.toml)")
     params, tuning = _read_tuned_file(path, task, method)
     # Files of one level name it: tuning.demo_levels = [level] (tuning.demo_level before).
     levels = tuning.get("demo_levels", [tuning["demo_level"]] if "demo_level" in tuning

@@ -36,11 +36,19 @@
 A trial whose losses become non-finite (``NonFiniteLossError``) scores 0: a configuration
 that diverges on a tuning seed is not one to pick, and TPE learns to avoid the region.
 
-The modules: ``search`` (``TuneConfig``, the search spaces, the objective, a trial's
-runs), ``study`` (the Optuna study: storage, trials, the best trial written out), ``output``
-(importances, their plot, TOML), ``protocol`` (the tuning protocol of
-``ablations/tuning.toml`` and its workers), ``report`` (``railbench tune report``) and
-``state`` (``railbench tune snapshot|restore``). The command line is
-:mod:`benchmark.cli.tune` (``railbench tune``; ``python -m benchmark.tune`` is its one-study
-part). The modules import each other by their full names, never this package.
+The tuning protocol (``ablations/tuning.toml``, issue 42) is successive halving to the full
+budget and a selection on two tuning seeds: ``halving`` (the protocol file, the sampled
+configurations, the promotion and adoption rules, the plan and its price),
+``halving_search`` (a method's search rung by rung, its resumable state, the tuned file)
+and ``halving_report`` (``railbench tune halving-report``). It needs none of the Optuna
+study machinery below but the search spaces and a random sampler.
+
+The modules of the one-study tuner and of the superseded single-fidelity protocol
+(``ablations/tuning-equal-2026.toml``): ``search`` (``TuneConfig``, the search spaces, the
+objective, a trial's runs), ``study`` (the Optuna study: storage, trials, the best trial
+written out), ``output`` (importances, their plot, TOML), ``protocol`` (that protocol and
+its workers), ``report`` (``railbench tune report``) and ``state`` (``railbench tune
+snapshot|restore``). The command line is :mod:`benchmark.cli.tune` (``railbench tune``;
+``python -m benchmark.tune`` is its one-study part). The modules import each other by their
+full names, never this package.
 """

@@ -1,5 +1,8 @@
-"""The tuning protocol: one file (``ablations/tuning.toml``) that tunes every compared method
-on equal terms, the workers that run its studies, and its price.
+"""The superseded single-fidelity tuning protocol: one file
+(``ablations/tuning-equal-2026.toml``, formerly ``ablations/tuning.toml``) that tuned every
+compared method on equal terms, the workers that run its studies, and its price. Its
+successor, the multi-fidelity protocol of ``ablations/tuning.toml``, is
+:mod:`benchmark.tune.halving`.
 
 The file names the methods, the task, the tuning runs of a trial (demonstration levels x
 seeds, each seed >= ``TUNING_SEED_MIN``), the trial count, the sampler and the pruner, the
@@ -32,7 +35,9 @@ from benchmark.study.tuned_params import DEFAULT_TUNED_ROOT
 from benchmark.tune.search import OBJECTIVES, TuneConfig, search_space_for
 
 PROTOCOL_SCHEMA_VERSION = 1
-DEFAULT_PROTOCOL = Path("ablations/tuning.toml")
+DEFAULT_PROTOCOL = Path("ablations/tuning-equal-2026.toml")
+"""The superseded single-fidelity protocol, the committed tuned files' (issue 42 replaced it
+with ``ablations/tuning.toml``, :mod:`benchmark.tune.halving`)."""
 
 
 class ProtocolError(ValueError):
@@ -107,8 +112,9 @@ def _get(table: Mapping[str, Any], key: str, kind: type | tuple[type, ...], wher
     return value
 
 
-def _grid_budget(grid: str, method: str, task: str, source: str) -> tuple[int, int, int]:
-    """(budget, eval every, eval episodes) of ``method`` on ``task`` in the grid spec."""
+def grid_budget(grid: str, method: str, task: str, source: str) -> tuple[int, int, int]:
+    """(budget, eval every, eval episodes) of ``method`` on ``task`` in the grid spec;
+    errors (:class:`ProtocolError`) name ``source``, the protocol file."""
     from benchmark.study.spec import load_study_spec, resolve_spec_path
 
     spec = load_study_spec(resolve_spec_path(grid))
@@ -180,11 +186,11 @@ def load_protocol(path: Path | str = DEFAULT_PROTOCOL) -> TuningProtocol:
             search_space_for(method)
         except ValueError as error:
             raise ProtocolError(f"{at}: {error}") from error
-        grid_budget, every, episodes = _grid_budget(grid, method, task, where)
-        budget = round(fraction * grid_budget / every) * every  # whole evaluation periods
+        grid_budget_steps, every, episodes = grid_budget(grid, method, task, where)
+        budget = round(fraction * grid_budget_steps / every) * every  # whole evaluation periods
         episodes = _get(entry, "eval_episodes", int,
                         at, _get(evaluation, "episodes", int, f"{where}.evaluation", episodes))
-        budgets[method] = MethodBudget(grid_budget, budget, every, episodes)
+        budgets[method] = MethodBudget(grid_budget_steps, budget, every, episodes)
         transfer[method] = tuple(_get(entry, "transfer_to", list, at, []))
         base[method] = dict(_get(entry, "base_overrides", dict, at, {}))
     protocol = TuningProtocol(

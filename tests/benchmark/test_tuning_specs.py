@@ -17,8 +17,8 @@ requires_optuna = pytest.mark.skipif(importlib.util.find_spec("optuna") is None,
 
 
 @requires_optuna
-def test_the_committed_protocol_tunes_every_method_on_equal_terms() -> None:
-    protocol = tune_protocol.load_protocol("ablations/tuning.toml")
+def test_the_superseded_protocol_tunes_every_method_on_equal_terms() -> None:
+    protocol = tune_protocol.load_protocol("ablations/tuning-equal-2026.toml")
     assert set(protocol.methods) == {"rail", "ddpg-her-bc", "gail", "bc"}
     configs = {m: tune_protocol.tune_config(protocol, m) for m in protocol.methods}
     # One fraction of each method's reduced-grid budget: 200k and 4M env steps.
@@ -35,7 +35,7 @@ def test_the_committed_protocol_tunes_every_method_on_equal_terms() -> None:
     # evaluations (0..50k every 5k) and 2 x 41 for gail (0..1M every 25k), a quarter.
     assert configs["rail"].pruner_warmup_evaluations == 22 // 4
     assert configs["gail"].pruner_warmup_evaluations == 82 // 4
-    assert "PRICE" in Path("ablations/tuning.toml").read_text()
+    assert "PRICE" in Path("ablations/tuning-equal-2026.toml").read_text()
 
 
 def _tuned_files(root: Path) -> dict[tuple[str, str], dict]:

@@ -107,7 +107,7 @@ def test_a_postgresql_storage_without_psycopg(monkeypatch, capsys, tmp_path: Pat
         open_storage("postgresql://railbench@127.0.0.1:9/tuning")
     assert rdb_url("sqlite:///x.db") == "sqlite:///x.db"  # other URLs need no psycopg
     out = tmp_path / "runs"
-    code = main(["tune", "work", "--protocol", str(REPO / "ablations" / "tuning.toml"),
+    code = main(["tune", "work", "--protocol", str(REPO / "ablations" / "tuning-equal-2026.toml"),
                  "--storage", "postgresql://railbench@127.0.0.1:9/tuning", "--out", str(out)])
     assert code == 2
     assert _one_line_error(capsys, "cluster").startswith("railbench tune: error: ")
