@@ -320,9 +320,11 @@ class _TrialReporter:
         self.finished_values.append(value)
 
     def _step(self, env_steps: int) -> int:
-        # The evaluation due at or after env_steps: exact multiples of the period, and the
-        # budget's (last) one; an evaluation a method ran a little late keeps its slot.
-        position = -(-env_steps // self.config.eval_every_env_steps)
+        # The evaluation due at the last multiple of the period at or before env_steps (one a
+        # method ran a little late, at the end of its cycle, keeps its slot), and the
+        # budget's final one the run's last slot.
+        position = self.per_run - 1 if env_steps >= self.config.budget_env_steps \
+            else env_steps // self.config.eval_every_env_steps
         return self.run_index * self.per_run + min(position, self.per_run - 1)
 
     def _report(self, record: EvaluationRecord) -> None:
