@@ -1,5 +1,5 @@
-"""nox sessions: tests, lint, ablation (the study), verify, paper, leaderboard, tune, parity,
-bench, mutation.
+"""nox sessions: tests, lint, cluster (two Ray nodes), ablation (the study), verify, paper,
+leaderboard, tune, parity, bench, mutation.
 
 Every session installs the project with the exact pins of constraints.txt.
 """
@@ -36,6 +36,18 @@ def tests(session: nox.Session) -> None:
     # Ray tests share one Ray instance). `-- -n 0` runs it in this process.
     session.run("pytest", "-n", "auto", "--dist", "loadgroup", "--durations=15",
                 *session.posargs, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+
+
+@nox.session(python=PYTHON)
+def cluster(session: nox.Session) -> None:
+    """The two-node Ray test (tests/study/test_cluster.py; not in the default sessions nor
+    CI: a few minutes on 2 cores): a head and a second node started on this machine with
+    ``ray start``, small studies on them; every record lands in the driver's directory,
+    which no worker opens, the results table equals the local executor's, and killing the
+    second node mid-run has its run resumed from its last shipped checkpoint."""
+    install_project(session, "dev", "ray")
+    session.run("pytest", "tests/study/test_cluster.py", "--cluster", "-n", "0",
+                "--durations=5", *session.posargs, env={"MUJOCO_GL": "disable"})
 
 
 @nox.session(python=PYTHON)

@@ -44,9 +44,22 @@ of them at the end while the other idles. Only the order depends on this list: a
 missing from it, or a stale entry, changes no result."""
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--cluster", action="store_true",
+                     help="also run the tests marked 'cluster' (a two-node Ray cluster started "
+                          "on this machine; minutes; `nox -s cluster`)")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under xdist (in each worker, which all collect alike), move STARTS_FIRST to the front;
-    a run in one process keeps the files' order."""
+    """Skip the tests marked ``cluster`` unless ``--cluster`` is given (they start Ray nodes
+    for minutes: not CI's). Under xdist (in each worker, which all collect alike), move
+    STARTS_FIRST to the front; a run in one process keeps the files' order."""
+    if not config.getoption("--cluster"):
+        skip = pytest.mark.skip(reason="a two-node Ray cluster: run with --cluster "
+                                       "(nox -s cluster)")
+        for item in items:
+            if item.get_closest_marker("cluster") is not None:
+                item.add_marker(skip)
     if not hasattr(config, "workerinput"):
         return
 

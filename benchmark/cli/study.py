@@ -54,7 +54,8 @@ def _study_run(args: argparse.Namespace) -> int:
         + ": each run is trained here, or resumed from its checkpoint"),
           flush=True)
     report = run_study(args.spec, out, executor=args.executor, workers=args.workers,
-                       address=args.address, max_hours=args.max_hours,
+                       address=args.address, shared_storage=args.shared_storage,
+                       max_hours=args.max_hours,
                        retry_failed=args.retry_failed, progress=not args.quiet,
                        command=sys.argv, methods=args.methods,
                        demo_levels=args.demo_levels, tasks=args.tasks, seeds=args.seeds,
@@ -195,8 +196,8 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
                                  "(smoke, reduced, paper, tuned, fetch-crosscheck, ...)")
     run.add_argument("--out", type=Path, default=None,
                      help="study directory (default: runs/studies/<study name>, outside the "
-                          "committed record; give results/studies/<name> to add to it; every "
-                          "worker, on a cluster too, must see it: a shared file system)")
+                          "committed record; give results/studies/<name> to add to it; only "
+                          "this process writes it, Ray workers too unless --shared-storage)")
     run.add_argument("--reuse", type=Path, action="append", default=None,
                      help="a study directory whose finished runs of this grid are copied in "
                           "rather than trained again (repeatable; default: "
@@ -209,6 +210,10 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
                           "cluster (--address)")
     run.add_argument("--address", default=None,
                      help="Ray cluster address (ray executor; default: start a local one)")
+    run.add_argument("--shared-storage", action="store_true",
+                     help="ray executor: the workers write --out themselves, which every node "
+                          "must mount at the same path (NFS); default: each trains in a "
+                          "scratch directory and ships its run here at every checkpoint")
     run.add_argument("--workers", type=int, default=None,
                      help="runs at once (default: the usable CPUs, or the Ray cluster's)")
     run.add_argument("--max-hours", type=float, default=None,

@@ -126,16 +126,20 @@ class FileCheckpointer:
     The file is data only (:data:`CHECKPOINT_SCHEMA_VERSION`): loading it runs no code,
     whoever wrote it. It records the run it belongs to (``run_id``, ``config_digest``) and
     is refused for any other. ``every_s`` (None: never) makes :meth:`due` say when a run
-    should also checkpoint between evaluations, by ``clock`` (seconds, injectable)."""
+    should also checkpoint between evaluations, by ``clock`` (seconds, injectable).
+    ``on_save`` is called after each save, once the file is in place (a Ray worker that
+    trains away from the study directory ships its run to the driver then)."""
 
     def __init__(self, path: Path | str, run_id: str | None = None,
                  config_digest: str | None = None, every_s: float | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 on_save: Callable[[], None] | None = None) -> None:
         self.path = Path(path)
         self.run_id = run_id
         self.config_digest = config_digest
         self.every_s = every_s
         self.clock = clock
+        self.on_save = on_save
         self._last_save = clock()
 
     def _restart_hint(self) -> str:
@@ -213,6 +217,8 @@ class FileCheckpointer:
         with atomic_output(self.path) as temp:
             torch.save(envelope, temp)
         self._last_save = self.clock()
+        if self.on_save is not None:
+            self.on_save()
 
     def due(self) -> bool:
         """Whether ``every_s`` has passed since the last save or load (or since this

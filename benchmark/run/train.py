@@ -172,7 +172,8 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
               allow_dirty: bool | None = None,
               checkpoint_every_s: float | None = None,
               keep_policies_at: Sequence[int] = DEFAULT_KEEP_POLICIES_AT,
-              announce: bool = True) -> RunResult:
+              announce: bool = True,
+              on_checkpoint: Callable[[], None] | None = None) -> RunResult:
     """Train ``spec`` into ``directory``, resuming from its checkpoint if it has one.
 
     ``on_record`` sees each evaluation record once it is written; returning True stops the
@@ -187,7 +188,9 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     number, so it is not part of the run's identity). ``announce``: say in one line when the
     run resumes (which segment, from which env step, how old its checkpoint is). Between
     evaluations the env steps so far are written to ``progress.json`` every few seconds
-    (for a study's progress bars)."""
+    (for a study's progress bars). ``on_checkpoint`` is called after each checkpoint is
+    saved, the directory then consistent (records, status and run.json written before it):
+    how a Ray worker ships its run to the driver (:mod:`benchmark.study.remote_run`)."""
     from benchmark.common import provenance
 
     directory = Path(directory)
@@ -202,7 +205,8 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     resumable = method.supports_checkpointing
     checkpointer = FileCheckpointer(directory / "checkpoint.pt", spec.run_id,
                                     config_digest(config_to_dict(config)),
-                                    resolve_checkpoint_every_s(checkpoint_every_s)) \
+                                    resolve_checkpoint_every_s(checkpoint_every_s),
+                                    on_save=on_checkpoint) \
         if resumable else None
     checkpointed = checkpointer is not None and checkpointer.check()
     checkpoint_age_s = (time.time() - (directory / "checkpoint.pt").stat().st_mtime

@@ -9,8 +9,12 @@ derive from it, one torch thread per worker), so both executors give the same re
   orphan training a run; a worker that dies mid-run (killed, out of memory) has its
   run resubmitted, up to ``max_attempts`` times in all.
 - ``ray``: Ray tasks with one CPU each, on a cluster (``address``) or a local Ray
-  instance; a task whose worker dies is retried by Ray (``max_retries``). The workers
-  must see the study directory (a shared file system).
+  instance; a task whose worker or node dies is retried by Ray (``max_retries``). By
+  default the workers need nothing shared: each trains in a scratch directory of its node,
+  ships the run to the driver at every checkpoint and returns it at the end; the driver
+  alone writes the study directory, and a retried task resumes from the last shipped
+  checkpoint (:mod:`benchmark.study.remote_run`). ``shared_storage``: the workers train in
+  the study directory itself, which every node must then mount (a shared file system).
 """
 
 from __future__ import annotations
@@ -27,7 +31,9 @@ from collections.abc import Iterator
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
+from benchmark.run.snapshot import RunSnapshot
 from benchmark.study.jobs import RunJob, RunOutcome, execute_run
+from benchmark.study.remote_run import CheckpointInbox, RemoteResult, StudyWriter, train_remotely
 
 DEFAULT_MAX_ATTEMPTS = 3
 """Attempts at a run whose worker process dies, before it is marked failed."""
@@ -214,11 +220,52 @@ class LocalExecutor:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+class RayInbox:
+    """Calls to the :class:`~benchmark.study.remote_run.CheckpointInbox` actor, each waited
+    for (a ship returns once the driver's node holds the snapshot)."""
+
+    def __init__(self, handle: Any) -> None:
+        self.handle = handle
+
+    def _call(self, method: str, *args: Any) -> Any:
+        import ray
+
+        return ray.get(getattr(self.handle, method).remote(*args))
+
+    def open(self, run_id: str, snapshot: RunSnapshot | None) -> None:
+        self._call("open", run_id, snapshot)
+
+    def begin(self, run_id: str) -> tuple[int, RunSnapshot | None]:
+        return self._call("begin", run_id)
+
+    def ship(self, run_id: str, attempt: int, snapshot: RunSnapshot) -> bool:
+        return self._call("ship", run_id, attempt, snapshot)
+
+    def take(self) -> list[RunSnapshot]:
+        return self._call("take")
+
+    def close(self, run_id: str) -> None:
+        self._call("close", run_id)
+
+
+def _train_on_ray_worker(job: RunJob, inbox: Any) -> RemoteResult:
+    """A Ray task: :func:`~benchmark.study.remote_run.train_remotely`, shipping to the
+    driver's inbox actor."""
+    return train_remotely(job, RayInbox(inbox))
+
+
 class RayExecutor:
-    """Ray tasks of one CPU each; Ray retries a task whose worker process dies."""
+    """Ray tasks of one CPU each; Ray retries a task whose worker process or node dies.
+
+    By default no worker needs the study directory: each trains in a scratch directory of
+    its node and ships the run to the driver at every checkpoint and at the end
+    (:mod:`benchmark.study.remote_run`); the driver writes it. ``shared_storage``: the
+    workers train in the study directory itself (it must be on a file system every node
+    mounts at the same path)."""
 
     def __init__(self, workers: int | None = None, address: str | None = None,
-                 max_retries: int = DEFAULT_MAX_ATTEMPTS - 1) -> None:
+                 max_retries: int = DEFAULT_MAX_ATTEMPTS - 1,
+                 shared_storage: bool = False) -> None:
         from benchmark.common.extras import require_extra
 
         ray = require_extra("ray")
@@ -234,42 +281,78 @@ class RayExecutor:
                                                                            "disable")}})
         cluster_cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = workers or cluster_cpus
-        self._remote = ray.remote(num_cpus=1, max_retries=max_retries)(execute_run)
+        self.shared_storage = shared_storage
         self._refs: dict[Any, RunJob] = {}
+        self._settled: list[RunOutcome] = []
+        self._writer: StudyWriter | None = None
+        self._actor: Any = None
+        if shared_storage:
+            self._remote = ray.remote(num_cpus=1, max_retries=max_retries)(execute_run)
+            return
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        # On the driver's node: the inbox lives (and dies) with the driver, never with a
+        # worker's node. No CPU: it only holds bytes.
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(),
+                                              soft=False)
+        self._actor = ray.remote(num_cpus=0, scheduling_strategy=here)(
+            CheckpointInbox).remote()
+        self._writer = StudyWriter(RayInbox(self._actor))
+        self._remote = ray.remote(num_cpus=1, max_retries=max_retries)(_train_on_ray_worker)
 
     def submit(self, job: RunJob) -> None:
-        self._refs[self._remote.remote(job)] = job
+        if self._writer is None:
+            self._refs[self._remote.remote(job)] = job
+            return
+        settled = self._writer.open(job)
+        if settled is not None:
+            self._settled.append(settled)
+            return
+        self._refs[self._remote.remote(job, self._actor)] = job
 
     def wait(self, timeout_s: float) -> list[RunOutcome]:
+        outcomes, self._settled = self._settled, []
         if not self._refs:
-            return []
+            return outcomes
         ready, _ = self._ray.wait(list(self._refs), num_returns=len(self._refs),
-                                  timeout=timeout_s)
-        outcomes = []
+                                  timeout=0.0 if outcomes else timeout_s)
+        if self._writer is not None:
+            self._writer.write_shipped()  # progress of runs still out (their status files)
         for ref in ready:
             job = self._refs.pop(ref)
             try:
-                outcomes.append(self._ray.get(ref))
+                result = self._ray.get(ref)
             except self._ray.exceptions.RayError as error:  # retries exhausted
-                outcomes.append(RunOutcome(job.spec.run_id, "failed",
-                                           f"{type(error).__name__}: {error}"))
+                reason = f"{type(error).__name__}: {error}"
+                outcomes.append(RunOutcome(job.spec.run_id, "failed", reason)
+                                if self._writer is None
+                                else self._writer.finish(job.spec.run_id, None, reason))
+                continue
+            outcomes.append(result if self._writer is None
+                            else self._writer.finish(job.spec.run_id, result))
         return outcomes
 
     def close(self) -> None:
         for ref in self._refs:
             self._ray.cancel(ref, force=True)
         self._refs.clear()
+        if self._writer is not None:
+            self._writer.close()
+            self._ray.kill(self._actor)
         if self._started_here:
             self._ray.shutdown()
 
 
 def make_executor(name: str, workers: int | None = None,
-                  address: str | None = None) -> Executor:
-    """``local`` or ``ray`` (``address`` only for ray)."""
+                  address: str | None = None, shared_storage: bool = False) -> Executor:
+    """``local`` or ``ray`` (``address`` and ``shared_storage`` only for ray)."""
     if name == "local":
         if address is not None:
             raise ValueError("--address is for the ray executor")
+        if shared_storage:
+            raise ValueError("--shared-storage is for the ray executor (local workers always "
+                             "write the study directory themselves)")
         return LocalExecutor(workers)
     if name == "ray":
-        return RayExecutor(workers, address)
+        return RayExecutor(workers, address, shared_storage=shared_storage)
     raise ValueError(f"unknown executor {name!r}; expected 'local' or 'ray'")

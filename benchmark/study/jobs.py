@@ -13,7 +13,7 @@ import fcntl
 import os
 import platform
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -104,8 +104,20 @@ def is_claimed(directory: Path) -> bool:
     return False
 
 
-def execute_run(job: RunJob) -> RunOutcome:
-    """Claim, train (or resume) and release one run; never raises for a failing run."""
+def settled_outcome(job: RunJob, directory: Path) -> RunOutcome | None:
+    """The outcome of a claimed run that needs no training (done, or failed and not to be
+    retried), read from its directory; None if it is to be trained."""
+    status = read_status(directory)
+    if status["state"] == "done":
+        return RunOutcome(job.spec.run_id, "done", host=platform.node())
+    if status["state"] == "failed" and not job.retry_failed:
+        return RunOutcome(job.spec.run_id, "failed", status.get("reason"), host=platform.node())
+    return None
+
+
+def execute_run(job: RunJob, on_checkpoint: Callable[[], None] | None = None) -> RunOutcome:
+    """Claim, train (or resume) and release one run; never raises for a failing run.
+    ``on_checkpoint``: called after each checkpoint (``train_run``'s)."""
     import_plugins(job.plugins)
     directory = Path(job.directory)
     start = time.perf_counter()
@@ -113,11 +125,9 @@ def execute_run(job: RunJob) -> RunOutcome:
     with claim_run(directory) as claimed:
         if not claimed:
             return RunOutcome(job.spec.run_id, "locked", host=host)
-        status = read_status(directory)
-        if status["state"] == "done":
-            return RunOutcome(job.spec.run_id, "done", host=host)
-        if status["state"] == "failed" and not job.retry_failed:
-            return RunOutcome(job.spec.run_id, "failed", status.get("reason"), host=host)
+        settled = settled_outcome(job, directory)
+        if settled is not None:
+            return settled
 
         def past_deadline(_record: Any) -> bool:
             return job.deadline_unix_s is not None and time.time() >= job.deadline_unix_s
@@ -126,7 +136,8 @@ def execute_run(job: RunJob) -> RunOutcome:
             result = train_run(job.spec, directory, progress=False,
                                command=list(job.command) or None, on_record=past_deadline,
                                checkpoint_every_s=job.checkpoint_every_s or 0.0,
-                               keep_policies_at=job.keep_policies_at)
+                               keep_policies_at=job.keep_policies_at,
+                               on_checkpoint=on_checkpoint)
         except Exception as error:  # recorded in status.json by train_run
             return RunOutcome(job.spec.run_id, "failed", f"{type(error).__name__}: {error}",
                               host, time.perf_counter() - start)

@@ -4,7 +4,8 @@ A study directory holds::
 
     OUT/study.json                 the spec (text and digest) and the run index
     OUT/runs/<label>-<run_id>/     one run directory per grid cell (benchmark.run)
-    OUT/runs/<...>/claim.lock      held (flock) by the process training that run
+    OUT/runs/<...>/claim.lock      held (flock) by the process training that run (by the
+                                   driver while a Ray worker trains it elsewhere)
 
 Rerunning the same command skips runs that are done, resumes interrupted ones from
 their last checkpoint and leaves failed ones alone (``retry_failed`` runs them again).
@@ -385,8 +386,8 @@ class StudyReport:
 
 
 class _RunBars:
-    """A progress bar per active run, fed from the runs' status files (works for any
-    executor whose workers share the study directory)."""
+    """A progress bar per active run, fed from the runs' status files in the study
+    directory (written by the workers, or by the Ray driver at each shipped checkpoint)."""
 
     def __init__(self, slots: int, enabled: bool) -> None:
         self.enabled = enabled
@@ -435,6 +436,7 @@ class _RunBars:
 
 def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "local",
               workers: int | None = None, address: str | None = None,
+              shared_storage: bool = False,
               max_hours: float | None = None, retry_failed: bool = False,
               progress: bool = True, command: Sequence[str] | None = None,
               methods: Sequence[str] | None = None,
@@ -447,7 +449,9 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     """Run every run of the spec not yet done into ``out_dir``; rerun to continue.
 
     ``executor``: "local" (a process pool of ``workers`` processes, default: the usable
-    CPUs) or "ray" (``address`` of a cluster; None starts a local one). ``max_hours``:
+    CPUs) or "ray" (``address`` of a cluster; None starts a local one; its workers ship
+    their runs to this process, which writes ``out_dir``, unless ``shared_storage``: then
+    they write ``out_dir`` themselves, on a file system every node shares). ``max_hours``:
     start no run after that time, and stop running ones at their next evaluation (their
     checkpoint is kept: rerunning continues them). ``methods``: run only the runs of these
     methods this time, in the order given (the index and status cover the whole grid);
@@ -521,7 +525,8 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     outcomes: list[RunOutcome] = []
     grid = tqdm(total=len(planned), initial=len(planned) - len(jobs), unit="run",
                 desc=label or f"study {spec.name}", disable=not progress, position=0)
-    pool = make_executor(executor, workers=workers, address=address)
+    pool = make_executor(executor, workers=workers, address=address,
+                         shared_storage=shared_storage)
     bars = _RunBars(pool.workers, progress)
     waiting: list[tuple[float, RunJob]] = []  # claimed elsewhere: look again later
     active: dict[str, RunJob] = {}

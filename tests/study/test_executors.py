@@ -1,5 +1,7 @@
-"""The smoke profile through the local and the Ray executor gives the same results table;
-a Ray worker that dies mid-run has its run retried."""
+"""The smoke profile through the local and the Ray executor (its default: workers ship
+their runs to the driver) gives the same results table; a Ray worker that dies mid-run has
+its run retried from its last checkpoint, shipped or on a shared study directory. Two real
+Ray nodes: tests/study/test_cluster.py (``nox -s cluster``)."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from benchmark.report.results import collect_results
+from benchmark.run.directory import find_run_directories, read_run_record
 from benchmark.study import run_study
 from tests.study.test_study import curves, fake_spec
 
@@ -52,11 +55,19 @@ def test_smoke_profile_local_and_ray_give_identical_tables(tmp_path: Path, local
     assert comparable(local_table).equals(comparable(ray_table))
 
 
-def test_a_ray_worker_that_dies_is_retried(tmp_path: Path, local_ray) -> None:
+@pytest.mark.parametrize("shared_storage", [False, True], ids=["shipped", "shared-dir"])
+def test_a_ray_worker_that_dies_is_retried(tmp_path: Path, local_ray,
+                                           shared_storage: bool) -> None:
     marker = tmp_path / "crashed"
     spec = fake_spec(tmp_path, seeds=(0, 1), crash_once_marker=str(marker))
-    report = run_study(spec, tmp_path / "study", executor="ray", workers=2, progress=False)
-    assert marker.exists()  # one attempt died (os._exit in the worker)
+    report = run_study(spec, tmp_path / "study", executor="ray", workers=2, progress=False,
+                       shared_storage=shared_storage)
+    assert marker.exists()  # one attempt died (os._exit in the worker, after a checkpoint)
     assert report.status.counts["done"] == 2
     for records in curves(tmp_path / "study").values():
         assert [r["env_steps"] for r in records] == [0, 50, 100, 150, 200]
+    # The retry resumed from the checkpoint at 50 (shipped to the driver, or on the shared
+    # directory), not from env step 0.
+    resumes = sorted(str([s["resumed_from_env_steps"] for s in read_run_record(d)["segments"]])
+                     for d in find_run_directories(tmp_path / "study"))
+    assert resumes == ["[None, 50]", "[None]"]
