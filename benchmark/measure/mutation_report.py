@@ -10,6 +10,11 @@ Markdown report ``results/audit/mutation.md`` is rendered from it and from
 tell them from the original), each with its one-line reason. A survivor not listed there is
 shown as unexplained; a listed mutant that no longer survives is shown as stale.
 
+A file may have a second target (its ``part``, e.g. ``RAIL.train`` against a short
+deterministic run, apart from the rest of ``rail.py`` against its unit tests; their
+functions disjoint): its results and equivalences are keyed ``path::part``, and it goes
+stale with the file.
+
 A survivor is described by its function and the source lines the mutation changes
 (``Class.method: old -> new``), not by mutmut's mutant number, which shifts when the code
 or mutmut's operators change.
@@ -80,6 +85,19 @@ class Target:
     deselect: tuple[str, ...] = ()
     """Tests of those files left out (pytest node ids): slow ones that reach the module
     only through a whole pipeline, run once per mutant otherwise (the scope says which)."""
+    part: str = ""
+    """For a second target of a file another target already lists (its ``functions``
+    disjoint from the other's): what it mutates (``RAIL.train``). Its results and
+    equivalences are then keyed ``path::part`` (:attr:`key`); its staleness is the file's."""
+    copies: tuple[str, ...] = ()
+    """Top-level folders besides benchmark/ and tests/ that its tests read (``ablations``),
+    copied into the scratch copy too."""
+
+    @property
+    def key(self) -> str:
+        """Its entry's key in the results and the equivalence list: the path, or
+        ``path::part`` for a second target of one file."""
+        return f"{self.path}::{self.part}" if self.part else self.path
 
     @property
     def dotted(self) -> str:
@@ -99,6 +117,14 @@ class Target:
 
 
 TESTS = "tests/benchmark/"
+STUDY_TESTS = "tests/study/"
+RESUME = TESTS + "test_resume_every_method.py::test_a_resumed_run_is_bit_identical_to_the_" \
+    "uninterrupted_run"
+"""The resume property, one parametrised test per method (``RESUME + "[rail]"``): a short
+run on Reach (500 env steps) trained uninterrupted and as a killed-and-resumed chain."""
+WHOLE_PAPER = (TESTS + "test_paper.py::test_same_results_give_byte_identical_outputs",
+               TESTS + "test_paper.py::test_cli_paper_and_leaderboard")
+"""The two tests of test_paper.py that write the whole paper (a minute each)."""
 SEARCH_SPACE = ("x_search_space", "xǁ*ǁsearch_space")
 """A method's Optuna search space is tuning's, tested by tests/benchmark/test_tune.py."""
 NOT_TUNING = "all but search_space (tuning's: test_tune.py)"
@@ -132,8 +158,7 @@ TARGETS: tuple[Target, ...] = (
     Target("report/claims", "benchmark/report/claims.py",
            (TESTS + "test_claims_rules.py", TESTS + "test_claims_qbound.py",
             TESTS + "test_paper.py"),
-           deselect=(TESTS + "test_paper.py::test_same_results_give_byte_identical_outputs",
-                     TESTS + "test_paper.py::test_cli_paper_and_leaderboard"),
+           deselect=WHOLE_PAPER,
            scope="the whole module; of test_paper.py all but the two tests that write the "
                  "whole paper (a minute each)"),
     Target("report/metrics", "benchmark/report/metrics.py", (TESTS + "test_metrics.py",)),
@@ -146,8 +171,68 @@ TARGETS: tuple[Target, ...] = (
            scope="the whole module (reference v tuned: the cells, the claims on both); of "
                  "its tests all but the spec's (it reads ablations/, not in the scratch "
                  "copy, and checks constants, which mutmut does not mutate)"),
+    # --- issue 45, item 5: the scope widened. benchmark/tune/__init__.py and __main__.py
+    # hold no function (nothing to mutate); the runner's reuse key and the two train loops
+    # are parts of files whose other functions are tested elsewhere (or not in scope).
+    Target("report/leaderboard", "benchmark/report/leaderboard.py",
+           (TESTS + "test_report_intervals.py", TESTS + "test_paper.py"), deselect=WHOLE_PAPER,
+           scope="the whole module (the ranking, its protocol, the printed intervals); of "
+                 "test_paper.py all but the two tests that write the whole paper"),
+    Target("tune/protocol", "benchmark/tune/protocol.py",
+           (TESTS + "test_tune_halving.py", TESTS + "test_tuning_specs.py",
+            TESTS + "test_tune_report_code.py"), copies=("ablations",),
+           scope="the whole module (the tuning protocol file: fields, checks, digest)"),
+    Target("tune/search", "benchmark/tune/search.py",
+           (TESTS + "test_tune.py", TESTS + "test_tune_objectives.py"),
+           scope="the whole module (objectives, pruner steps, trials); the multi-worker "
+                 "tests (test_tune_workers.py, PostgreSQL) are left to tune/study"),
+    Target("tune/study", "benchmark/tune/study.py",
+           (TESTS + "test_tune_workers.py", TESTS + "test_tune_state.py"),
+           scope="the whole module (storage, workers, requeue); its PostgreSQL cases skip "
+                 "where no server is installed"),
+    Target("tune/state", "benchmark/tune/state.py", (TESTS + "test_tune_state.py",),
+           scope="the whole module (the snapshot and restore of a tuning's state)"),
+    Target("tune/report", "benchmark/tune/report.py",
+           (TESTS + "test_tune_report_code.py", TESTS + "test_tune_workers.py",
+            TESTS + "test_tune_state.py")),
+    Target("tune/output", "benchmark/tune/output.py",
+           (TESTS + "test_tune.py", TESTS + "test_tuning_specs.py"), copies=("ablations",)),
+    Target("tune/halving", "benchmark/tune/halving.py", (TESTS + "test_tune_halving.py",),
+           copies=("ablations",)),
+    Target("tune/halving_search", "benchmark/tune/halving_search.py",
+           (TESTS + "test_tune_halving.py",), copies=("ablations",)),
+    Target("tune/halving_report", "benchmark/tune/halving_report.py",
+           (TESTS + "test_tune_halving.py",), copies=("ablations",)),
+    Target("run/spec", "benchmark/run/spec.py",
+           (TESTS + "test_runs.py", TESTS + "test_checkpoints.py"),
+           scope="the whole module (a run's identity: its id, identity config, digest)"),
+    Target("run/checkpoint", "benchmark/run/checkpoint.py",
+           (TESTS + "test_checkpoints.py", TESTS + "test_runs.py",
+            *(f"{RESUME}[{name}]" for name in ("ddpg-her", "rail", "gail"))),
+           scope="the whole module; the resume property on one method per family "
+                 "(ddpg-her, rail, gail: 500 env steps each)"),
+    Target("study/runner.reuse", "benchmark/study/runner.py",
+           (STUDY_TESTS + "test_reuse_report.py", STUDY_TESTS + "test_study.py",
+            TESTS + "test_policies.py"),
+           functions=("x_equivalence_key", "x_adopt_from", "x_adopt_runs", "x_is_copy",
+                      "x_copied_runs", "xǁAdoptionǁ*"),
+           part="reuse",
+           scope="the reuse key: equivalence_key, adopt_from/adopt_runs (Adoption), is_copy, "
+                 "copied_runs"),
+    Target("methods/rail.train", "benchmark/methods/rail.py",
+           (*(f"{RESUME}[{name}]" for name in ("rail", "rail-no-disc")),
+            TESTS + "test_rail.py::test_no_disc_trains_no_discriminator"),
+           functions=("xǁRAILǁtrain",), part="RAIL.train",
+           scope="RAIL.train (the loop) through short deterministic runs: the resume "
+                 "property of rail and rail-no-disc (500 env steps on Reach each)"),
+    Target("methods/ddpg_her_bc.train", "benchmark/methods/ddpg_her_bc.py",
+           (f"{RESUME}[ddpg-her-bc]",), functions=("xǁDDPGHERBCǁtrain",),
+           part="DDPGHERBC.train",
+           scope="DDPGHERBC.train (the loop) through a short deterministic run: the resume "
+                 "property of ddpg-her-bc (500 env steps on Reach)"),
 )
-"""The modules, in the order they are tested and reported."""
+"""The modules, in the order they are tested and reported (a second target of one file has
+a ``part``)."""
 
 KILLED, SURVIVED, UNTESTED, TIMEOUT, OTHER = "killed", "survived", "untested", "timeout", "other"
 COUNTS = (KILLED, SURVIVED, UNTESTED, TIMEOUT, OTHER)
@@ -185,7 +270,7 @@ def prepare_scratch(target: Target, scratch: Path, incremental: bool) -> None:
         shutil.rmtree(scratch)
     scratch.mkdir(parents=True, exist_ok=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for name in ("benchmark", "tests"):
+    for name in ("benchmark", "tests", *target.copies):
         shutil.copytree(ROOT / name, scratch / name, dirs_exist_ok=True, ignore=ignore)
     pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
     if "[tool.mutmut]" in pyproject:
@@ -293,6 +378,11 @@ CHANGED, UNVERIFIED, MOVED = "changed", "unverified", "moved"
 hash (results older than the field); the recorded path is no file any more."""
 
 
+def file_of(key: str) -> str:
+    """The module file of a results key (``path`` or ``path::part``)."""
+    return key.partition("::")[0]
+
+
 def module_sha256(path: str | Path, root: Path = ROOT) -> str | None:
     """SHA-256 of a module file's bytes (``path`` relative to ``root``); None where it is
     no file."""
@@ -314,10 +404,12 @@ def last_commit(path: str, root: Path = ROOT) -> str | None:
 
 def staleness(path: str, entry: Mapping[str, Any], root: Path = ROOT,
               commit_of: Callable[[str], str | None] | None = None) -> dict[str, Any] | None:
-    """None where ``entry`` (the results of ``path``) is current: its recorded hash is the
-    file's now. Otherwise ``{"reason": CHANGED | UNVERIFIED | MOVED, "last_commit": commit}``,
-    the commit being the last that touched the file (None outside git); ``commit_of`` (default
-    :func:`last_commit` in ``root``) finds it."""
+    """None where ``entry`` (the results of ``path``, or of a part of it: ``path::part``) is
+    current: its recorded hash is the file's now. Otherwise ``{"reason": CHANGED |
+    UNVERIFIED | MOVED, "last_commit": commit}``, the commit being the last that touched the
+    file (None outside git); ``commit_of`` (default :func:`last_commit` in ``root``) finds
+    it."""
+    path = file_of(path)
     now = module_sha256(path, root)
     recorded = entry.get("sha256")
     if now is not None and recorded == now:
@@ -358,8 +450,8 @@ def stale_label(entry: Mapping[str, Any]) -> str | None:
 def module_name(path: str, entry: Mapping[str, Any]) -> str | None:
     """The target name of an entry (``report/metrics``): recorded with it, else the target
     of that path; None for a path no target lists any more."""
-    by_path = {t.path: t.name for t in TARGETS}
-    return entry.get("module") or by_path.get(path)
+    by_key = {t.key: t.name for t in TARGETS}
+    return entry.get("module") or by_key.get(path)
 
 
 def refresh_command(path: str, entry: Mapping[str, Any]) -> str:
@@ -412,7 +504,7 @@ def render(results: Mapping[str, Any], equivalents: Mapping[str, Mapping[str, st
     """The Markdown report. A stale entry (:func:`stale_label`) gets no numbers in the main
     table: they are given apart, as of its last run, with the command that refreshes it."""
     modules = results.get("modules", {})
-    listed_paths = [t.path for t in TARGETS]
+    listed_paths = [t.key for t in TARGETS]
     others = sorted(path for path in modules if path not in listed_paths)
     labels = {path: stale_label(entry) for path, entry in modules.items()}
     stale_paths = [p for p in [*listed_paths, *others] if labels.get(p)]
@@ -445,7 +537,7 @@ def render(results: Mapping[str, Any], equivalents: Mapping[str, Mapping[str, st
     for path in [*listed_paths, *others]:
         entry = modules.get(path)
         if entry is None:
-            target = next(t for t in TARGETS if t.path == path)
+            target = next(t for t in TARGETS if t.key == path)
             out.append(f"| `{path}` | {target.scope} | "
                        f"{', '.join(Path(t).name for t in target.tests)} | not run yet |"
                        + " |" * 9)
@@ -541,17 +633,17 @@ def run(names: Sequence[str], incremental: bool) -> None:
     failed: list[str] = []
     for target in [by_name[n] for n in names] or list(TARGETS):
         scratch = WORK / target.slug
-        print(f"mutmut: {target.path} against {', '.join(target.tests)}", flush=True)
+        print(f"mutmut: {target.key} against {', '.join(target.tests)}", flush=True)
         reused = incremental and (scratch / "mutants").is_dir()
         prepare_scratch(target, scratch, incremental)
         try:
             seconds = run_mutmut(target, scratch)
         except RuntimeError as error:  # the others can still be tested
             print(f"    {error}", flush=True)
-            failed.append(target.path)
+            failed.append(target.key)
             continue
         counts, survivors = read_results(target, scratch)
-        results["modules"][target.path] = {
+        results["modules"][target.key] = {
             "module": target.name, "scope": target.scope, "tests": list(target.tests),
             "counts": counts, "survivors": survivors,
             # the bytes mutmut mutated: the scratch copy's, taken before the run
@@ -571,7 +663,7 @@ def collect(names: Sequence[str]) -> None:
     becomes the scratch copy's (the file those results are of)."""
     results = load_results()
     for target in TARGETS:
-        entry = results["modules"].get(target.path)
+        entry = results["modules"].get(target.key)
         scratch = WORK / target.slug
         if (names and target.name not in names) or entry is None or not scratch.is_dir():
             continue
@@ -615,7 +707,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         write_report(load_results())
     else:
         for target in TARGETS:
-            print(f"{target.name}: {target.path} ({target.scope}) <- {', '.join(target.tests)}")
+            print(f"{target.name}: {target.key} ({target.scope}) <- {', '.join(target.tests)}")
 
 
 if __name__ == "__main__":

@@ -1,23 +1,36 @@
 """The printed ends of every kind of interval the report tables show, against the exact
-stratified bootstrap: on tiny cells (2 or 3 seeds) every resample can be enumerated, each
+stratified bootstrap: on tiny cells (2 to 4 seeds) every resample can be enumerated, each
 with its probability, and the percentile interval's ends are the exact distribution's
 2.5% and 97.5% quantiles. The cases are chosen so that each quantile lies well inside one
 atom of that distribution (:func:`exact_ends` checks it), so the Monte-Carlo bootstrap of
 the tables prints exactly those ends. Pooling the strata, or resampling a side's strata
-together, changes them."""
+together, changes them.
+
+The tables: the leaderboard; the final-success tables, and ``results.md`` (the study
+summary beside ``results.parquet``) written end to end from a Parquet file; the ablation
+table and its one-part and summary tables; the claims (a); the power plan; the
+cross-check; the reference-v-tuned cells and tuning-objective tables; and the
+rerun-v-record page of ``railbench compare``."""
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from benchmark.report import claims, crosscheck, power
+from benchmark.report import claims, crosscheck, power, rerun, tuned
 from benchmark.report.cells import Cell, summarize
 from benchmark.report.leaderboard import Protocol, leaderboard_entries, leaderboard_table
-from benchmark.report.tables import ablation_table, final_success_tables
+from benchmark.report.paper import write_study_summary
+from benchmark.report.tables import (
+    ablation_summary_table,
+    ablation_table,
+    final_success_tables,
+    one_part_table,
+)
 
 REPS = 20_000
 """Resamples of the tables' bootstraps: the empirical CDF at a quantile is then within
@@ -141,6 +154,32 @@ def test_the_ablation_table_prints_the_exact_difference_and_improvement_interval
     assert row[8] == _text(_improvement(rail, control), improvement)
 
 
+def test_the_one_part_and_ablation_summary_tables_print_the_same_exact_intervals() -> None:
+    """The ablation test's scores again: rail-fixed-w (with the task reward) against
+    rail-no-vr (without) in the one-part table's `all levels` row, and rail against
+    rail-no-vr in the ablation summary, each side resampled within its levels."""
+    with_part = [[0.5, 0.9], [0.3, 0.7]]   # expert, poor
+    without = [[0.2, 0.4], [0.0, 0.6]]
+    difference = exact_ends([with_part, without], lambda x, y: _iqm(*x) - _iqm(*y))
+    improvement = exact_ends([with_part, without], _improvement)
+    cells = _cells(*(_cell("Push", method, level, finals)
+                     for method, strata in (("rail", with_part), ("rail-fixed-w", with_part),
+                                            ("rail-no-vr", without))
+                     for level, finals in zip(("expert", "poor"), strata, strict=True)))
+    summary = {key: summarize(cell, seed=0, reps=REPS) for key, cell in cells.items()}
+    one_part = one_part_table("Push", cells, summary, seed=0, reps=REPS,
+                              metrics=("final_success",))
+    (row,) = [r for r in one_part.rows if r[0] == "task reward" and r[4] == "all levels"]
+    assert row[1:3] == ("rail-fixed-w", "rail-no-vr")
+    assert row[8] == _text(_iqm(*with_part) - _iqm(*without), difference, signed=True)
+    assert row[9] == _text(_improvement(with_part, without), improvement)
+    table = ablation_summary_table(cells, ["Push"], seed=0, reps=REPS,
+                                   metrics=("final_success",))
+    (row,) = [r for r in table.rows if r[0] == "rail-no-vr"]
+    assert row[2] == _text(_iqm(*with_part) - _iqm(*without), difference, signed=True)
+    assert row[2] == "+0.30 [-0.10, +0.70]"
+
+
 def test_the_claims_table_prints_the_exact_robustness_interval() -> None:
     """(a): rail at poor minus rail at expert, 3 seeds each, each side resampled on its own
     (27 x 27 combinations); the IQM of 3 is their mean."""
@@ -195,3 +234,124 @@ def test_the_crosscheck_table_prints_each_sides_and_the_differences_exact_interv
               and r[0].startswith("Push")]
     assert row[3:6] == ("0.40 [0.20, 0.60] (2)", "0.70 [0.40, 1.00] (2)",
                         "-0.30 [-0.80, +0.20]")
+
+
+def _auc_of(finals: Sequence[float]) -> list[float]:
+    """auc of :func:`_curve_rows`' runs: 0 at step 0, the final at 5 and at the budget 10,
+    so the trapezoid's area over the budget is 0.75 x final."""
+    return [0.75 * final for final in finals]
+
+
+def test_the_tuned_cells_table_prints_each_sides_and_the_differences_exact_interval() -> None:
+    """One cell, reference 2 seeds, tuned 3: each side's IQM (of 2 or 3 scores: their
+    mean) runs from its lowest to its highest score (1/4 and 1/27 each), the difference is
+    tuned - reference (4 x 27 combinations), on final success and on auc (0.75 x final)."""
+    reference_finals, tuned_finals = [0.0, 0.4], [0.4, 0.4, 0.8]
+    key = ("Push", "rail", "poor")
+    reference = tuned.cells_of(pd.DataFrame(_curve_rows("reduced", *key[::2],
+                                                       reference_finals)))
+    compared = tuned.cells_of(pd.DataFrame(_curve_rows("tuned", *key[::2], tuned_finals)))
+    row = tuned.cell_row(key, reference, compared, seed=0, reps=REPS)
+    assert row[:3] == ("rail", "Push", "poor")
+    texts = []
+    for ref, new in ((reference_finals, tuned_finals),
+                     (_auc_of(reference_finals), _auc_of(tuned_finals))):
+        difference = exact_ends([[new], [ref]], lambda x, y: _iqm(*x) - _iqm(*y))
+        texts += [f"{_text(_iqm(ref), exact_ends([[ref]], lambda s: _iqm(*s)))} (2)",
+                  f"{_text(_iqm(new), exact_ends([[new]], lambda s: _iqm(*s)))} (3)",
+                  _text(_iqm(new) - _iqm(ref), difference, signed=True)]
+    assert tuple(texts) == row[3:]
+    # by hand: .53 - .20; low .4 - .4 (tuned all .4: 8/27, times 1/4); the corner .8 - 0
+    # holds 1/108 < 2.5%, so the high end is the next atom, (.8 + .8 + .4) / 3 - 0
+    assert row[3:6] == ("0.20 [0.00, 0.40] (2)", "0.53 [0.40, 0.80] (3)",
+                        "+0.33 [+0.00, +0.67]")
+
+
+def test_the_tuning_objective_table_prints_the_exact_interval_stratified_by_level() -> None:
+    """rail's objective on the evaluation seeds: ``auc_to_1k`` (the 10-step runs whole: their
+    auc) at expert and poor, 2 seeds each, the mean over levels of each level's mean; each
+    side resampled within its levels, the difference tuned - reference (16 x 16
+    combinations). One level of each side holds one value twice, so pooling the levels
+    would move every interval."""
+    reference_levels = {"expert": [0.0, 0.8], "poor": [0.4, 0.4]}
+    tuned_levels = {"expert": [0.8, 0.8], "poor": [0.0, 0.8]}
+    objective = tuned.TuningObjective("rail", 1000, ("expert", "poor"), 0.25, "complete",
+                                      0.5, 7)
+
+    def cells_of(study: str, levels: dict[str, list[float]]) -> dict:
+        rows = [row for level, finals in levels.items()
+                for row in _curve_rows(study, "Push", level, finals)]
+        return tuned.cells_of(pd.DataFrame(rows))
+
+    table = tuned.objective_table({"rail": objective}, cells_of("reduced", reference_levels),
+                                  cells_of("tuned", tuned_levels), seed=0, reps=REPS)
+    ref = [_auc_of(finals) for finals in reference_levels.values()]
+    new = [_auc_of(finals) for finals in tuned_levels.values()]
+    (row,) = table.rows
+    assert row[:5] == ("rail", "1k", "0.250", "0.500 (trial 7)", "+0.250")
+    assert row[5] == f"{_text(_mean(*ref), exact_ends([ref], lambda s: _mean(*s)))} (4)"
+    assert row[6] == f"{_text(_mean(*new), exact_ends([new], lambda s: _mean(*s)))} (4)"
+    difference = exact_ends([new, ref], lambda x, y: _mean(*x) - _mean(*y))
+    assert row[7] == _text(_mean(*new) - _mean(*ref), difference, signed=True)
+    # by hand: (.3 + .3) / 2 = .30 [.15, .45]; (.6 + .3) / 2 = .45 [.30, .60]
+    assert row[5:] == ("0.30 [0.15, 0.45] (4)", "0.45 [0.30, 0.60] (4)",
+                       "+0.15 [-0.15, +0.45]")
+
+
+def test_the_rerun_page_prints_each_sides_and_the_differences_exact_interval() -> None:
+    """``railbench compare``: a rerun of 3 seeds beside a record of 2, on final success and
+    auc; each side's IQM from its lowest to its highest score, rerun - record over the
+    27 x 4 combinations (its 2.5% quantile inside an atom past the corners' 1/108)."""
+    rerun_finals, record_finals = [0.2, 0.6, 0.8], [0.4, 0.8]
+    study = {name: rerun.StudyRuns(Path(name), pd.DataFrame(_curve_rows(
+        "reduced", "Push", "poor", finals)), 0, "reduced")
+        for name, finals in (("rerun", rerun_finals), ("record", record_finals))}
+    comparisons = rerun.compare_studies(study["rerun"], study["record"], seed=0, reps=REPS)
+    text = rerun.render(comparisons, study["rerun"], study["record"], reps=REPS,
+                        command=["railbench", "compare"])
+    for mine, theirs in ((rerun_finals, record_finals),
+                         (_auc_of(rerun_finals), _auc_of(record_finals))):
+        difference = exact_ends([[mine], [theirs]], lambda x, y: _iqm(*x) - _iqm(*y))
+        line = (f"| Push | rail | poor | 0,1,2; 0,1 | "
+                f"{_text(_iqm(mine), exact_ends([[mine]], lambda s: _iqm(*s)))} | "
+                f"{_text(_iqm(theirs), exact_ends([[theirs]], lambda s: _iqm(*s)))} | "
+                f"{_text(_iqm(mine) - _iqm(theirs), difference, signed=True)} | consistent |")
+        assert line in text.splitlines()
+    # by hand, final success: .53 - .60; the extremes .2 - .8 and .8 - .4 lie outside
+    assert ("| Push | rail | poor | 0,1,2; 0,1 | 0.53 [0.20, 0.80] | 0.60 [0.40, 0.80] | "
+            "-0.07 [-0.47, +0.33] | consistent |") in text
+
+
+def test_the_study_summary_prints_each_cells_exact_interval(tmp_path) -> None:
+    """``results.md`` beside ``results.parquet``, from the file: rail at poor (4 seeds:
+    IQM the middle two; at least 3 of 4 draws equal to the lowest score holds
+    13/256 = 5.1%, so its interval runs from the lowest to the highest) and at expert
+    (3 seeds: mean and IQM from the lowest to the highest), on final success and auc. The
+    mean of 4 seeds is not checked: its 2.5% quantile falls near an atom's edge."""
+    poor, expert = [0.0, 0.1, 0.3, 0.8], [0.2, 0.6, 0.8]
+    results = tmp_path / "results.parquet"
+    pd.DataFrame(_curve_rows("reduced", "Push", "poor", poor)
+                 + _curve_rows("reduced", "Push", "expert", expert)).to_parquet(results,
+                                                                                index=False)
+    lines = write_study_summary(results, reps=REPS).read_text().splitlines()
+
+    def iqm_text(scores: Sequence[float]) -> str:
+        return _text(_iqm(scores), exact_ends([[scores]], lambda s: _iqm(*s)))
+
+    def row_under(title: str, level: int = 0) -> list[str]:
+        """The cells of the ``level``-th rail row of the table under ``title``."""
+        start = lines.index(f"### Push: {title}")
+        rows = [line for line in lines[start:] if line.startswith("| rail | ")]
+        return rows[level].strip(" |").split(" | ")[1:]
+
+    final_matrix = row_under("final success, IQM [95% CI] (seeds), method x demonstrations")
+    assert final_matrix == [f"{iqm_text(expert)} (3)", f"{iqm_text(poor)} (4)"]
+    assert final_matrix == ["0.53 [0.20, 0.80] (3)", "0.20 [0.00, 0.80] (4)"]
+    auc_matrix = row_under("auc (higher is better), IQM [95% CI], method x demonstrations")
+    assert auc_matrix == [f"{iqm_text(_auc_of(expert))} (3)",
+                          f"{iqm_text(_auc_of(poor))} (4)"]
+    by_level = {cells[0]: cells[3:5] for cells in (
+        row_under("final success per method and demonstrations", level) for level in (0, 1))}
+    mean_expert = _text(_mean(expert), exact_ends([[expert]], lambda s: _mean(*s)))
+    assert by_level["expert"] == [mean_expert, iqm_text(expert)]
+    assert by_level["poor"][1] == iqm_text(poor)

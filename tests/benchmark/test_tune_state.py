@@ -53,18 +53,20 @@ def test_snapshot_then_restore_carries_the_study_and_the_finished_runs(tmp_path)
     study = optuna.load_study(study_name="rail-Push", storage=f"sqlite:///{new / 'tuning.db'}")
     assert [(t.params, t.value) for t in study.trials] == [({"x": 1.0}, 0.5)]
     assert (new / "rail-Push/trial-0001/expert-seed10000/curve.jsonl").read_text() == "also\n"
-    with pytest.raises(tune_state.TuneStateError, match="a storage is already there"):
+    with pytest.raises(tune_state.TuneStateError, match=r"a storage is already there; "
+                       r"restore into an empty runs folder \(or move it away first\)$"):
         tune_state.restore(state, new)
 
 
 def test_bad_input_is_named(tmp_path, capsys) -> None:
-    with pytest.raises(tune_state.TuneStateError, match="copies a SQLite storage"):
+    with pytest.raises(tune_state.TuneStateError, match=r"copies a SQLite storage .*; dump "
+                       r"other databases with their own tools$"):
         tune_state.snapshot("postgresql://host/db", tmp_path, tmp_path / "state")
     with pytest.raises(tune_state.TuneStateError, match="no SQLite storage there"):
         tune_state.snapshot(f"sqlite:///{tmp_path / 'absent.db'}", tmp_path, tmp_path / "s")
     assert main(["restore", "--state", str(tmp_path / "empty"), "--runs",
                  str(tmp_path / "runs")]) == 2
-    assert "no tuning.db" in capsys.readouterr().err
+    assert "no tuning.db; is it a `railbench tune snapshot` folder?" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
 
 
@@ -119,3 +121,32 @@ def test_a_requeued_trial_is_not_marked_surplus(tmp_path) -> None:
     copy = study.trials[-1]
     assert copy.state == optuna.trial.TrialState.WAITING and copy.params == {"x": 1.0}
     assert copy.user_attrs == {"directory": "trial-0000"}
+
+
+def test_a_run_whose_status_is_being_written_is_skipped_not_the_end(tmp_path) -> None:
+    """A status.json caught mid-write (not JSON yet) is not finished; the runs after it in
+    order still are."""
+    _run(tmp_path / "rail-Push" / "trial-0000" / "a-seed10000", "done", "first\n")
+    (tmp_path / "rail-Push" / "trial-0000" / "a-seed10000" / "status.json").write_text('{"sta')
+    _run(tmp_path / "rail-Push" / "trial-0000" / "b-seed10000", "done", "second\n")
+    assert [run.name for run in tune_state.finished_runs(tmp_path)] == ["b-seed10000"]
+
+
+def test_the_storage_is_read_read_only_waiting_for_the_workers_locks(tmp_path,
+                                                                     monkeypatch) -> None:
+    """The copy opens the workers' database read-only (a URI, ``mode=ro``) and waits up to
+    a minute for a worker's lock (SQLite's default is 5 s; a worker commits trials while a
+    snapshot is taken)."""
+    storage = _workers_out(tmp_path / "old")
+    opened = []
+    connect = tune_state.sqlite3.connect
+
+    def recording_connect(database, *args, **kwargs):
+        opened.append((str(database), kwargs))
+        return connect(database, *args, **kwargs)
+
+    monkeypatch.setattr(tune_state.sqlite3, "connect", recording_connect)
+    tune_state.snapshot(storage, tmp_path / "old", tmp_path / "state")
+    reader = [(name, kwargs) for name, kwargs in opened if name.startswith("file:")]
+    assert reader == [(f"file:{tmp_path / 'old' / 'tuning.db'}?mode=ro",
+                       {"uri": True, "timeout": 60})]

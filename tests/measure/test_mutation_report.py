@@ -73,3 +73,42 @@ def test_a_targets_deselected_tests_reach_mutmut_as_deselect_options() -> None:
             '"tests/b.py::test_slow"]') in config.splitlines()
     plain = mr.mutmut_config(mr.Target("m", "benchmark/m.py", ("tests/a.py",)))
     assert 'pytest_add_cli_args_test_selection = ["tests/a.py"]' in plain.splitlines()
+
+
+def test_a_second_target_of_one_file_is_keyed_by_its_part_and_stale_with_the_file(
+        tmp_path: Path) -> None:
+    train = next(t for t in mr.TARGETS if t.name == "methods/rail.train")
+    rest = next(t for t in mr.TARGETS if t.name == "methods/rail")
+    assert train.key == "benchmark/methods/rail.py::RAIL.train" and rest.key == rest.path
+    assert train.selects("benchmark.methods.rail.xǁRAILǁtrain__mutmut_4")
+    assert not rest.selects("benchmark.methods.rail.xǁRAILǁtrain__mutmut_4")
+    assert not train.selects("benchmark.methods.rail.xǁRAILLearnerǁcritic_step__mutmut_1")
+    keys = [t.key for t in mr.TARGETS]
+    assert len(keys) == len(set(keys)), "two targets share a results key"
+    assert mr.module_name(train.key, {}) == "methods/rail.train"
+    assert mr.refresh_command(train.key, {}) == "nox -s mutation -- --module methods/rail.train"
+    # its staleness is its file's
+    (tmp_path / "m.py").write_text("X = 1\n")
+    entry = {"sha256": mr.module_sha256("m.py", tmp_path)}
+    assert mr.staleness("m.py::f", entry, tmp_path, commit_of=lambda path: None) is None
+    (tmp_path / "m.py").write_text("X = 2\n")
+    assert mr.staleness("m.py::f", entry, tmp_path, commit_of=lambda path: path) == {
+        "reason": mr.CHANGED, "last_commit": "m.py"}
+    # not run yet: listed under its key with its scope
+    text = mr.render({"modules": {}}, {})
+    assert f"| `{train.key}` | {train.scope} |" in text
+
+
+def test_a_targets_extra_folders_are_copied_into_its_scratch_copy(tmp_path: Path,
+                                                                   monkeypatch) -> None:
+    root = tmp_path / "root"
+    for name in ("benchmark", "tests", "ablations", "results"):
+        (root / name).mkdir(parents=True)
+        (root / name / "f.txt").write_text(name)
+    (root / "pyproject.toml").write_text("[project]\nname = 'x'\n")
+    monkeypatch.setattr(mr, "ROOT", root)
+    target = mr.Target("m", "benchmark/m.py", ("tests/a.py",), copies=("ablations",))
+    mr.prepare_scratch(target, tmp_path / "scratch", incremental=False)
+    copied = sorted(p.name for p in (tmp_path / "scratch").iterdir())
+    assert copied == ["ablations", "benchmark", "pyproject.toml", "tests"]
+    assert "[tool.mutmut]" in (tmp_path / "scratch" / "pyproject.toml").read_text()

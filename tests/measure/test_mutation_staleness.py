@@ -20,10 +20,10 @@ REFRESH = "python -m benchmark.measure.mutation_report render --refresh-stalenes
 def unmarked_changes(results: dict[str, Any], root: Path = mr.ROOT) -> list[str]:
     """Each entry whose file (under ``root``) is not the one its results are of (hash
     differs, none recorded, or no file) and that is not marked stale: what to run."""
-    names = {target.path: target.name for target in mr.TARGETS}
+    names = {target.key: target.name for target in mr.TARGETS}
     problems = []
     for path, entry in results["modules"].items():
-        file = root / path
+        file = root / mr.file_of(path)  # a second target of a file: "path::part"
         now = hashlib.sha256(file.read_bytes()).hexdigest() if file.is_file() else None
         if (now is not None and entry.get("sha256") == now) or entry.get("stale"):
             continue
