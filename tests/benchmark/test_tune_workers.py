@@ -123,24 +123,29 @@ def test_the_protocol_derives_each_method_budget_from_its_grid(tmp_path: Path) -
 
 
 OPEN_AT_ONCE = """
-import sys, time
+import os, sys, time
+from pathlib import Path
 from benchmark.tune.study import open_storage
-start = float(sys.argv[2])
-time.sleep(max(0.0, start - time.time()))  # every process opens the storage at this moment
-open_storage(sys.argv[1])
+url, barrier, count = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
+(barrier / str(os.getpid())).touch()  # imported: ready
+while len(list(barrier.iterdir())) < count:  # every process opens the storage at once
+    time.sleep(0.01)
+open_storage(url)
 """
 
 
 def test_processes_opening_a_new_database_at_once_all_get_the_storage(
-        postgresql_server) -> None:
+        postgresql_server, tmp_path: Path) -> None:
     """Workers started together against a new database race to create Optuna's tables; the
-    losers (duplicate table/type/row) retry and find them. Four processes, three databases:
+    losers (duplicate table/type/row) retry and find them. Four processes, two databases:
     the race that failed CI once (``relation "studies" already exists``) is met often."""
-    for _ in range(3):
+    for round_ in range(2):
         url = postgresql_server.create_database(prefix="race")
-        start = time.time() + 3.0
-        processes = [subprocess.Popen([sys.executable, "-c", OPEN_AT_ONCE, url, str(start)],
-                                      stderr=subprocess.PIPE, text=True) for _ in range(4)]
+        barrier = tmp_path / f"ready-{round_}"
+        barrier.mkdir()
+        processes = [subprocess.Popen([sys.executable, "-c", OPEN_AT_ONCE, url, str(barrier),
+                                       "4"], stderr=subprocess.PIPE, text=True)
+                     for _ in range(4)]
         for process in processes:
             _, error = process.communicate(timeout=120)
             assert process.returncode == 0, error
