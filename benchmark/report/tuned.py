@@ -186,6 +186,9 @@ class TuningObjective:
     area of a partial curve, not comparable with the best."""
     best_value: float
     best_trial: int
+    decision: str | None = None
+    """A multi-fidelity search's decision ("reference kept" or "challenger adopted"); None
+    for a single-fidelity one, whose best trial was always taken."""
 
 
 def tuning_objectives(root: Path | str | None = None,
@@ -244,7 +247,8 @@ def objective_of(method: str, record: Mapping, where: Path) -> TuningObjective:
                          "trial's state beside its reference_value; got None")
     return TuningObjective(method, window, tuple(levels),
                            None if reference is None else float(reference), state,
-                           float(field("best_value", int, float)), field("best_trial", int))
+                           float(field("best_value", int, float)), field("best_trial", int),
+                           field("decision", str, optional=True))
 
 
 def window_text(env_steps: int) -> str:
@@ -262,7 +266,8 @@ def objective_row(method: str, objective: TuningObjective | None,
     over their runs, as the tuning averaged, stratified by level) and tuned - reference."""
     if objective is None:
         return (method, NOT_TUNED, *["-"] * 3, *[NO_RUNS] * 3)
-    best = f"{objective.best_value:.3f} (trial {objective.best_trial})"
+    kept = "; reference kept" if objective.decision == "reference kept" else ""
+    best = f"{objective.best_value:.3f} (trial {objective.best_trial}{kept})"
     if objective.reference_value is None:
         tuning = ("no reference trial", best, "-")
     elif objective.reference_state != "complete":

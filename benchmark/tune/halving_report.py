@@ -20,7 +20,13 @@ from typing import Any
 
 from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.tune.halving import HalvingProtocol
-from benchmark.tune.halving_search import describe_decision, method_dir, read_state
+from benchmark.tune.halving_search import (
+    check_protocol,
+    describe_decision,
+    method_dir,
+    read_state,
+    state_path,
+)
 from benchmark.tune.report import run_core_hours
 
 DEFAULT_REPORT_OUT = Path("runs/tuning/halving-report")
@@ -191,6 +197,9 @@ def report(protocol: HalvingProtocol, *, runs_dir: Path | str,
            out_dir: Path | str = DEFAULT_REPORT_OUT) -> list[Path]:
     """Write ``tuning.md`` and ``rungs.png`` (module docstring); the paths written."""
     states = {method: read_state(runs_dir, method) for method in protocol.methods}
+    for method, state in states.items():
+        if state is not None:
+            check_protocol(state, protocol, state_path(runs_dir, method))
     hours = {method: search_core_hours(runs_dir, method) for method in protocol.methods}
     out_dir = Path(out_dir)
     return [atomic_write_text(out_dir / "tuning.md",

@@ -128,6 +128,16 @@ def read_state(out_dir: Path | str, method: str) -> dict[str, Any] | None:
     return state
 
 
+def check_protocol(state: Mapping[str, Any], protocol: HalvingProtocol, path: Path) -> None:
+    """Refuse a state written under another protocol file (its sha256 differs): its rungs,
+    trials and decision answer that file, not this one."""
+    if state["protocol"]["sha256_12"] != protocol.digest:
+        raise HalvingStateError(
+            f"{path}: this search was run under {state['protocol']['file']} (sha256 "
+            f"{state['protocol']['sha256_12']}), not {protocol.path} (sha256 "
+            f"{protocol.digest}); use another --out")
+
+
 def _write_state(out_dir: Path | str, method: str, state: Mapping[str, Any]) -> None:
     atomic_write_text(state_path(out_dir, method), json.dumps(state, indent=1, sort_keys=True)
                       + "\n")
@@ -155,11 +165,7 @@ def _open_state(protocol: HalvingProtocol, method: str, out_dir: Path) -> dict[s
         state = _new_state(protocol, method, trials)
         _write_state(out_dir, method, state)
         return state
-    if state["protocol"]["sha256_12"] != protocol.digest:
-        raise HalvingStateError(
-            f"{path}: this search was run under {state['protocol']['file']} (sha256 "
-            f"{state['protocol']['sha256_12']}), not {protocol.path} (sha256 "
-            f"{protocol.digest}); use another --out")
+    check_protocol(state, protocol, path)
     if state["trials"] != [dataclasses.asdict(t) for t in trials]:
         raise HalvingStateError(f"{path}: its trials are not the configurations the protocol "
                                 "draws now (the search space changed?); use another --out")
@@ -263,6 +269,7 @@ def run_search(protocol: HalvingProtocol, method: str, out_dir: Path | str = DEF
             runs = {**first["by_run"], **second["by_run"]}
             selection["scores"][str(number)] = {
                 "value": float(np.mean(list(runs.values()))), "by_run": runs,
+                "fresh_value": second["value"],
                 "diverged": [*first["diverged"], *second["diverged"]], "at": _now()}
             _write_state(out_dir, method, state)
             log(f"{method}: selection: trial {number}: "
@@ -280,23 +287,31 @@ def run_search(protocol: HalvingProtocol, method: str, out_dir: Path | str = DEF
 
 def decide(selection: Mapping[str, Any], margin: float) -> dict[str, Any]:
     """The decision of a finished selection: the challenger adopted if it beats the
-    reference by more than ``margin`` (:func:`benchmark.tune.halving.adopt`)."""
+    reference by more than ``margin`` over both seeds (:func:`benchmark.tune.halving.adopt`)
+    and also beats it on the fresh seed alone. Half the two-seed score is the runs the
+    challenger was selected on (their early curve won its rungs), which favours it; a win
+    that the unseen seed does not share is that selection's, not the parameters'."""
     reference, challenger = selection["members"]
-    reference_value = selection["scores"][str(reference)]["value"]
-    challenger_value = selection["scores"][str(challenger)]["value"]
-    adopted = adopt(reference_value, challenger_value, margin)
+    scores = selection["scores"]
+    reference_value = scores[str(reference)]["value"]
+    challenger_value = scores[str(challenger)]["value"]
+    fresh_difference = (scores[str(challenger)]["fresh_value"]
+                        - scores[str(reference)]["fresh_value"])
+    adopted = adopt(reference_value, challenger_value, margin) and fresh_difference > 0
     return {"decision": CHALLENGER_ADOPTED if adopted else REFERENCE_KEPT,
             "adopted_trial": challenger if adopted else reference,
             "reference_trial": reference, "challenger_trial": challenger,
             "reference_value": reference_value, "challenger_value": challenger_value,
-            "difference": challenger_value - reference_value, "margin": margin}
+            "difference": challenger_value - reference_value, "margin": margin,
+            "fresh_seed_difference": fresh_difference}
 
 
 def describe_decision(decision: Mapping[str, Any]) -> str:
     """One line: the decision and both scores."""
     return (f"{decision['decision']}: challenger (trial {decision['challenger_trial']}) "
             f"{decision['challenger_value']:.3f} v reference {decision['reference_value']:.3f}"
-            f" (difference {decision['difference']:+.3f}, margin {decision['margin']:g})")
+            f" (difference {decision['difference']:+.3f}, margin {decision['margin']:g}; "
+            f"on the fresh seed alone {decision['fresh_seed_difference']:+.3f})")
 
 
 def write_tuned_files(protocol: HalvingProtocol, method: str, state: Mapping[str, Any],
@@ -320,6 +335,7 @@ def write_tuned_files(protocol: HalvingProtocol, method: str, state: Mapping[str
         "reference_value": decision["reference_value"], "reference_state": "complete",
         "best_value": decision["challenger_value"], "best_trial": decision["challenger_trial"],
         "adopted_trial": decision["adopted_trial"],
+        "fresh_seed_difference": decision["fresh_seed_difference"],
         "objective": (f"auc over the full budget ([0, {rungs.budget_env_steps}] env steps; "
                       "offline: the one evaluation's success), averaged over the levels and "
                       f"tuning seeds {protocol.search_seed} and {protocol.selection_seed}"),

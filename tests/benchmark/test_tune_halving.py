@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from benchmark.report.tuned import objective_row, tuning_objectives
 from benchmark.run.directory import read_curve
 from benchmark.study.tuned_params import load_tuned_params, load_tuning_record
 from benchmark.tune import halving, halving_report, halving_search
@@ -151,16 +152,36 @@ def test_two_methods_samplers_draw_different_configurations(tmp_path: Path) -> N
     assert halving.method_sampler_seed(7, "rail") != halving.method_sampler_seed(7, "gail")
 
 
+def test_a_methods_sampler_seed_is_the_same_in_every_process() -> None:
+    """The draws of a committed search must be redrawn alike on another machine, so the
+    seed cannot come from ``hash()`` (salted per process): pinned values, and a process
+    with another hash salt draws the same first configuration."""
+    assert [halving.method_sampler_seed(42000, m) for m in ("rail", "ddpg-her-bc", "gail")] \
+        == [3664468386, 3347141078, 1416541201]
+    code = ("import json; from benchmark.tune import halving; p = halving."
+            "load_halving_protocol('ablations/tuning.toml'); "
+            "print(json.dumps(halving.sample_trials(p, 'rail')[1].params, sort_keys=True))")
+    here = json.dumps(halving.sample_trials(halving.load_halving_protocol(
+        "ablations/tuning.toml"), "rail")[1].params, sort_keys=True)
+    for salt in ("1", "2"):
+        other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                               check=True, env={**os.environ, "PYTHONHASHSEED": salt})
+        assert other.stdout.strip() == here
+
+
 # ----- a search with hand-made curves --------------------------------------------------------
 class HandMade:
     """A stand-in trainer: a constant success curve per (trial, level, seed), the reference
     the worst at the first rung; every call recorded."""
 
     def __init__(self, values: dict[int, float], reference_later: float,
-                 fail_after: int | None = None) -> None:
+                 fail_after: int | None = None,
+                 fresh: dict[int, float] | None = None) -> None:
         self.values, self.reference_later = values, reference_later
         self.calls: list[tuple[int, str, int]] = []
         self.fail_after = fail_after
+        self.fresh = fresh or {}
+        """Values on the selection's seed (10001) where they differ from the search's."""
 
     def __call__(self, spec, directory: Path, env_steps: int) -> list[tuple[int, float]]:
         if self.fail_after is not None and len(self.calls) >= self.fail_after:
@@ -172,6 +193,8 @@ class HandMade:
             value /= 2
         if trial == 0 and env_steps > 100:
             value = self.reference_later
+        if directory.name.endswith("seed10001") and trial in self.fresh:
+            value = self.fresh[trial]
         return [(step, value) for step in range(0, env_steps + 1, 100)]
 
 
@@ -219,6 +242,16 @@ def test_a_search_promotes_by_rung_keeps_the_reference_and_moves_levels_together
     assert record["reference_value"] == pytest.approx(0.5)
     assert "reference kept: challenger (trial 5) 0.375 v reference 0.500" in \
         (tmp_path / "tuned" / "Push" / "ddpg-her-bc.toml").read_text()
+    # The paper's tuning table says the best finisher was not adopted (it reads budgets in
+    # whole thousands, as real ones are: this tiny one scaled up in a copy).
+    real = tmp_path / "real" / "Push" / "ddpg-her-bc.toml"
+    real.parent.mkdir(parents=True)
+    real.write_text((tmp_path / "tuned" / "Push" / "ddpg-her-bc.toml").read_text()
+                    .replace("budget_env_steps = 400\n", "budget_env_steps = 400000\n"))
+    objective = tuning_objectives(tmp_path / "real", ["ddpg-her-bc"])["ddpg-her-bc"]
+    assert objective.decision == "reference kept"
+    row = objective_row("ddpg-her-bc", objective, {}, {}, seed=0, reps=10)
+    assert row[2:5] == ("0.500", "0.375 (trial 5; reference kept)", "-0.125")
     assert any("rung 1/3 (100 env steps): trial 0 (1 of 6)" in line for line in lines)
 
     # Rerun: all done, nothing trained again.
@@ -249,6 +282,26 @@ def test_a_challenger_that_wins_by_more_than_the_margin_is_adopted(tmp_path: Pat
     assert decision["adopted_trial"] == 2 and decision["difference"] > 0.03
     params = load_tuned_params("Push", "ddpg-her-bc", "poor", tmp_path / "tuned")
     assert params == state["trials"][2]["overrides"]
+
+
+def test_a_win_the_fresh_seed_does_not_share_keeps_the_reference(tmp_path: Path) -> None:
+    """Trial 2 scores 0.3 at expert and 0.15 at poor on the search's seed and 0.09 at both
+    on seed 10001; the reference 0.1 everywhere past rung 1. Over both seeds the challenger
+    is (0.3 + 0.15 + 0.09 + 0.09) / 4 = 0.1575, +0.0575 over 0.1 (beyond the 0.03 margin),
+    but on the fresh seed alone 0.09 - 0.1 = -0.01: the reference is kept."""
+    protocol = halving.load_halving_protocol(_protocol(tmp_path, sampled=2))
+    trainer = HandMade({0: 0.0, 1: 0.1, 2: 0.3}, reference_later=0.1, fresh={2: 0.09})
+    state = halving_search.run_search(protocol, "ddpg-her-bc", tmp_path / "out",
+                                      tuned_root=tmp_path / "tuned", trainer=trainer,
+                                      log=print)
+    decision = state["decision"]
+    assert decision["challenger_trial"] == 2
+    assert decision["difference"] == pytest.approx(0.0575)  # past the margin over 2 seeds
+    assert decision["fresh_seed_difference"] == pytest.approx(-0.01)
+    assert decision["decision"] == halving_search.REFERENCE_KEPT
+    assert "on the fresh seed alone -0.010" in halving_search.describe_decision(decision)
+    record = load_tuning_record("Push", "ddpg-her-bc", tmp_path / "tuned")
+    assert record["fresh_seed_difference"] == pytest.approx(-0.01)
 
 
 def test_an_interrupted_search_goes_on_where_it_stopped(tmp_path: Path) -> None:
@@ -282,6 +335,10 @@ def test_an_interrupted_search_goes_on_where_it_stopped(tmp_path: Path) -> None:
     with pytest.raises(halving_search.HalvingStateError, match="another --out"):
         halving_search.run_search(halving.load_halving_protocol(changed), "ddpg-her-bc",
                                   tmp_path / "b", tuned_root=None, trainer=rest, log=print)
+    # ... and so is a report of it under that other protocol.
+    with pytest.raises(halving_search.HalvingStateError, match="run under"):
+        halving_report.report(halving.load_halving_protocol(changed), runs_dir=tmp_path / "b",
+                              out_dir=tmp_path / "report")
 
 
 def test_dry_run_prints_the_plan_and_price(tmp_path: Path, capsys) -> None:
