@@ -38,8 +38,13 @@ def atomic_write_json(path: Path, data: Any) -> None:
 
 def find_run_directories(root: Path | str) -> list[Path]:
     """Every run directory (a folder holding run.json) under ``root``, itself included,
-    sorted by path: the one way the package finds runs."""
-    return [run_file.parent for run_file in sorted(Path(root).rglob("run.json"))]
+    sorted by path: the one way the package finds runs. Nothing in a folder whose name
+    starts with a dot below ``root``: those are hidden, or a whole run directory that a
+    killed writer staged beside the real one (``.<name>.<random>``,
+    :mod:`benchmark.run.snapshot`), which is no second run."""
+    root = Path(root)
+    return [run_file.parent for run_file in sorted(root.rglob("run.json"))
+            if not any(part.startswith(".") for part in run_file.parent.relative_to(root).parts)]
 
 
 def read_run_record(directory: Path | str) -> dict[str, Any]:

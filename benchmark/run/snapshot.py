@@ -4,7 +4,12 @@ A Ray worker that trains away from the study directory (the Ray executor's defau
 :mod:`benchmark.study.remote_run`) ships its run to the driver this way at each
 checkpoint and at the end; the driver alone writes it into the study directory
 (:func:`write_snapshot`): a whole new directory staged beside the old one, then swapped in
-by one rename, so a reader sees the run as one snapshot or the next, never a mix.
+by one rename, so a reader sees the run as one snapshot or the next, never a mix. A writer
+killed midway leaves its staging (``.<name>.<random>``) beside the run directory, and where
+the swap takes two renames, perhaps the old directory moved aside (``.<name>.old.<random>``)
+with none in its place: :func:`left_beside` finds them, for the run's next claim to put the
+old directory back and remove the rest (:func:`benchmark.study.jobs.claim_run`); no reader
+takes them for runs (:func:`benchmark.run.directory.find_run_directories`).
 """
 
 from __future__ import annotations
@@ -16,8 +21,8 @@ import errno
 import json
 import os
 import re
+import secrets
 import shutil
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -90,7 +95,9 @@ def read_snapshot(directory: Path | str) -> RunSnapshot:
 
 
 def restore_snapshot(snapshot: RunSnapshot, directory: Path | str) -> Path:
-    """Write the snapshot's files into ``directory`` (made if missing; each file synced)."""
+    """Write the snapshot's files into ``directory`` (made if missing; each file synced),
+    with the modes of a run trained there: folders ``mkdir``'s, files 0644 (as
+    :func:`benchmark.common.fileio.atomic_output` leaves them)."""
     directory = Path(directory)
     for name, data in snapshot.files.items():
         path = directory / name
@@ -99,7 +106,42 @@ def restore_snapshot(snapshot: RunSnapshot, directory: Path | str) -> Path:
             file.write(data)
             file.flush()
             os.fsync(file.fileno())
+        os.chmod(path, 0o644)
     return directory
+
+
+_LEFT_BESIDE = r"(old\.)?[a-z0-9_]{8}"
+"""What follows ``.<name>.`` in the names of a write's staging directory and of the old
+directory its swap moved aside (``old.``): eight characters (of tempfile's alphabet, which
+:func:`_new_sibling`'s hex digits are in), never a dot."""
+
+
+def _new_sibling(directory: Path, tag: str = "") -> Path:
+    """A new empty folder beside ``directory``, ``.<name>.<tag><8 hex digits>``. Made by
+    ``mkdir``, so with the mode any run directory gets (0777 less the umask; ``mkdtemp``'s
+    0700 would shut other users of a shared study directory out of the runs)."""
+    while True:
+        path = directory.parent / f".{directory.name}.{tag}{secrets.token_hex(4)}"
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+
+
+def left_beside(directory: Path | str) -> tuple[list[Path], list[Path]]:
+    """What writes of ``directory`` killed midway left beside it: the staging directories
+    and the old directories moved aside by a two-rename swap, each sorted by name."""
+    directory = Path(directory)
+    pattern = re.compile(re.escape(f".{directory.name}.") + _LEFT_BESIDE)
+    staged: list[Path] = []
+    aside: list[Path] = []
+    with contextlib.suppress(FileNotFoundError):
+        for path in sorted(directory.parent.iterdir()):
+            match = pattern.fullmatch(path.name)
+            if match and path.is_dir() and not path.is_symlink():
+                (aside if match.group(1) else staged).append(path)
+    return staged, aside
 
 
 _AT_FDCWD = -100
@@ -147,7 +189,7 @@ def write_snapshot(snapshot: RunSnapshot, directory: Path | str,
     if held is not None and read_status(directory)["state"] == "done":
         return False
     directory.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+    staging = _new_sibling(directory)
     try:
         restore_snapshot(snapshot, staging)
         for name in keep:
@@ -158,8 +200,9 @@ def write_snapshot(snapshot: RunSnapshot, directory: Path | str,
             return True
         if not _exchange(staging, directory):
             # No atomic swap here: move the old one aside first (a reader in between sees
-            # no run directory, i.e. a pending run; never a mix of two snapshots).
-            aside = Path(tempfile.mkdtemp(prefix=f".{directory.name}.old.", dir=directory.parent))
+            # no run directory, i.e. a pending run; never a mix of two snapshots). Killed
+            # in between, the old one is put back by the run's next claim (left_beside).
+            aside = _new_sibling(directory, "old.")
             aside.rmdir()
             directory.rename(aside)
             staging.rename(directory)

@@ -9,7 +9,8 @@ derive from it, one torch thread per worker), so both executors give the same re
   orphan training a run; a worker that dies mid-run (killed, out of memory) has its
   run resubmitted, up to ``max_attempts`` times in all.
 - ``ray``: Ray tasks with one CPU each, on a cluster (``address``) or a local Ray
-  instance; a task whose worker or node dies is retried by Ray (``max_retries``). By
+  instance; a task whose worker or node dies, or whose ship to the driver fails, is
+  retried by Ray (``max_retries``). By
   default the workers need nothing shared: each trains in a scratch directory of its node,
   ships the run to the driver at every checkpoint and returns it at the end; the driver
   alone writes the study directory, and a retried task resumes from the last shipped
@@ -33,7 +34,13 @@ from typing import Any, Protocol
 
 from benchmark.run.snapshot import RunSnapshot
 from benchmark.study.jobs import RunJob, RunOutcome, execute_run
-from benchmark.study.remote_run import CheckpointInbox, RemoteResult, StudyWriter, train_remotely
+from benchmark.study.remote_run import (
+    CheckpointInbox,
+    RemoteResult,
+    ShipError,
+    StudyWriter,
+    train_remotely,
+)
 
 DEFAULT_MAX_ATTEMPTS = 3
 """Attempts at a run whose worker process dies, before it is marked failed."""
@@ -298,7 +305,9 @@ class RayExecutor:
         self._actor = ray.remote(num_cpus=0, scheduling_strategy=here)(
             CheckpointInbox).remote()
         self._writer = StudyWriter(RayInbox(self._actor))
-        self._remote = ray.remote(num_cpus=1, max_retries=max_retries)(_train_on_ray_worker)
+        # A failed ship is retried like a lost node: the retry resumes from the last ship.
+        self._remote = ray.remote(num_cpus=1, max_retries=max_retries,
+                                  retry_exceptions=[ShipError])(_train_on_ray_worker)
 
     def submit(self, job: RunJob) -> None:
         if self._writer is None:
@@ -333,14 +342,22 @@ class RayExecutor:
         return outcomes
 
     def close(self) -> None:
-        for ref in self._refs:
-            self._ray.cancel(ref, force=True)
-        self._refs.clear()
-        if self._writer is not None:
-            self._writer.close()
-            self._ray.kill(self._actor)
-        if self._started_here:
-            self._ray.shutdown()
+        """Cancel the tasks out, write what they shipped, release their runs and stop Ray
+        (if started here), whatever of it fails: a dead inbox actor (the writer says so)
+        must not leave runs claimed or Ray running."""
+        try:
+            for ref in self._refs:
+                with contextlib.suppress(Exception):
+                    self._ray.cancel(ref, force=True)
+            self._refs.clear()
+            if self._writer is not None:
+                self._writer.close()
+        finally:
+            if self._writer is not None:
+                with contextlib.suppress(Exception):  # dead already
+                    self._ray.kill(self._actor)
+            if self._started_here:
+                self._ray.shutdown()
 
 
 def make_executor(name: str, workers: int | None = None,

@@ -12,6 +12,7 @@ import dataclasses
 import fcntl
 import os
 import platform
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import Any
 from benchmark.core.evaluation import DEFAULT_KEEP_POLICIES_AT
 from benchmark.run.checkpoint import resolve_checkpoint_every_s
 from benchmark.run.directory import read_status
+from benchmark.run.snapshot import left_beside
 from benchmark.run.spec import RunSpec
 from benchmark.run.train import train_run
 from benchmark.study.spec import import_plugins
@@ -67,9 +69,38 @@ class RunOutcome:
     but not trained by this one)."""
 
 
+def _put_back_moved_aside(directory: Path) -> bool:
+    """A missing run directory that a snapshot write killed between its two renames moved
+    aside (:mod:`benchmark.run.snapshot`), put back; False if its writer may be alive,
+    between them (it holds the claim on the moved directory's lock file)."""
+    if directory.exists():
+        return True
+    _, aside = left_beside(directory)
+    if not aside:
+        return True
+    with contextlib.suppress(OSError):  # its writer finished meanwhile, or another put it back
+        if any(is_claimed(path) for path in aside):
+            return False
+        max(aside, key=lambda path: path.stat().st_mtime).rename(directory)
+    return True
+
+
+def _remove_left_beside(directory: Path) -> None:
+    """Remove what killed snapshot writes left beside a claimed run directory: the claim
+    holder is its only writer, so none of it is in use."""
+    staged, aside = left_beside(directory)
+    for path in staged + aside:
+        shutil.rmtree(path, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def claim_run(directory: Path) -> Iterator[bool]:
-    """Hold the run's claim while the block runs; yields False if another process holds it."""
+    """Hold the run's claim while the block runs; yields False if another process holds it.
+    A run directory that a killed driver's snapshot write left moved aside is put back
+    first, and what such writes left beside it is removed once claimed."""
+    if not _put_back_moved_aside(directory):
+        yield False
+        return
     directory.mkdir(parents=True, exist_ok=True)
     descriptor = os.open(directory / CLAIM_FILE, os.O_RDWR | os.O_CREAT, 0o644)
     try:
@@ -82,6 +113,7 @@ def claim_run(directory: Path) -> Iterator[bool]:
         os.write(descriptor, f"{platform.node()} pid {os.getpid()} since "
                              f"{time.strftime('%Y-%m-%dT%H:%M:%S')}\n".encode())
         try:
+            _remove_left_beside(directory)
             yield True
         finally:
             fcntl.flock(descriptor, fcntl.LOCK_UN)

@@ -15,6 +15,13 @@ no worker needs to see that directory (no shared file system).
   inbox with what the directory holds (a study resumed), writes each shipped snapshot and
   the final one atomically, and never writes a finished run twice.
 
+A ship that fails (the object store full, a serialisation or RPC error) is no failure of
+the run: it stops the training as an interruption (the scratch status says 'interrupted',
+not 'failed') and the task raises :class:`ShipError`, which Ray retries like a lost node;
+spent retries leave the run's directory at its last shipped checkpoint, resumed by the next
+invocation. The run is shipped once more as it ends (status 'done' is written after its last
+checkpoint), so a finished task that Ray runs again settles at once.
+
 Why an actor rather than the task's return value alone: a return value exists only once
 the task ends, and a Ray task retried after its node died starts from its first line; a
 checkpoint must reach the driver's node while the run goes on. The ship is synchronous
@@ -26,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Protocol
@@ -95,6 +103,17 @@ class CheckpointInbox:
             held.pop(run_id, None)
 
 
+class ShipError(RuntimeError):
+    """What a worker's task raises when a ship to the driver failed: not the run's failure
+    (the driver keeps the last checkpoint that reached it; a retry resumes from there)."""
+
+
+class _ShipInterrupted(BaseException):
+    """A failed ship, raised through the training as an interruption: ``train_run`` records
+    an ``Exception`` as the run failing (status 'failed', skipped by every later invocation),
+    anything else as 'interrupted' (resumable)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class RemoteResult:
     """What a worker returns: how the attempt ended and the run directory it left."""
@@ -110,7 +129,9 @@ def train_remotely(job: RunJob, channel: CheckpointChannel,
     temp directory), from the snapshot the channel gives; ship the directory after each
     checkpoint; return it at the end. Only the name of ``job.directory`` is used."""
     import_plugins(job.plugins)  # the run's identity needs its method registered
-    attempt, start_from = channel.begin(job.spec.run_id)
+    run_id = job.spec.run_id
+    attempt, start_from = channel.begin(run_id)
+    shipped = [start_from]
     with tempfile.TemporaryDirectory(prefix="railbench-run-", dir=scratch_root) as scratch:
         directory = Path(scratch) / Path(job.directory).name
         directory.mkdir()
@@ -118,11 +139,29 @@ def train_remotely(job: RunJob, channel: CheckpointChannel,
             restore_snapshot(start_from, directory)
 
         def ship() -> None:
-            channel.ship(job.spec.run_id, attempt, read_snapshot(directory))
+            try:
+                snapshot = read_snapshot(directory)
+                channel.ship(run_id, attempt, snapshot)
+            except Exception as error:
+                raise _ShipInterrupted from error
+            shipped[0] = snapshot
 
-        outcome = execute_run(dataclasses.replace(job, directory=str(directory)),
-                              on_checkpoint=ship)
+        try:
+            outcome = execute_run(dataclasses.replace(job, directory=str(directory)),
+                                  on_checkpoint=ship)
+        except _ShipInterrupted as interrupted:
+            cause = interrupted.__cause__
+            raise ShipError(f"run {run_id}: a checkpoint could not be shipped to the driver "
+                             f"({type(cause).__name__}: {cause}); the driver keeps the last "
+                             "one that reached it") from cause
         final = read_snapshot(directory) if (directory / "run.json").exists() else None
+        if final is not None and final != shipped[0]:
+            # The last checkpoint went before status 'done' was written: ship the run as it
+            # ended, for a task run again (its return lost with its node) to settle at once
+            # rather than resume at the budget. A failure here loses nothing: the result
+            # below carries the same.
+            with contextlib.suppress(Exception):
+                channel.ship(run_id, attempt, final)
     return RemoteResult(outcome, final)
 
 
@@ -135,6 +174,16 @@ class StudyWriter:
         self.inbox = inbox
         self._claims: dict[str, contextlib.ExitStack] = {}
         self._directories: dict[str, Path] = {}
+        self._inbox_lost = False
+
+    def _inbox_unreachable(self, error: Exception) -> None:
+        """Say once that a call to the inbox failed while runs were released (its actor died
+        with its node, or was killed): nothing more reaches the study directory from it."""
+        if not self._inbox_lost:
+            self._inbox_lost = True
+            print(f"railbench: the checkpoint inbox is unreachable ({type(error).__name__}: "
+                  f"{error}); each run still out keeps its last checkpoint written here",
+                  file=sys.stderr)
 
     def open(self, job: RunJob) -> RunOutcome | None:
         """Claim the run's directory and seed the inbox from it; an outcome instead when the
@@ -184,18 +233,27 @@ class StudyWriter:
         return outcome
 
     def release(self, run_id: str) -> None:
-        """Forget a run out and release its claim."""
-        self.inbox.close(run_id)
+        """Release a run's claim and forget it (in the inbox too, if it is reachable)."""
         self._directories.pop(run_id, None)
         claim = self._claims.pop(run_id, None)
         if claim is not None:
             claim.close()
+        try:
+            self.inbox.close(run_id)
+        except Exception as error:
+            self._inbox_unreachable(error)
 
     def close(self) -> None:
-        """Write what was shipped, then release every run still out (each resumes from its
-        last shipped checkpoint on the next invocation)."""
+        """Write what was shipped (if the inbox is reachable), then release every run still
+        out (each resumes from its last checkpoint written here on the next invocation)."""
         try:
-            self.write_shipped()
+            try:
+                taken = self.inbox.take()
+            except Exception as error:
+                self._inbox_unreachable(error)
+                taken = []
+            for snapshot in taken:
+                self.write(snapshot)
         finally:
             for run_id in list(self._claims):
                 self.release(run_id)

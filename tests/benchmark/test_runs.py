@@ -292,3 +292,16 @@ def test_run_directories_are_found_and_read_in_one_place(tmp_path: Path) -> None
     finders = [str(p.relative_to(package)) for p in package.rglob("*.py")
                if 'rglob("run.json")' in p.read_text()]
     assert finders == ["run/directory.py"]
+
+
+def test_folders_whose_name_starts_with_a_dot_hold_no_runs(tmp_path: Path) -> None:
+    """A killed Ray driver's staging (``runs/.<name>.<random>/``, a whole run directory) and
+    any hidden folder are not runs; the root itself may sit below one."""
+    from benchmark.run.directory import find_run_directories
+
+    root = tmp_path / ".cache" / "study"
+    for name in ("runs/a", "runs/.a.k2x9_q7b", "runs/.a.old.p0m3zz1a", ".git/x", "b/.hidden/c"):
+        (root / name).mkdir(parents=True)
+        (root / name / "run.json").write_text("{}")
+    assert find_run_directories(root) == [root / "runs/a"]
+    assert find_run_directories(root / "runs/.a.k2x9_q7b") == [root / "runs/.a.k2x9_q7b"]
