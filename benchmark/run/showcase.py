@@ -131,10 +131,19 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                         help="the kept policies, one column each (default: 50k final)")
     parser.add_argument("--seed", type=int, default=0, help="the runs' seed (default: 0)")
     parser.add_argument("--size", type=int, default=DEFAULT_TILE, help="tile side, pixels")
+    parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                        help="render only these tasks' grids (default: every task the "
+                             "study's runs are on)")
     args = parser.parse_args(argv)
     at = [parse_at(text) for text in args.at]
-    names = sorted({record["spec"]["task"] for record, _ in _study_runs(args.study)},
-                   key=lambda name: list(tasks.task_names()).index(name))
+    present = {record["spec"]["task"] for record, _ in _study_runs(args.study)}
+    if args.tasks is not None:
+        missing = sorted(set(args.tasks) - present)
+        if missing:
+            parser.error(f"--tasks: no runs of {', '.join(missing)} in {args.study} (it has "
+                         f"{', '.join(sorted(present)) or 'none'})")
+        present = set(args.tasks)
+    names = sorted(present, key=lambda name: list(tasks.task_names()).index(name))
     for task in names:
         for path in render_grid(args.study, task, args.out / f"{task}.gif", at, args.seed,
                                 args.size):

@@ -313,3 +313,14 @@ def test_adopt_with_policies_takes_only_runs_that_can_be_watched(tmp_path, monke
     assert [d.name for d in adoption.adopted] == [watched.name]
     assert adoption.skipped["no_policies"] == 1
     assert (tmp_path / "videos" / "runs" / watched.name / "policies" / "final.pt").is_file()
+
+
+def test_the_showcase_refuses_a_task_its_study_has_no_runs_of(tmp_path, capsys) -> None:
+    from benchmark.run.showcase import main
+
+    (tmp_path / "study" / "runs").mkdir(parents=True)
+    (tmp_path / "study" / "study.json").write_text(json.dumps({"runs": []}))
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "study"), "--tasks", "PickAndPlace", "--out", str(tmp_path)])
+    assert "--tasks: no runs of PickAndPlace in" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.gif"))
