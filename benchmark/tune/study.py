@@ -63,17 +63,28 @@ SCHEMA_RACE_SQLSTATES = frozenset({"42P07", "42710", "23505"})
 when another created the same new database's tables (or their types) a moment before it."""
 
 
+SQLITE_RACE_SIGNS = ("locked", "already exists", "unique constraint failed")
+"""What SQLite's messages say in the same race (its driver has no SQLSTATE)."""
+
+
 def lost_schema_race(error: Exception) -> bool:
     """Whether opening a storage failed only because another worker was creating the same
     new database's tables at that moment (retrying then finds them): on PostgreSQL one of
-    :data:`SCHEMA_RACE_SQLSTATES`, on SQLite a lock held past the timeout. Any other error
-    (a wrong password, a missing database, no permission) is not retried."""
+    :data:`SCHEMA_RACE_SQLSTATES`; on SQLite (whose driver gives no SQLSTATE) a lock held
+    past the timeout, a table another worker created after this one looked ("table studies
+    already exists") or a row it inserted first (optuna's version row: "UNIQUE constraint
+    failed"). Any other error (a wrong password, a missing database, no permission) is not
+    retried."""
     import sqlalchemy.exc
 
-    if isinstance(error, sqlalchemy.exc.OperationalError) and \
-            "locked" in str(error.orig).lower():
+    driver_error = getattr(error, "orig", None)
+    if getattr(driver_error, "sqlstate", None) in SCHEMA_RACE_SQLSTATES:
         return True
-    return getattr(getattr(error, "orig", None), "sqlstate", None) in SCHEMA_RACE_SQLSTATES
+    if isinstance(error, sqlalchemy.exc.OperationalError | sqlalchemy.exc.IntegrityError) \
+            and type(driver_error).__module__.startswith("sqlite3"):
+        text = str(driver_error).lower()
+        return any(sign in text for sign in SQLITE_RACE_SIGNS)
+    return False
 
 
 def open_storage(storage: str | Path, heartbeat_interval_s: int = 60,

@@ -8,6 +8,7 @@ import importlib.util
 import json
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -134,13 +135,16 @@ open_storage(url)
 """
 
 
+@pytest.mark.parametrize("kind", ["sqlite", "postgresql"])
 def test_processes_opening_a_new_database_at_once_all_get_the_storage(
-        postgresql_server, tmp_path: Path) -> None:
+        kind: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
     """Workers started together against a new database race to create Optuna's tables; the
-    losers (duplicate table/type/row) retry and find them. Four processes, two databases:
+    losers (duplicate table/type/row; on SQLite "table studies already exists", which
+    failed CI once too) retry and find them. Four processes, two databases:
     the race that failed CI once (``relation "studies" already exists``) is met often."""
     for round_ in range(2):
-        url = postgresql_server.create_database(prefix="race")
+        url = (f"sqlite:///{tmp_path / f'race-{round_}.db'}" if kind == "sqlite" else
+               request.getfixturevalue("postgresql_server").create_database(prefix="race"))
         barrier = tmp_path / f"ready-{round_}"
         barrier.mkdir()
         processes = [subprocess.Popen([sys.executable, "-c", OPEN_AT_ONCE, url, str(barrier),
@@ -165,8 +169,19 @@ def test_only_the_schema_race_is_retried() -> None:
     for sqlstate in ("42P07", "42710", "23505"):  # duplicate table, object, unique row
         assert lost_schema_race(error(sqlalchemy.exc.ProgrammingError, sqlstate))
         assert lost_schema_race(error(sqlalchemy.exc.IntegrityError, sqlstate))
-    assert lost_schema_race(error(sqlalchemy.exc.OperationalError, None,
-                                  "database is locked"))  # SQLite, another writer
+    # SQLite's driver has no SQLSTATE: its messages tell the race from a real error.
+    for kind, sqlite_error in ((sqlalchemy.exc.OperationalError,
+                                sqlite3.OperationalError("database is locked")),
+                               (sqlalchemy.exc.OperationalError,
+                                sqlite3.OperationalError("table studies already exists")),
+                               (sqlalchemy.exc.IntegrityError, sqlite3.IntegrityError(
+                                   "UNIQUE constraint failed: version_info.version_info_id"))):
+        assert lost_schema_race(kind("CREATE TABLE studies", {}, sqlite_error))
+    for text in ("unable to open database file", "attempt to write a readonly database"):
+        assert not lost_schema_race(sqlalchemy.exc.OperationalError(
+            "CREATE TABLE studies", {}, sqlite3.OperationalError(text)))
+    assert not lost_schema_race(error(sqlalchemy.exc.OperationalError, None,
+                                      "table studies already exists"))  # not SQLite's
     assert not lost_schema_race(error(sqlalchemy.exc.ProgrammingError, "42501"))  # no right
     assert not lost_schema_race(error(sqlalchemy.exc.OperationalError, "3D000",
                                       'database "x" does not exist'))
