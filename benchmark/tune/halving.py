@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from benchmark.common.seeding import TUNING_SEED_MIN
-from benchmark.tune.protocol import ProtocolError, grid_budget
+from benchmark.tune.protocol import ProtocolError, grid_budget, protocol_field
 
 HALVING_SCHEMA_VERSION = 2
 """``schema_version`` of a halving protocol file (1 is the superseded single-fidelity one,
@@ -113,19 +113,6 @@ class HalvingProtocol:
                 "margin": self.margin}
 
 
-def _get(table: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str,
-         default: Any = ...) -> Any:
-    if key not in table:
-        if default is ...:
-            raise ProtocolError(f"{where}.{key}: missing (required)")
-        return default
-    value = table[key]
-    if (isinstance(value, bool) and kind is not bool) or not isinstance(value, kind):
-        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-        raise ProtocolError(f"{where}.{key}: expected {names}; got {value!r}")
-    return value
-
-
 def rung_env_steps(budget_env_steps: int, fractions: Sequence[float],
                    every_env_steps: int) -> tuple[int, ...]:
     """Env steps of each rung: each fraction of the budget, rounded to whole evaluation
@@ -158,22 +145,22 @@ def load_halving_protocol(path: Path | str = DEFAULT_HALVING_PROTOCOL) -> Halvin
     if data.get("schema_version") != HALVING_SCHEMA_VERSION:
         raise ProtocolError(f"{where}.schema_version: expected {HALVING_SCHEMA_VERSION} (a "
                             f"halving protocol); got {data.get('schema_version')!r}")
-    if _get(data, "kind", str, where) != HALVING_KIND:
+    if protocol_field(data, "kind", str, where) != HALVING_KIND:
         raise ProtocolError(f"{where}.kind: expected {HALVING_KIND!r}; got {data['kind']!r}")
-    task = _get(data, "task", str, where)
-    grid = _get(data, "grid", str, where)
-    levels = _get(data, "demo_levels", list, where)
+    task = protocol_field(data, "task", str, where)
+    grid = protocol_field(data, "grid", str, where)
+    levels = protocol_field(data, "demo_levels", list, where)
     if not all(isinstance(level, str) for level in levels) or len(set(levels)) != len(levels):
         raise ProtocolError(f"{where}.demo_levels: expected distinct level names; got {levels}")
-    objective = _get(data, "objective", str, where)
+    objective = protocol_field(data, "objective", str, where)
     if objective != "auc":
         raise ProtocolError(f"{where}.objective: only 'auc' is supported; got {objective!r}")
-    search = _get(data, "search", dict, where)
+    search = protocol_field(data, "search", dict, where)
     at = f"{where}.search"
-    sampled = _get(search, "sampled", int, at)
+    sampled = protocol_field(search, "sampled", int, at)
     if sampled < 1:
         raise ProtocolError(f"{at}.sampled: must be >= 1; got {sampled}")
-    rungs = _get(search, "rungs", list, at)
+    rungs = protocol_field(search, "rungs", list, at)
     if not rungs or not all(isinstance(f, int | float) and not isinstance(f, bool)
                             for f in rungs):
         raise ProtocolError(f"{at}.rungs: expected a list of budget fractions; got {rungs}")
@@ -182,26 +169,26 @@ def load_halving_protocol(path: Path | str = DEFAULT_HALVING_PROTOCOL) -> Halvin
             any(b <= a for a, b in itertools.pairwise(rungs)):
         raise ProtocolError(f"{at}.rungs: expected increasing fractions in (0, 1] ending at "
                             f"1.0 (the last rung is the full budget); got {rungs}")
-    factor = _get(search, "reduction_factor", int, at)
+    factor = protocol_field(search, "reduction_factor", int, at)
     if factor < 2:
         raise ProtocolError(f"{at}.reduction_factor: must be >= 2; got {factor}")
-    if _get(search, "sampler", str, at) != "random":
+    if protocol_field(search, "sampler", str, at) != "random":
         raise ProtocolError(f"{at}.sampler: only 'random' is supported; got "
                             f"{search['sampler']!r}")
-    sampler_seed = _get(search, "seed", int, at)
-    selection = _get(data, "selection", dict, where)
+    sampler_seed = protocol_field(search, "seed", int, at)
+    selection = protocol_field(data, "selection", dict, where)
     at = f"{where}.selection"
-    seeds = _get(selection, "seeds", list, at)
+    seeds = protocol_field(selection, "seeds", list, at)
     if len(seeds) != 2 or len(set(seeds)) != 2 or any(
             not isinstance(s, int) or isinstance(s, bool) or s < TUNING_SEED_MIN for s in seeds):
         raise ProtocolError(f"{at}.seeds: expected two distinct integers >= {TUNING_SEED_MIN} "
                             f"(never an evaluation seed): the rungs' and the selection's "
                             f"second; got {seeds}")
-    margin = float(_get(selection, "margin", (int, float), at))
+    margin = float(protocol_field(selection, "margin", (int, float), at))
     if not 0.0 <= margin < 1.0:
         raise ProtocolError(f"{at}.margin: must be in [0, 1) (an auc difference); got {margin}")
-    evaluation = _get(data, "evaluation", dict, where, {})
-    methods_table = _get(data, "methods", dict, where)
+    evaluation = protocol_field(data, "evaluation", dict, where, {})
+    methods_table = protocol_field(data, "methods", dict, where)
     if not methods_table:
         raise ProtocolError(f"{where}.methods: expected a table of method names")
     methods: dict[str, MethodRungs] = {}
@@ -218,20 +205,21 @@ def load_halving_protocol(path: Path | str = DEFAULT_HALVING_PROTOCOL) -> Halvin
             raise ProtocolError(f"{where}.demo_levels: {method} learns from demonstrations; "
                                 "name at least one level")
         budget, every, episodes = grid_budget(grid, method, task, where)
-        episodes = _get(entry, "eval_episodes", int, at,
-                        _get(evaluation, "episodes", int, f"{where}.evaluation", episodes))
+        episodes = protocol_field(entry, "eval_episodes", int, at, protocol_field(
+            evaluation, "episodes", int, f"{where}.evaluation", episodes))
         try:
             steps = rung_env_steps(budget, rungs, every)
         except ValueError as error:
             raise ProtocolError(f"{where}.search.rungs: {method}: {error}") from error
         methods[method] = MethodRungs(
-            budget, steps, every, episodes, tuple(_get(entry, "transfer_to", list, at, [])),
-            dict(_get(entry, "base_overrides", dict, at, {})))
+            budget, steps, every, episodes,
+            tuple(protocol_field(entry, "transfer_to", list, at, [])),
+            dict(protocol_field(entry, "base_overrides", dict, at, {})))
     protocol = HalvingProtocol(
         path=path, digest=hashlib.sha256(json.dumps(data, sort_keys=True).encode())
         .hexdigest()[:12], task=task, grid=grid, demo_levels=tuple(levels),
-        demo_episodes=_get(data, "demo_episodes", int, where, 100),
-        demo_seed=_get(data, "demo_seed", int, where, 0), objective=objective,
+        demo_episodes=protocol_field(data, "demo_episodes", int, where, 100),
+        demo_seed=protocol_field(data, "demo_seed", int, where, 0), objective=objective,
         sampled=sampled, rungs=tuple(rungs), reduction_factor=factor,
         sampler_seed=sampler_seed, search_seed=seeds[0], selection_seed=seeds[1],
         margin=margin, methods=methods)

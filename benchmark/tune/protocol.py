@@ -98,18 +98,20 @@ class TuningProtocol:
                 "pruner_warmup_fraction": self.pruner_warmup_fraction}
 
 
-def _get(table: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str,
-         default: Any = ...) -> Any:
+def protocol_field(table: Mapping[str, Any], key: str, kind: type | tuple[type, ...],
+                   where: str, default: Any = ...) -> Any:
+    """``table[key]`` of a protocol file, checked to be ``kind`` (a bool is no number);
+    ``default`` where it is missing, else a :class:`ProtocolError` naming ``where.key``."""
     if key not in table:
         if default is ...:
             raise ProtocolError(f"{where}.{key}: missing (required)")
         return default
     value = table[key]
-    if isinstance(value, bool) and kind is not bool:
-        raise ProtocolError(f"{where}.{key}: expected {kind}; got {value!r}")
-    if not isinstance(value, kind):
-        raise ProtocolError(f"{where}.{key}: expected {kind}; got {value!r}")
+    if (isinstance(value, bool) and kind is not bool) or not isinstance(value, kind):
+        names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+        raise ProtocolError(f"{where}.{key}: expected {names}; got {value!r}")
     return value
+
 
 
 def grid_budget(grid: str, method: str, task: str, source: str) -> tuple[int, int, int]:
@@ -144,35 +146,35 @@ def load_protocol(path: Path | str = DEFAULT_PROTOCOL) -> TuningProtocol:
     if data.get("schema_version") != PROTOCOL_SCHEMA_VERSION:
         raise ProtocolError(f"{where}: schema_version: expected {PROTOCOL_SCHEMA_VERSION}; "
                             f"got {data.get('schema_version')!r}")
-    task = _get(data, "task", str, where)
-    levels = tuple(_get(data, "demo_levels", list, where))
-    seeds = tuple(_get(data, "seeds", list, where))
+    task = protocol_field(data, "task", str, where)
+    levels = tuple(protocol_field(data, "demo_levels", list, where))
+    seeds = tuple(protocol_field(data, "seeds", list, where))
     if not seeds or any(not isinstance(s, int) or isinstance(s, bool) or s < TUNING_SEED_MIN
                         for s in seeds):
         raise ProtocolError(f"{where}.seeds: expected integers >= {TUNING_SEED_MIN} (never "
                             f"an evaluation seed); got {list(seeds)}")
-    trials = _get(data, "trials", int, where)
+    trials = protocol_field(data, "trials", int, where)
     if trials < 1:
         raise ProtocolError(f"{where}.trials: must be >= 1; got {trials}")
-    objective = _get(data, "objective", str, where)
+    objective = protocol_field(data, "objective", str, where)
     if objective not in OBJECTIVES:
         raise ProtocolError(f"{where}.objective: expected one of {list(OBJECTIVES)}; got "
                             f"{objective!r}")
-    fraction = float(_get(data, "budget_fraction", (int, float), where))
+    fraction = float(protocol_field(data, "budget_fraction", (int, float), where))
     if not 0.0 < fraction <= 1.0:
         raise ProtocolError(f"{where}.budget_fraction: must be in (0, 1]; got {fraction}")
-    grid = _get(data, "grid", str, where)
-    sampler = _get(data, "sampler", dict, where)
-    if _get(sampler, "kind", str, f"{where}.sampler") != "tpe":
+    grid = protocol_field(data, "grid", str, where)
+    sampler = protocol_field(data, "sampler", dict, where)
+    if protocol_field(sampler, "kind", str, f"{where}.sampler") != "tpe":
         raise ProtocolError(f"{where}.sampler.kind: only 'tpe' is supported")
-    pruner = _get(data, "pruner", dict, where)
-    if _get(pruner, "kind", str, f"{where}.pruner") != "median":
+    pruner = protocol_field(data, "pruner", dict, where)
+    if protocol_field(pruner, "kind", str, f"{where}.pruner") != "median":
         raise ProtocolError(f"{where}.pruner.kind: only 'median' is supported")
-    warmup = float(_get(pruner, "warmup_fraction", (int, float), f"{where}.pruner"))
+    warmup = float(protocol_field(pruner, "warmup_fraction", (int, float), f"{where}.pruner"))
     if not 0.0 <= warmup <= 1.0:
         raise ProtocolError(f"{where}.pruner.warmup_fraction: must be in [0, 1]; got {warmup}")
-    evaluation = _get(data, "evaluation", dict, where, {})
-    methods_table = _get(data, "methods", dict, where)
+    evaluation = protocol_field(data, "evaluation", dict, where, {})
+    methods_table = protocol_field(data, "methods", dict, where)
     if not methods_table:
         raise ProtocolError(f"{where}.methods: expected a table of method names")
     budgets: dict[str, MethodBudget] = {}
@@ -188,23 +190,23 @@ def load_protocol(path: Path | str = DEFAULT_PROTOCOL) -> TuningProtocol:
             raise ProtocolError(f"{at}: {error}") from error
         grid_budget_steps, every, episodes = grid_budget(grid, method, task, where)
         budget = round(fraction * grid_budget_steps / every) * every  # whole evaluation periods
-        episodes = _get(entry, "eval_episodes", int,
-                        at, _get(evaluation, "episodes", int, f"{where}.evaluation", episodes))
+        episodes = protocol_field(entry, "eval_episodes", int, at, protocol_field(
+            evaluation, "episodes", int, f"{where}.evaluation", episodes))
         budgets[method] = MethodBudget(grid_budget_steps, budget, every, episodes)
-        transfer[method] = tuple(_get(entry, "transfer_to", list, at, []))
-        base[method] = dict(_get(entry, "base_overrides", dict, at, {}))
+        transfer[method] = tuple(protocol_field(entry, "transfer_to", list, at, []))
+        base[method] = dict(protocol_field(entry, "base_overrides", dict, at, {}))
     protocol = TuningProtocol(
         path=path, digest=hashlib.sha256(json.dumps(data, sort_keys=True).encode())
         .hexdigest()[:12], methods=tuple(methods_table),
         task=task, demo_levels=levels, seeds=seeds, trials=trials, objective=objective,
         budget_fraction=fraction, grid=grid, budgets=budgets,
-        demo_episodes=_get(data, "demo_episodes", int, where, 100),
-        demo_seed=_get(data, "demo_seed", int, where, 0),
-        sampler_seed=_get(sampler, "seed", int, f"{where}.sampler"),
-        sampler_startup_trials=_get(sampler, "n_startup_trials", int, f"{where}.sampler"),
-        sampler_multivariate=_get(sampler, "multivariate", bool, f"{where}.sampler"),
-        sampler_constant_liar=_get(sampler, "constant_liar", bool, f"{where}.sampler"),
-        pruner_startup_trials=_get(pruner, "n_startup_trials", int, f"{where}.pruner"),
+        demo_episodes=protocol_field(data, "demo_episodes", int, where, 100),
+        demo_seed=protocol_field(data, "demo_seed", int, where, 0),
+        sampler_seed=protocol_field(sampler, "seed", int, f"{where}.sampler"),
+        sampler_startup_trials=protocol_field(sampler, "n_startup_trials", int, f"{where}.sampler"),
+        sampler_multivariate=protocol_field(sampler, "multivariate", bool, f"{where}.sampler"),
+        sampler_constant_liar=protocol_field(sampler, "constant_liar", bool, f"{where}.sampler"),
+        pruner_startup_trials=protocol_field(pruner, "n_startup_trials", int, f"{where}.pruner"),
         pruner_warmup_fraction=warmup, transfer_to=transfer, base_overrides=base)
     try:
         for method in protocol.methods:
