@@ -38,7 +38,6 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -46,7 +45,12 @@ from typing import Any
 import numpy as np
 
 from benchmark.common.seeding import TUNING_SEED_MIN
-from benchmark.tune.protocol import ProtocolError, grid_budget, protocol_field
+from benchmark.tune.protocol import (
+    ProtocolError,
+    grid_budget,
+    protocol_field,
+    read_protocol_toml,
+)
 
 HALVING_SCHEMA_VERSION = 2
 """``schema_version`` of a halving protocol file (1 is the superseded single-fidelity one,
@@ -135,12 +139,7 @@ def load_halving_protocol(path: Path | str = DEFAULT_HALVING_PROTOCOL) -> Halvin
     from benchmark.tune.search import search_space_for
 
     path = Path(path)
-    if not path.exists():
-        raise ProtocolError(f"{path}: no such tuning protocol file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise ProtocolError(f"{path}: not valid TOML ({error})") from error
+    data = read_protocol_toml(path)
     where = str(path)
     if data.get("schema_version") != HALVING_SCHEMA_VERSION:
         raise ProtocolError(f"{where}.schema_version: expected {HALVING_SCHEMA_VERSION} (a "

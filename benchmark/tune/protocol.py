@@ -132,16 +132,21 @@ def grid_budget(grid: str, method: str, task: str, source: str) -> tuple[int, in
     return budget, evaluation.every_env_steps, evaluation.episodes
 
 
+def read_protocol_toml(path: Path) -> dict[str, Any]:
+    """A tuning protocol file's TOML; a :class:`ProtocolError` naming the file where it is
+    missing or not TOML."""
+    if not path.exists():
+        raise ProtocolError(f"{path}: no such tuning protocol file")
+    try:
+        return tomllib.loads(path.read_bytes().decode())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise ProtocolError(f"{path}: not valid TOML ({error})") from error
+
+
 def load_protocol(path: Path | str = DEFAULT_PROTOCOL) -> TuningProtocol:
     """Read and validate a protocol file (module docstring)."""
     path = Path(path)
-    if not path.exists():
-        raise ProtocolError(f"{path}: no such tuning protocol file")
-    raw = path.read_bytes()
-    try:
-        data = tomllib.loads(raw.decode())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise ProtocolError(f"{path}: not valid TOML ({error})") from error
+    data = read_protocol_toml(path)
     where = str(path)
     if data.get("schema_version") != PROTOCOL_SCHEMA_VERSION:
         raise ProtocolError(f"{where}: schema_version: expected {PROTOCOL_SCHEMA_VERSION}; "
