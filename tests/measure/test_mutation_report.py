@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from benchmark.measure import mutation_report as mr
+from benchmark.measure import mutation_targets as mt
 
 
 def test_mutant_names_and_descriptions() -> None:
@@ -29,7 +30,7 @@ def test_a_target_selects_its_functions() -> None:
     assert target.selects("benchmark.methods.gail.xǁGAILǁtrain__mutmut_12")
     assert not target.selects("benchmark.methods.gail.x_standardize_all__mutmut_1")
     assert mr.Target("a", "benchmark/a.py", ()).selects("benchmark.a.x_anything__mutmut_1")
-    tuned = mr.Target("m", "benchmark/m.py", (), exclude=mr.SEARCH_SPACE)
+    tuned = mr.Target("m", "benchmark/m.py", (), exclude=mt.SEARCH_SPACE)
     assert not tuned.selects("benchmark.m.x_search_space__mutmut_2")
     assert not tuned.selects("benchmark.m.xǁRAILǁsearch_space__mutmut_1")
     assert tuned.selects("benchmark.m.xǁRAILǁtrain__mutmut_1")

@@ -1,0 +1,184 @@
+"""What ``nox -s mutation`` mutates, and against which tests: one :class:`Target` per module
+(or per part of one, like ``RAIL.train``), as data. :mod:`benchmark.measure.mutation_report`
+runs them and writes the report; a module joins the audit by a line here."""
+
+from __future__ import annotations
+
+import dataclasses
+import fnmatch
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """One module, the tests that should kill its mutants, and which of its functions."""
+
+    name: str
+    """Short name (``core/replay``), also the scratch directory's (``core-replay``)."""
+    path: str
+    """The module's file, relative to the repository root."""
+    tests: tuple[str, ...]
+    """Test files run against each mutant (those covering the mutated function)."""
+    functions: tuple[str, ...] = ()
+    """Globs of mutmut's mangled function names to mutate (``x_gae*``, ``xǁClassǁ*``);
+    empty: every function of the module."""
+    exclude: tuple[str, ...] = ()
+    """Globs of mangled function names left out of the counts (out of scope: mutmut still
+    makes their mutants, which cost nothing while no selected test runs them)."""
+    scope: str = "the whole module"
+    """What of the module is mutated, as the report says it."""
+    deselect: tuple[str, ...] = ()
+    """Tests of those files left out (pytest node ids): slow ones that reach the module
+    only through a whole pipeline, run once per mutant otherwise (the scope says which)."""
+    part: str = ""
+    """For a second target of a file another target already lists (its ``functions``
+    disjoint from the other's): what it mutates (``RAIL.train``). Its results and
+    equivalences are then keyed ``path::part`` (:attr:`key`); its staleness is the file's."""
+    copies: tuple[str, ...] = ()
+    """Top-level folders besides benchmark/ and tests/ that its tests read (``ablations``),
+    copied into the scratch copy too."""
+
+    @property
+    def key(self) -> str:
+        """Its entry's key in the results and the equivalence list: the path, or
+        ``path::part`` for a second target of one file."""
+        return f"{self.path}::{self.part}" if self.part else self.path
+
+    @property
+    def dotted(self) -> str:
+        return self.path.removesuffix(".py").replace("/", ".")
+
+    @property
+    def slug(self) -> str:
+        return self.name.replace("/", "-")
+
+    def selects(self, mutant: str) -> bool:
+        """Whether a mutant name (``benchmark.core.replay.x_f__mutmut_3``) is in scope."""
+        function = mutant.removeprefix(self.dotted + ".").rpartition("__mutmut_")[0]
+        if any(fnmatch.fnmatchcase(function, glob) for glob in self.exclude):
+            return False
+        return not self.functions or any(fnmatch.fnmatchcase(function, glob)
+                                         for glob in self.functions)
+
+
+TESTS = "tests/benchmark/"
+STUDY_TESTS = "tests/study/"
+RESUME = TESTS + "test_resume_every_method.py::test_a_resumed_run_is_bit_identical_to_the_" \
+    "uninterrupted_run"
+"""The resume property, one parametrised test per method (``RESUME + "[rail]"``): a short
+run on Reach (500 env steps) trained uninterrupted and as a killed-and-resumed chain."""
+PINNED = TESTS + "test_pinned_runs.py::test_a_short_run_reproduces_its_pinned_numbers"
+"""The same short runs held to committed numbers (``PINNED + "[rail]"``): a mutant that
+changes the uninterrupted and the resumed run alike passes the resume property, not this."""
+WHOLE_PAPER = (TESTS + "test_paper.py::test_same_results_give_byte_identical_outputs",
+               TESTS + "test_paper.py::test_cli_paper_and_leaderboard")
+"""The two tests of test_paper.py that write the whole paper (a minute each)."""
+SEARCH_SPACE = ("x_search_space", "xǁ*ǁsearch_space")
+"""A method's Optuna search space is tuning's, tested by tests/benchmark/test_tune.py."""
+NOT_TUNING = "all but search_space (tuning's: test_tune.py)"
+TARGETS: tuple[Target, ...] = (
+    Target("core/replay", "benchmark/core/replay.py", (TESTS + "test_replay.py",)),
+    Target("core/ddpg", "benchmark/core/ddpg.py", (TESTS + "test_ddpg.py",)),
+    Target("core/discriminator", "benchmark/core/discriminator.py",
+           (TESTS + "test_discriminator.py",)),
+    Target("core/normalizer", "benchmark/core/normalizer.py", (TESTS + "test_normalizer.py",)),
+    Target("report/stats", "benchmark/report/stats.py", (TESTS + "test_stats.py",)),
+    Target("methods/rail", "benchmark/methods/rail.py", (TESTS + "test_rail.py",),
+           functions=("x_[!s_]*", "x_smoothed_success", "x_scheduled_weight",
+                      "x_source_split_outputs", "xǁRAILConfigǁ*", "xǁRAILLearnerǁ*",
+                      "xǁVariableRewardScheduleǁ*", "xǁRAILǁdefault_config"),
+           scope="all but RAIL.train (the loop: the learning and study tests), "
+                 "search_space (tuning's: test_tune.py) and _variant (run at import)"),
+    Target("methods/bc", "benchmark/methods/bc.py", (TESTS + "test_bc.py",),
+           exclude=SEARCH_SPACE, scope=NOT_TUNING),
+    Target("methods/ddpg_her_bc", "benchmark/methods/ddpg_her_bc.py",
+           (TESTS + "test_ddpg_her_bc.py",), exclude=(*SEARCH_SPACE, "xǁDDPGHERBCǁtrain"),
+           scope="all but DDPGHERBC.train (the loop: the learning and study tests) and "
+                 "search_space (tuning's: test_tune.py)"),
+    Target("core/onpolicy", "benchmark/core/onpolicy.py",
+           (TESTS + "test_gae.py", TESTS + "test_gail_reward.py"),
+           scope="the whole module (GAIL's GAE and PPO losses)"),
+    Target("methods/gail", "benchmark/methods/gail.py",
+           (TESTS + "test_gae.py", TESTS + "test_gail_reward.py"),
+           functions=("x_rollout_advantages", "x_standardize", "x_explained_variance"),
+           scope="the reward and GAE path: rollout_advantages, standardize, "
+                 "explained_variance"),
+    Target("report/claims", "benchmark/report/claims.py",
+           (TESTS + "test_claims_rules.py", TESTS + "test_claims_qbound.py",
+            TESTS + "test_paper.py"),
+           deselect=WHOLE_PAPER,
+           scope="the whole module; of test_paper.py all but the two tests that write the "
+                 "whole paper (a minute each)"),
+    Target("report/metrics", "benchmark/report/metrics.py", (TESTS + "test_metrics.py",)),
+    Target("report/crosscheck", "benchmark/report/crosscheck.py",
+           (TESTS + "test_crosscheck.py",),
+           scope="the whole module (our tasks v Fetch: the cells, the verdict rule)"),
+    Target("report/tuned", "benchmark/report/tuned.py", (TESTS + "test_tuned_report.py",),
+           deselect=(TESTS + "test_tuned_report.py::test_the_spec_plans_exactly_the_compared_"
+                     "cells",),
+           scope="the whole module (reference v tuned: the cells, the claims on both); of "
+                 "its tests all but the spec's (it reads ablations/, not in the scratch "
+                 "copy, and checks constants, which mutmut does not mutate)"),
+    # --- issue 45, item 5: the scope widened. benchmark/tune/__init__.py and __main__.py
+    # hold no function (nothing to mutate); the runner's reuse key and the two train loops
+    # are parts of files whose other functions are tested elsewhere (or not in scope).
+    Target("report/leaderboard", "benchmark/report/leaderboard.py",
+           (TESTS + "test_report_intervals.py", TESTS + "test_paper.py"), deselect=WHOLE_PAPER,
+           scope="the whole module (the ranking, its protocol, the printed intervals); of "
+                 "test_paper.py all but the two tests that write the whole paper"),
+    Target("tune/protocol", "benchmark/tune/protocol.py",
+           (TESTS + "test_tune_halving.py", TESTS + "test_tuning_specs.py",
+            TESTS + "test_tune_report_code.py"), copies=("ablations",),
+           scope="the whole module (the tuning protocol file: fields, checks, digest)"),
+    Target("tune/search", "benchmark/tune/search.py",
+           (TESTS + "test_tune.py", TESTS + "test_tune_objectives.py"),
+           scope="the whole module (objectives, pruner steps, trials); the multi-worker "
+                 "tests (test_tune_workers.py, PostgreSQL) are left to tune/study"),
+    Target("tune/study", "benchmark/tune/study.py",
+           (TESTS + "test_tune_workers.py", TESTS + "test_tune_state.py"),
+           scope="the whole module (storage, workers, requeue); its PostgreSQL cases skip "
+                 "where no server is installed"),
+    Target("tune/state", "benchmark/tune/state.py", (TESTS + "test_tune_state.py",),
+           scope="the whole module (the snapshot and restore of a tuning's state)"),
+    Target("tune/report", "benchmark/tune/report.py",
+           (TESTS + "test_tune_report_code.py", TESTS + "test_tune_workers.py",
+            TESTS + "test_tune_state.py")),
+    Target("tune/output", "benchmark/tune/output.py",
+           (TESTS + "test_tune.py", TESTS + "test_tuning_specs.py"), copies=("ablations",)),
+    Target("tune/halving", "benchmark/tune/halving.py", (TESTS + "test_tune_halving.py",),
+           copies=("ablations",)),
+    Target("tune/halving_search", "benchmark/tune/halving_search.py",
+           (TESTS + "test_tune_halving.py",), copies=("ablations",)),
+    Target("tune/halving_report", "benchmark/tune/halving_report.py",
+           (TESTS + "test_tune_halving.py",), copies=("ablations",)),
+    Target("run/spec", "benchmark/run/spec.py",
+           (TESTS + "test_runs.py", TESTS + "test_checkpoints.py"),
+           scope="the whole module (a run's identity: its id, identity config, digest)"),
+    Target("run/checkpoint", "benchmark/run/checkpoint.py",
+           (TESTS + "test_checkpoints.py", TESTS + "test_runs.py",
+            *(f"{RESUME}[{name}]" for name in ("ddpg-her", "rail", "gail"))),
+           scope="the whole module; the resume property on one method per family "
+                 "(ddpg-her, rail, gail: 500 env steps each)"),
+    Target("study/runner.reuse", "benchmark/study/runner.py",
+           (STUDY_TESTS + "test_reuse_report.py", STUDY_TESTS + "test_study.py",
+            TESTS + "test_policies.py"),
+           functions=("x_equivalence_key", "x_adopt_from", "x_adopt_runs", "x_is_copy",
+                      "x_copied_runs", "xǁAdoptionǁ*"),
+           part="reuse",
+           scope="the reuse key: equivalence_key, adopt_from/adopt_runs (Adoption), is_copy, "
+                 "copied_runs"),
+    Target("methods/rail.train", "benchmark/methods/rail.py",
+           (*(f"{test}[{name}]" for test in (RESUME, PINNED)
+              for name in ("rail", "rail-no-disc")),
+            TESTS + "test_rail.py::test_no_disc_trains_no_discriminator"),
+           functions=("xǁRAILǁtrain",), part="RAIL.train",
+           scope="RAIL.train (the loop) through short deterministic runs: the resume "
+                 "property and the pinned numbers of rail and rail-no-disc (500 env steps "
+                 "on Reach each)"),
+    Target("methods/ddpg_her_bc.train", "benchmark/methods/ddpg_her_bc.py",
+           (f"{RESUME}[ddpg-her-bc]", f"{PINNED}[ddpg-her-bc]"),
+           functions=("xǁDDPGHERBCǁtrain",), part="DDPGHERBC.train",
+           scope="DDPGHERBC.train (the loop) through a short deterministic run: the resume "
+                 "property and the pinned numbers of ddpg-her-bc (500 env steps on Reach)"),
+)
+"""The modules, in the order they are tested and reported (a second target of one file has
+a ``part``)."""
