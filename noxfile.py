@@ -189,7 +189,7 @@ def paper(session: nox.Session) -> None:
 @nox.session(python=PYTHON)
 def mutation(session: nox.Session) -> None:
     """mutmut over the modules whose numbers the paper prints, each against its own tests,
-    one module at a time with one worker (benchmark/measure/mutation_report.py lists them);
+    one module at a time with one worker (benchmark/measure/mutation_targets.py lists them);
     writes results/audit/mutation.json and mutation.md, survivors judged equivalent read
     from results/audit/mutation_equivalent.toml. Scratch copies go to build/mutation/.
     ``-- --module core/replay`` tests one module (repeatable; the others keep their stored

@@ -13,6 +13,9 @@ compared one by one: a run repeats its recorded numbers exactly only on the CPU 
 was recorded on (floating-point kernels differ between models), so each side's CPU
 models stand in the table.
 
+A study of another name is compared only where every run it trained is one of the
+record's (the same run id), as the showcase's runs are the grid's cells trained again.
+
 Runs the rerun directory holds as copies of another study's runs (``study run`` without
 ``--no-reuse`` copies the record's; :func:`benchmark.study.runner.is_copy`) are not
 reruns and are left out, and counted.
@@ -60,17 +63,35 @@ class StudyRuns:
     """The study's name (its ``study.json``), None for a plain folder of runs."""
 
 
+def copy_of(directory: Path, sources: Sequence[Path | str]) -> bool:
+    """Whether a finished run is a copy of another study's run, not trained on its own
+    (:func:`benchmark.study.runner.is_copy`). A run marked as copied, whose same-named run in
+    a source has another curve, was trained on its own and then adopted from the folder it
+    trained in (the showcase's runs are the grid's cells trained again): not a copy."""
+    import json
+
+    from benchmark.study.runner import COPIED_FROM, is_copy
+
+    if not is_copy(directory, sources):
+        return False
+    if not json.loads((directory / "run.json").read_text()).get(COPIED_FROM):
+        return True  # unmarked: is_copy found a twin of the same provenance and curve
+    curve = (directory / "curve.jsonl").read_bytes()
+    twins = [twin for source in sources
+             if (twin := Path(source) / "runs" / directory.name / "curve.jsonl").exists()]
+    return not twins or any(twin.read_bytes() == curve for twin in twins)
+
+
 def read_runs(root: Path | str, *,
               copies_of: Sequence[Path | str] | None = None) -> StudyRuns:
     """The finished runs of a study directory (the runs its index lists) or of any folder
     of run directories; with ``copies_of`` (possibly empty), the runs copied from another
-    study are left out (:func:`benchmark.study.runner.is_copy`: marked as copies, or with
+    study are left out (:func:`copy_of`: marked as copies, or with
     the curve of the same-named run of one of these study directories)."""
     import json
 
     from benchmark.report.results import run_rows
     from benchmark.run.directory import find_run_directories, read_status
-    from benchmark.study.runner import is_copy
 
     root = Path(root)
     if not root.is_dir():
@@ -87,7 +108,7 @@ def read_runs(root: Path | str, *,
     for directory in directories:
         if read_status(directory)["state"] != "done":
             continue
-        if copies_of is not None and is_copy(directory, copies_of):
+        if copies_of is not None and copy_of(directory, copies_of):
             copies += 1
             continue
         rows.extend(run_rows(directory, name or root.name, root))
@@ -281,6 +302,25 @@ def summary_lines(comparisons: Sequence[CellComparison],
     return out
 
 
+def _require_same_runs(rerun: StudyRuns, record: StudyRuns) -> None:
+    """Two studies of different names compare only where every run of the rerun is one of
+    the record's (the same run id: the same spec; a showcase retrains cells of the grid)."""
+    if rerun.table.empty:
+        ids: dict[str, str] = {}
+    else:
+        ids = dict(zip(rerun.table["run_id"], rerun.table["run_directory"], strict=True))
+    recorded = set(record.table["run_id"]) if not record.table.empty else set()
+    missing = sorted(Path(directory).name for run_id, directory in ids.items()
+                     if run_id not in recorded)
+    if not ids or missing:
+        shown = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
+        why = f"{len(missing)} of its runs are not the record's ({shown})" if missing \
+            else "it holds no finished run of its own"
+        raise ValueError(f"{rerun.root} holds study {rerun.name!r} but {record.root} holds "
+                         f"{record.name!r}, and {why}: compare a study with its own record, "
+                         "or with a study that holds the same runs")
+
+
 def write_comparison(rerun_root: Path | str, record_root: Path | str, out: Path | str,
                      metrics: Sequence[str] = DEFAULT_METRICS, *, seed: int = 0,
                      reps: int = DEFAULT_REPS, command: Sequence[str] | None = None,
@@ -289,8 +329,7 @@ def write_comparison(rerun_root: Path | str, record_root: Path | str, out: Path 
     rerun = read_runs(rerun_root, copies_of=[record_root])
     record = read_runs(record_root)
     if rerun.name and record.name and rerun.name != record.name:
-        raise ValueError(f"{rerun_root} holds study {rerun.name!r} but {record_root} holds "
-                         f"{record.name!r}: compare a study with its own record")
+        _require_same_runs(rerun, record)
     comparisons = compare_studies(rerun, record, metrics, seed=seed, reps=reps)
     text = render(comparisons, rerun, record, metrics, reps=reps, command=command)
     return atomic_write_text(out, text), comparisons

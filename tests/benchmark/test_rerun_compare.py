@@ -113,3 +113,36 @@ def test_a_rerun_of_copies_only_is_refused_and_the_cli_names_the_record(
                        "runs/studies/fake-retrain beside results/studies/fake; 0 differ "
                        "(an interval of the difference excludes 0)")
     assert (tmp_path / "runs" / "compare" / "fake-retrain.md").exists()
+
+
+def _index(root: Path, name: str, seeds: range, method: str = "rail") -> None:
+    (root / "study.json").write_text(json.dumps({
+        "schema_version": 1, "name": name,
+        "runs": [{"directory": f"runs/Push-{method}-poor-s{s}"} for s in seeds]}))
+
+
+def test_another_study_compares_only_where_it_holds_the_records_runs(tmp_path: Path) -> None:
+    record = tmp_path / "grid"
+    for seed in range(3):
+        _run(record, seed, [0.0, 0.5, 0.75])
+    _index(record, "grid", range(3))
+    # Seed 0 of the grid's cell trained again elsewhere, then adopted (marked as copied from
+    # the folder it trained in); seed 1 reused: a byte copy of the record's run.
+    showcase = tmp_path / "showcase"
+    _run(showcase, 0, [0.0, 0.25, 0.5], cpu="CPU B", copied=True)
+    _run(showcase, 1, [0.0, 0.5, 0.75], copied=True)
+    _index(showcase, "showcase", range(2))
+    assert rerun.read_runs(showcase, copies_of=[record]).copies == 1
+    _, comparisons = rerun.write_comparison(showcase, record, tmp_path / "c.md", reps=200)
+    (cell,) = comparisons
+    assert (cell.key, len(cell.rerun_seeds), len(cell.record_seeds)) == \
+        (("Push", "rail", "poor"), 1, 3)
+    (pair,) = cell.pairs
+    assert not pair.identical and cell.cpus == ("CPU B", "CPU A")
+
+    other = tmp_path / "other"  # a run the record does not hold
+    _run(other, 0, [0.0, 0.5], method="gail")
+    _index(other, "other", range(1), method="gail")
+    with pytest.raises(ValueError, match=r"holds study 'other' but .* holds 'grid', and 1 of "
+                                         r"its runs are not the record's \(Push-gail-poor-s0"):
+        rerun.write_comparison(other, record, tmp_path / "d.md", reps=200)
