@@ -67,7 +67,7 @@ def _train(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from benchmark.common.extras import require_task_extra
-    from benchmark.run.replay import evaluate_run, parse_at
+    from benchmark.run.replay import evaluate_run, parse_at, write_replay
 
     if args.task is not None:
         require_task_extra(args.task)
@@ -76,6 +76,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     print(replay.describe())
     if args.video is not None:
         print(f"video: {args.video}")
+    if args.out is not None:
+        print(f"wrote {write_replay(replay, args.out)}")
     return 0
 
 
@@ -144,6 +146,9 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
                           help="also write a captioned video of its first test episodes "
                                "(.gif, or .mp4 with the video extra; rendering needs "
                                "MUJOCO_GL=egl)")
+    evaluate.add_argument("--out", type=Path, default=None, metavar="FILE.json",
+                          help="also write the result with its provenance (command, commit, "
+                               "versions, host) as JSON, e.g. to commit a transfer number")
     evaluate.add_argument("--video-episodes", type=int, default=2,
                           help="episodes in the video (default: 2)")
     evaluate.set_defaults(handler=_evaluate)

@@ -56,6 +56,16 @@ class Replay:
                 f"{self.summary.success_rate:.2f} over {self.episodes} episodes{recorded}")
 
 
+def write_replay(replay: Replay, out: Path | str) -> Path:
+    """``replay`` and the provenance of this re-evaluation as JSON, written atomically."""
+    from benchmark.common import provenance
+    from benchmark.common.fileio import atomic_write_text
+
+    document = {"replay": dataclasses.asdict(replay), "described": replay.describe(),
+                "provenance": provenance.collect()}
+    return atomic_write_text(out, json.dumps(document, indent=1, sort_keys=True) + "\n")
+
+
 def _run_record(run_dir: Path) -> dict[str, Any]:
     path = run_dir / "run.json"
     if not run_dir.is_dir():

@@ -127,6 +127,13 @@ def test_evaluate_gives_the_recorded_success_and_names_what_is_missing(
     out = capsys.readouterr().out
     assert (f"policy 100 (100 env steps) on Reach: success {curve[100].success_rate:.2f} over 4 "
             f"episodes; recorded {curve[100].success_rate:.2f}") in out
+    written = tmp_path / "replay.json"
+    assert main(["evaluate", str(directory), "--at", "100", "--out", str(written)]) == 0
+    document = json.loads(written.read_text())
+    assert document["replay"]["summary"]["success_rate"] == curve[100].success_rate
+    assert (document["replay"]["env_steps"], document["replay"]["episodes"]) == (100, 4)
+    assert document["described"] in capsys.readouterr().out
+    assert {"command", "git", "packages", "host"} <= set(document["provenance"])
     assert main(["evaluate", str(directory), "--at", "50k"]) == 2
     assert "no kept policy at 50000; the run kept 100 (100 env steps), final (200 env steps)" \
         in capsys.readouterr().err
