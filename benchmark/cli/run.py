@@ -71,6 +71,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if args.task is not None:
         require_task_extra(args.task)
+    if args.out is not None and args.out.suffix.lower() != ".json":  # before the episodes
+        raise ValueError(f"--out {args.out}: the result is written as JSON; name a .json "
+                         "file")
     replay = evaluate_run(args.run_dir, parse_at(args.at), args.episodes, args.task,
                           args.video, args.video_episodes)
     print(replay.describe())

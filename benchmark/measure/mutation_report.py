@@ -1,14 +1,15 @@
 """Mutation testing of the modules whose numbers the paper prints (``nox -s mutation``).
 
-Each module of :data:`TARGETS` is mutated by mutmut (pinned in constraints.txt) against its
-own fast tests only, one module at a time and with one worker (the machine is shared with
-training runs), in a scratch copy of the tree under ``build/mutation/<module>/``, so the
-working tree is never touched. Per module the counts (mutants, killed, survived, untested,
-timeout) and each survivor's description go to ``results/audit/mutation.json``; the
-Markdown report ``results/audit/mutation.md`` is rendered from it and from
-``results/audit/mutation_equivalent.toml``, the survivors judged equivalent (no test can
-tell them from the original), each with its one-line reason. A survivor not listed there is
-shown as unexplained; a listed mutant that no longer survives is shown as stale.
+Each module of :data:`benchmark.measure.mutation_targets.TARGETS` is mutated by mutmut
+(pinned in constraints.txt) against its own fast tests only, one module at a time and with
+one worker (the machine is shared with training runs), in a scratch copy of the tree under
+``build/mutation/<module>/``, so the working tree is never touched. Per module the counts
+(mutants, killed, survived, untested, timeout) and each survivor's description go to
+``results/audit/mutation.json``; the Markdown report ``results/audit/mutation.md`` is
+rendered from it and from ``results/audit/mutation_equivalent.toml``, the survivors judged
+equivalent (no test can tell them from the original), each with its one-line reason. A
+survivor not listed there is shown as unexplained; a listed mutant that no longer survives
+is shown as stale.
 
 A file may have a second target (its ``part``, e.g. ``RAIL.train`` against a short
 deterministic run, apart from the rest of ``rail.py`` against its unit tests; their

@@ -13,12 +13,12 @@ compared one by one: a run repeats its recorded numbers exactly only on the CPU 
 was recorded on (floating-point kernels differ between models), so each side's CPU
 models stand in the table.
 
-A study of another name is compared only where every run it trained is one of the
+A study of another name is compared only where every finished run it holds is one of the
 record's (the same run id), as the showcase's runs are the grid's cells trained again.
 
 Runs the rerun directory holds as copies of another study's runs (``study run`` without
-``--no-reuse`` copies the record's; :func:`benchmark.study.runner.is_copy`) are not
-reruns and are left out, and counted.
+``--no-reuse`` copies the record's; :func:`copy_of`) are not reruns and are left out, and
+counted.
 """
 
 from __future__ import annotations
@@ -65,17 +65,23 @@ class StudyRuns:
 
 def copy_of(directory: Path, sources: Sequence[Path | str]) -> bool:
     """Whether a finished run is a copy of another study's run, not trained on its own
-    (:func:`benchmark.study.runner.is_copy`). A run marked as copied, whose same-named run in
-    a source has another curve, was trained on its own and then adopted from the folder it
-    trained in (the showcase's runs are the grid's cells trained again): not a copy."""
+    (:func:`benchmark.study.runner.is_copy`). A marked copy (``copied_from``) is one when
+    its source lies in one of ``sources``, or when no source holds a run of its name with
+    another curve: a marked run whose same-named run in a source has another curve was
+    trained on its own and then adopted from the folder it trained in (the showcase's runs
+    are the grid's cells trained again), and is not a copy."""
     import json
 
     from benchmark.study.runner import COPIED_FROM, is_copy
 
     if not is_copy(directory, sources):
         return False
-    if not json.loads((directory / "run.json").read_text()).get(COPIED_FROM):
+    marked = json.loads((directory / "run.json").read_text()).get(COPIED_FROM)
+    if not marked:
         return True  # unmarked: is_copy found a twin of the same provenance and curve
+    origin = Path(marked).resolve()
+    if any(origin.is_relative_to(Path(source).resolve()) for source in sources):
+        return True
     curve = (directory / "curve.jsonl").read_bytes()
     twins = [twin for source in sources
              if (twin := Path(source) / "runs" / directory.name / "curve.jsonl").exists()]
@@ -303,8 +309,9 @@ def summary_lines(comparisons: Sequence[CellComparison],
 
 
 def _require_same_runs(rerun: StudyRuns, record: StudyRuns) -> None:
-    """Two studies of different names compare only where every run of the rerun is one of
-    the record's (the same run id: the same spec; a showcase retrains cells of the grid)."""
+    """Two studies of different names compare only where every finished run of the rerun,
+    copies included, is one of the record's (the same run id: the same spec; a showcase
+    retrains cells of the grid)."""
     if rerun.table.empty:
         ids: dict[str, str] = {}
     else:
@@ -329,7 +336,7 @@ def write_comparison(rerun_root: Path | str, record_root: Path | str, out: Path 
     rerun = read_runs(rerun_root, copies_of=[record_root])
     record = read_runs(record_root)
     if rerun.name and record.name and rerun.name != record.name:
-        _require_same_runs(rerun, record)
+        _require_same_runs(read_runs(rerun_root), record)  # copies included
     comparisons = compare_studies(rerun, record, metrics, seed=seed, reps=reps)
     text = render(comparisons, rerun, record, metrics, reps=reps, command=command)
     return atomic_write_text(out, text), comparisons

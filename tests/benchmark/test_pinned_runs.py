@@ -11,8 +11,12 @@ normalisers), its shape, sum and sum of magnitudes.
 The runs are those of the resume test (its shrunken configs, seed 9, the 0.15 m success
 radius, uniformly random exploration), so the data they collect does not depend on the
 networks, with two noisy demonstrations (:data:`DEMO_DEGRADATION`). Floats are compared to
-a relative 1e-4 (absolute 1e-6), looser than the last-bit differences two CPU models'
-kernels make over a few tiny updates; integers, flags and names must be equal. A change
+a relative 1e-4 (absolute 1e-6; a tensor's sum to 1e-4 of its sum of magnitudes, since a
+sum may cancel). On this project's AMD EPYC machine, PyTorch's and MKL's other CPU code
+paths (``ATEN_CPU_CAPABILITY=default``, ``MKL_ENABLE_INSTRUCTIONS=SSE4_2``) moved the
+numbers by at most a fifth of that; it has not been tried on an Intel CPU, whose kernels
+part long runs from the AMD ones (docs/reproducibility.md). Integers, flags and names must
+be equal. A change
 whose effect stays under that tolerance passes: with expert demonstrations, which end on
 their goal, turning off demonstration relabelling moved the numbers by about 1e-6, hence
 the noisy ones.
@@ -109,6 +113,15 @@ def differences(pinned: Any, got: Any, where: str = "") -> list[str]:
     if isinstance(pinned, dict) and isinstance(got, dict):
         if sorted(pinned) != sorted(got):
             return [f"{where}: keys {sorted(pinned)} vs {sorted(got)}"]
+        if "abs_sum" in pinned and isinstance(pinned.get("sum"), float):
+            # A tensor's sum may cancel to near 0; its rounding error scales with the sum
+            # of magnitudes, so that is what bounds the difference.
+            bound = RTOL * abs(pinned["abs_sum"]) + ATOL
+            if abs(pinned["sum"] - got["sum"]) > bound:
+                return [f"{where}.sum: pinned {pinned['sum']!r}, got {got['sum']!r} (bound "
+                        f"{bound:.3g} from its abs_sum)"]
+            rest = {key: value for key, value in pinned.items() if key != "sum"}
+            return differences(rest, {key: got[key] for key in rest}, where)
         return [d for key in pinned for d in differences(pinned[key], got[key],
                                                          f"{where}.{key}")]
     if isinstance(pinned, list) and isinstance(got, list):
@@ -145,6 +158,9 @@ def pinned() -> dict:
 def test_a_short_run_reproduces_its_pinned_numbers(name: str, demos: list, pinned: dict,
                                                    tmp_path: Path) -> None:
     got = fingerprint(name, demos, tmp_path)
+    if name not in pinned["runs"]:
+        pytest.fail(f"{PINNED} pins no run of {name}; rewrite it with "
+                    "`python -m tests.benchmark.test_pinned_runs --write`")
     found = differences(pinned["runs"][name], got, name)
     assert found == [], (f"{len(found)} number(s) of {name}'s pinned run moved (pinned on "
                          f"{pinned['cpu']}, torch {pinned['torch']}); first: {found[:5]}")
@@ -158,6 +174,13 @@ def test_the_comparison_tells_a_moved_number_from_a_kernel_difference() -> None:
     assert differences([1, 2], [1]) == [": 2 vs 1 items"]
     assert differences({"a": 1}, {"b": 1}) == [": keys ['a'] vs ['b']"]
     assert differences({"flag": True}, {"flag": 1}) == [".flag: pinned True, got 1"]
+    # A sum that cancels is held to its magnitudes: 1e-4 x 10 = 1e-3 (+ 1e-6) around -0.005.
+    tensor = {"shape": [3], "sum": -0.005, "abs_sum": 10.0}
+    assert differences(tensor, {**tensor, "sum": -0.0059}) == []
+    assert differences(tensor, {**tensor, "sum": -0.0062}) == [
+        ".sum: pinned -0.005, got -0.0062 (bound 0.001 from its abs_sum)"]
+    assert differences(tensor, {**tensor, "abs_sum": 10.01}) == [
+        ".abs_sum: pinned 10.0, got 10.01"]
 
 
 def main() -> None:

@@ -134,6 +134,9 @@ def test_evaluate_gives_the_recorded_success_and_names_what_is_missing(
     assert (document["replay"]["env_steps"], document["replay"]["episodes"]) == (100, 4)
     assert document["described"] in capsys.readouterr().out
     assert {"command", "git", "packages", "host"} <= set(document["provenance"])
+    assert main(["evaluate", str(directory), "--out", str(tmp_path / "replay.txt")]) == 2
+    assert "--out " + str(tmp_path / "replay.txt") + ": the result is written as JSON" in \
+        capsys.readouterr().err
     assert main(["evaluate", str(directory), "--at", "50k"]) == 2
     assert "no kept policy at 50000; the run kept 100 (100 env steps), final (200 env steps)" \
         in capsys.readouterr().err

@@ -13,7 +13,8 @@ from benchmark.report import rerun
 
 
 def _run(root: Path, seed: int, successes: list[float], *, method: str = "rail",
-         level: str | None = "poor", cpu: str = "CPU A", copied: bool = False) -> None:
+         level: str | None = "poor", cpu: str = "CPU A", copied: bool = False,
+         origin: Path | None = None) -> None:
     """A finished run directory: evaluations every 100 env steps, budget at the last."""
     directory = root / "runs" / f"Push-{method}-{level}-s{seed}"
     directory.mkdir(parents=True)
@@ -23,7 +24,7 @@ def _run(root: Path, seed: int, successes: list[float], *, method: str = "rail",
     record = {"spec": spec, "method_config": {}, "provenance": provenance,
               "schema_version": 3}
     if copied:
-        record["copied_from"] = "results/studies/x/runs/" + directory.name
+        record["copied_from"] = str(origin or "results/studies/x") + "/runs/" + directory.name
     (directory / "run.json").write_text(json.dumps(record))
     rows = [{"env_steps": 100 * i, "success_rate": s, "mean_return": -1.0,
              "mean_final_distance": 0.1, "wall_s": float(i), "episodes": 20}
@@ -140,9 +141,21 @@ def test_another_study_compares_only_where_it_holds_the_records_runs(tmp_path: P
     (pair,) = cell.pairs
     assert not pair.identical and cell.cpus == ("CPU B", "CPU A")
 
-    other = tmp_path / "other"  # a run the record does not hold
-    _run(other, 0, [0.0, 0.5], method="gail")
-    _index(other, "other", range(1), method="gail")
-    with pytest.raises(ValueError, match=r"holds study 'other' but .* holds 'grid', and 1 of "
-                                         r"its runs are not the record's \(Push-gail-poor-s0"):
-        rerun.write_comparison(other, record, tmp_path / "d.md", reps=200)
+    # A run the record does not hold, trained here or adopted (marked as copied): refused.
+    for copied in (False, True):
+        other = tmp_path / f"other-{copied}"
+        _run(other, 0, [0.0, 0.5], method="gail", copied=copied)
+        _index(other, "other", range(1), method="gail")
+        with pytest.raises(ValueError, match=r"holds study 'other' but .* holds 'grid', and 1 "
+                                             r"of its runs are not the record's "
+                                             r"\(Push-gail-poor-s0"):
+            rerun.write_comparison(other, record, tmp_path / "d.md", reps=200)
+
+
+def test_a_copy_of_the_records_run_stays_a_copy_after_the_record_changes(
+        tmp_path: Path) -> None:
+    record, mine = tmp_path / "record", tmp_path / "rerun"
+    _run(record, 0, [0.0, 0.5, 0.75])
+    _run(mine, 0, [0.0, 0.5, 0.5], copied=True, origin=record)  # reused, then record retrained
+    assert rerun.copy_of(mine / "runs" / "Push-rail-poor-s0", [record])
+    assert rerun.read_runs(mine, copies_of=[record]).copies == 1
