@@ -169,11 +169,14 @@ TARGETS: tuple[Target, ...] = (
     Target("methods/rail.train", "benchmark/methods/rail.py",
            (*(f"{test}[{name}]" for test in (RESUME, PINNED)
               for name in ("rail", "rail-no-disc")),
-            TESTS + "test_rail.py::test_no_disc_trains_no_discriminator"),
+            *(TESTS + "test_rail.py::" + name for name in (
+                "test_no_disc_trains_no_discriminator",
+                "test_a_config_contradicting_the_method_name_is_refused",
+                "test_rail_without_demonstrations_is_refused"))),
            functions=("xǁRAILǁtrain",), part="RAIL.train",
            scope="RAIL.train (the loop) through short deterministic runs: the resume "
                  "property and the pinned numbers of rail and rail-no-disc (500 env steps "
-                 "on Reach each)"),
+                 "on Reach each); its refusals"),
     Target("methods/ddpg_her_bc.train", "benchmark/methods/ddpg_her_bc.py",
            (f"{RESUME}[ddpg-her-bc]", f"{PINNED}[ddpg-her-bc]"),
            functions=("xǁDDPGHERBCǁtrain",), part="DDPGHERBC.train",

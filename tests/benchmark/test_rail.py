@@ -249,9 +249,20 @@ def test_a_control_without_vr_and_without_d_is_refused() -> None:
 
 
 def test_a_config_contradicting_the_method_name_is_refused() -> None:
-    with pytest.raises(ValueError, match="variable_reward"):
+    with pytest.raises(ValueError, match=r"^config field 'variable_reward' is True but method "
+                                         r"'rail-no-vr' fixes it to False$"):
         get_method("rail-no-vr").train(lambda: tasks.make("Reach"), [], 100, 0,
                                        rail.RAILConfig())
+    # An unregistered RAIL (no name yet) is called rail.
+    with pytest.raises(ValueError, match=r"^config field 'variable_reward' is False but method "
+                                         r"'rail' fixes it to True$"):
+        rail.RAIL().train(lambda: tasks.make("Reach"), [], 100, 0,
+                          rail.RAILConfig(variable_reward=False))
+
+
+def test_rail_without_demonstrations_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"^RAIL needs demonstrations$"):
+        get_method("rail").train(lambda: tasks.make("Reach"), None, 100, 0)
 
 
 def test_bad_config_fields_name_themselves() -> None:
