@@ -178,10 +178,13 @@ TARGETS: tuple[Target, ...] = (
                  "property and the pinned numbers of rail and rail-no-disc (500 env steps "
                  "on Reach each); its refusals"),
     Target("methods/ddpg_her_bc.train", "benchmark/methods/ddpg_her_bc.py",
-           (f"{RESUME}[ddpg-her-bc]", f"{PINNED}[ddpg-her-bc]"),
+           (f"{RESUME}[ddpg-her-bc]", f"{PINNED}[ddpg-her-bc]",
+            f"{PINNED}[ddpg-her-bc-demos-as-given]",
+            TESTS + "test_ddpg_her_bc.py::test_ddpg_her_bc_without_demonstrations_is_refused"),
            functions=("xǁDDPGHERBCǁtrain",), part="DDPGHERBC.train",
-           scope="DDPGHERBC.train (the loop) through a short deterministic run: the resume "
-                 "property and the pinned numbers of ddpg-her-bc (500 env steps on Reach)"),
+           scope="DDPGHERBC.train (the loop) through short deterministic runs: the resume "
+                 "property and the pinned numbers of ddpg-her-bc, with its demonstration "
+                 "switches on and off (500 env steps on Reach each); its refusal"),
 )
 """The modules, in the order they are tested and reported (a second target of one file has
 a ``part``)."""

@@ -116,3 +116,11 @@ def test_pass_rate_of_a_single_demo_row() -> None:
         action_l2=0.0)
     _, diagnostics = q_filtered_bc_actor_loss(DDPGHERBCConfig())(inputs)
     assert diagnostics["q_filter_pass_rate"].item() == 1.0  # its one demo row passes
+
+
+def test_ddpg_her_bc_without_demonstrations_is_refused() -> None:
+    import tasks
+    from benchmark.methods.registry import get_method
+
+    with pytest.raises(ValueError, match=r"^ddpg-her-bc needs demonstrations$"):
+        get_method("ddpg-her-bc").train(lambda: tasks.make("Reach"), None, 100, 0)

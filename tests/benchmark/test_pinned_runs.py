@@ -1,5 +1,6 @@
-"""Short runs whose numbers are pinned: rail, rail-no-disc and ddpg-her-bc trained 500 env
-steps on Reach must reproduce a committed fingerprint (tests/data/pinned_runs.json).
+"""Short runs whose numbers are pinned: rail, rail-no-disc and ddpg-her-bc (with and without
+its demonstration switches) trained 500 env steps on Reach must reproduce a committed
+fingerprint (tests/data/pinned_runs.json).
 
 The resume property (test_resume_every_method.py) compares a run with itself, so a change to
 a training loop that alters the uninterrupted and the resumed run alike (one update fewer a
@@ -30,6 +31,7 @@ the commit):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -41,18 +43,30 @@ import torch
 
 from benchmark.common.fileio import atomic_write_text
 from benchmark.common.provenance import cpu_model
+from benchmark.methods.registry import get_method
 from tests.benchmark.test_resume_every_method import (
+    BUDGET_ENV_STEPS,
+    EVALUATION,
+    SEED,
     KillableCheckpointer,
+    _config,
     _curve,
-    _train,
+    _reach,
     _without_wall_time,
 )
 from tests.benchmark.test_runs import Recorder, StepClock
 
 PINNED = Path(__file__).resolve().parents[1] / "data" / "pinned_runs.json"
-METHODS = ("rail", "rail-no-disc", "ddpg-her-bc")
-"""The loops the mutation run holds to these numbers (RAIL.train with and without its
-discriminator, DDPGHERBC.train)."""
+RUNS: dict[str, tuple[str, dict[str, Any]]] = {
+    "rail": ("rail", {}),
+    "rail-no-disc": ("rail-no-disc", {}),
+    "ddpg-her-bc": ("ddpg-her-bc", {}),
+    "ddpg-her-bc-demos-as-given": ("ddpg-her-bc", {"relabel_demos": False,
+                                                   "demos_feed_normalizers": False}),
+}
+"""The pinned runs: method and config overrides (beyond the resume test's shrunken config).
+They hold RAIL.train with and without its discriminator and DDPGHERBC.train down both
+branches of its demonstration switches."""
 RTOL, ATOL = 1e-4, 1e-6
 
 
@@ -98,11 +112,16 @@ def _summary(value: Any) -> Any:
 
 
 def fingerprint(name: str, demos: list[dict[str, np.ndarray]], scratch: Path) -> dict:
-    """The curve and the final state of ``name``'s short run, digested."""
+    """The curve and the final state of the pinned run ``name`` (:data:`RUNS`), digested."""
+    method_name, overrides = RUNS[name]
+    method = get_method(method_name)
+    config = dataclasses.replace(_config(method), **overrides)
     clock = StepClock()
     recorder = Recorder(clock)
     checkpointer = KillableCheckpointer(scratch / f"{name}.pt", clock, recorder)
-    curve = _curve(_train(name, demos, checkpointer, recorder))
+    curve = _curve(method.train(_reach, demos, BUDGET_ENV_STEPS, SEED, config,
+                                evaluation=EVALUATION, recorder=recorder,
+                                checkpointer=checkpointer))
     final_env_steps, _, state = checkpointer.saved[-1]
     return {"curve": curve, "final_env_steps": final_env_steps,
             "state": _summary(_without_wall_time(state))}
@@ -154,7 +173,7 @@ def pinned() -> dict:
     return json.loads(PINNED.read_text())
 
 
-@pytest.mark.parametrize("name", METHODS)
+@pytest.mark.parametrize("name", RUNS)
 def test_a_short_run_reproduces_its_pinned_numbers(name: str, demos: list, pinned: dict,
                                                    tmp_path: Path) -> None:
     got = fingerprint(name, demos, tmp_path)
@@ -191,7 +210,7 @@ def main() -> None:
 
     demos = _demos()
     with tempfile.TemporaryDirectory() as scratch:
-        runs = {name: fingerprint(name, demos, Path(scratch)) for name in METHODS}
+        runs = {name: fingerprint(name, demos, Path(scratch)) for name in RUNS}
     document = {"cpu": cpu_model(), "torch": torch.__version__,
                 "numpy": np.__version__, "command": "python -m tests.benchmark.test_pinned_runs "
                 "--write", "runs": runs}
