@@ -122,7 +122,8 @@ TARGETS: tuple[Target, ...] = (
     # hold no function (nothing to mutate); the runner's reuse key and the two train loops
     # are parts of files whose other functions are tested elsewhere (or not in scope).
     Target("report/leaderboard", "benchmark/report/leaderboard.py",
-           (TESTS + "test_report_intervals.py", TESTS + "test_paper.py"), deselect=WHOLE_PAPER,
+           (TESTS + "test_leaderboard_table.py", TESTS + "test_report_intervals.py",
+            TESTS + "test_paper.py"), deselect=WHOLE_PAPER,
            scope="the whole module (the ranking, its protocol, the printed intervals); of "
                  "test_paper.py all but the two tests that write the whole paper"),
     Target("tune/protocol", "benchmark/tune/protocol.py",
