@@ -157,8 +157,12 @@ TARGETS: tuple[Target, ...] = (
     Target("run/checkpoint", "benchmark/run/checkpoint.py",
            (TESTS + "test_checkpoints.py", TESTS + "test_runs.py",
             *(f"{RESUME}[{name}]" for name in ("ddpg-her", "rail", "gail"))),
+           deselect=(TESTS + "test_checkpoints.py::test_no_checkpoint_is_read_by_a_full_"
+                     "unpickle",),
            scope="the whole module; the resume property on one method per family "
-                 "(ddpg-her, rail, gail: 500 env steps each)"),
+                 "(ddpg-her, rail, gail: 500 env steps each); of test_checkpoints.py all but "
+                 "the scan of the sources for unsafe loads (it reads the text, and mutmut's "
+                 "copy holds every mutant's, so the unmutated run fails it)"),
     Target("study/runner.reuse", "benchmark/study/runner.py",
            (STUDY_TESTS + "test_reuse_report.py", STUDY_TESTS + "test_study.py",
             TESTS + "test_policies.py"),
