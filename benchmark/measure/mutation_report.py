@@ -87,6 +87,9 @@ def mutmut_config(target: Target) -> str:
         + array([*target.tests, *(arg for test in target.deselect
                                   for arg in ("--deselect", test))]),
         f"pytest_add_cli_args = {array(PYTEST_ARGS)}",
+        # mutmut runs the tests in its mutants/ copy, which holds only the sources and tests
+        # unless told: the target's other folders must reach it too.
+        *([f"also_copy = {array(target.copies)}"] if target.copies else []),
         "",
     ])
 

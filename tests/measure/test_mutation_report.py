@@ -113,3 +113,6 @@ def test_a_targets_extra_folders_are_copied_into_its_scratch_copy(tmp_path: Path
     copied = sorted(p.name for p in (tmp_path / "scratch").iterdir())
     assert copied == ["ablations", "benchmark", "pyproject.toml", "tests"]
     assert "[tool.mutmut]" in (tmp_path / "scratch" / "pyproject.toml").read_text()
+    # mutmut runs the tests in its own copy: the folders must be copied there too.
+    assert 'also_copy = ["ablations"]' in mr.mutmut_config(target).splitlines()
+    assert "also_copy" not in mr.mutmut_config(mr.Target("m", "benchmark/m.py", ()))
