@@ -194,6 +194,6 @@ def mutation(session: nox.Session) -> None:
     from results/audit/mutation_equivalent.toml. Scratch copies go to build/mutation/.
     ``-- --module core/replay`` tests one module (repeatable; the others keep their stored
     results), ``-- --incremental`` reuses the scratch copies and mutmut's kept verdicts."""
-    install_project(session, "dev", "mutation")
+    install_project(session, "dev", "mutation", "tune")  # the tune package's tests need optuna
     session.run("python", "-m", "benchmark.measure.mutation_report", "run", *session.posargs,
                 env={"MUJOCO_GL": "disable"})

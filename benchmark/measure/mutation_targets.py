@@ -169,7 +169,7 @@ TARGETS: tuple[Target, ...] = (
             TESTS + "test_policies.py"),
            functions=("x_equivalence_key", "x_adopt_from", "x_adopt_runs", "x_is_copy",
                       "x_copied_runs", "xǁAdoptionǁ*"),
-           part="reuse",
+           part="reuse", copies=("tasks", "ablations"),
            scope="the reuse key: equivalence_key, adopt_from/adopt_runs (Adoption), is_copy, "
                  "copied_runs"),
     Target("methods/rail.train", "benchmark/methods/rail.py",
