@@ -156,7 +156,8 @@ TARGETS: tuple[Target, ...] = (
             TESTS + "test_run_identity.py"),
            scope="the whole module (a run's identity: its id, identity config, digest)"),
     Target("run/checkpoint", "benchmark/run/checkpoint.py",
-           (TESTS + "test_checkpoints.py", TESTS + "test_runs.py",
+           (TESTS + "test_checkpoint_file.py", TESTS + "test_checkpoints.py",
+            TESTS + "test_runs.py",
             *(f"{RESUME}[{name}]" for name in ("ddpg-her", "rail", "gail"))),
            deselect=(TESTS + "test_checkpoints.py::test_no_checkpoint_is_read_by_a_full_"
                      "unpickle",),
