@@ -199,26 +199,23 @@ def test_due_counts_every_s_from_construction_save_and_load(tmp_path: Path) -> N
     checkpointer = _checkpointer(tmp_path / "checkpoint.pt", every_s=10.0, clock=clock,
                                  on_save=lambda: saved.append(checkpointer.path.exists()))
     assert checkpointer.on_save is not None
-    assert not checkpointer.due()
-    clock.now = 109.5
-    assert not checkpointer.due()
-    clock.now = 110.0
-    assert checkpointer.due()
 
+    def due_at(*times: float) -> list[bool]:
+        """Whether a checkpoint is due at each of these clock readings."""
+        due = []
+        for now in times:
+            clock.now = now
+            due.append(checkpointer.due())
+        return due
+
+    assert due_at(100.0, 109.5, 110.0) == [False, False, True]  # 10 s from construction
     clock.now = 112.0
     checkpointer.save({"step": 1})
     assert saved == [True]  # called once, with the file in place
-    assert not checkpointer.due()
-    clock.now = 121.5
-    assert not checkpointer.due()
-    clock.now = 122.0
-    assert checkpointer.due()
-
+    assert due_at(112.0, 121.5, 122.0) == [False, False, True]  # 10 s from the save
     clock.now = 130.0
     assert checkpointer.load() == {"step": 1}
-    assert not checkpointer.due()
-    clock.now = 140.0
-    assert checkpointer.due()
+    assert due_at(130.0, 140.0) == [False, True]  # 10 s from the load
     assert saved == [True]
 
     never = _checkpointer(tmp_path / "other.pt", clock=clock)
