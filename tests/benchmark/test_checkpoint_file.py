@@ -35,6 +35,7 @@ from benchmark.run.checkpoint import (
     to_plain,
 )
 from benchmark.run.spec import config_digest, recorded_run_id
+from tests.benchmark.test_checkpoints import RunsCode
 
 ARRAY = "__numpy_array__"
 SCALAR = "__numpy_scalar__"
@@ -48,16 +49,6 @@ class FakeClock:
 
     def __call__(self) -> float:
         return self.now
-
-
-class RunsCode:
-    """Unpickled, this creates ``marker``: what a planted checkpoint would do."""
-
-    def __init__(self, marker: Path) -> None:
-        self.marker = marker
-
-    def __reduce__(self):
-        return (exec, (f"open({str(self.marker)!r}, 'w').close()",))
 
 
 def _hint(path: Path) -> str:
