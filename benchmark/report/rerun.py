@@ -322,7 +322,7 @@ def _require_same_runs(rerun: StudyRuns, record: StudyRuns) -> None:
     if not ids or missing:
         shown = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
         why = f"{len(missing)} of its runs are not the record's ({shown})" if missing \
-            else "it holds no finished run of its own"
+            else "it holds no finished run"
         raise ValueError(f"{rerun.root} holds study {rerun.name!r} but {record.root} holds "
                          f"{record.name!r}, and {why}: compare a study with its own record, "
                          "or with a study that holds the same runs")
