@@ -75,6 +75,16 @@ WHOLE_PAPER = (TESTS + "test_paper.py::test_same_results_give_byte_identical_out
 SEARCH_SPACE = ("x_search_space", "xǁ*ǁsearch_space")
 """A method's Optuna search space is tuning's, tested by tests/benchmark/test_tune.py."""
 NOT_TUNING = "all but search_space (tuning's: test_tune.py)"
+HALVING_PROCESSES = (
+    TESTS + "test_tune_halving.py::test_a_search_killed_by_sigkill_continues_each_run_from_"
+    "its_checkpoint",
+    TESTS + "test_tune_halving.py::test_a_methods_sampler_seed_is_the_same_in_every_process")
+"""The two tests of test_tune_halving.py that start other Python processes (a search
+killed by SIGKILL, 23 s; a sampler drawn under two hash salts, 8 s): run once per surviving
+mutant they would make a module's run hours long, so each behaviour they check also has an
+in-process test that the mutation run does select."""
+HALVING_SCOPE = ("the whole module; of test_tune_halving.py all but the two tests that start "
+                 "other processes (SIGKILL and resume, hash salts)")
 TARGETS: tuple[Target, ...] = (
     Target("core/replay", "benchmark/core/replay.py", (TESTS + "test_replay.py",)),
     Target("core/ddpg", "benchmark/core/ddpg.py", (TESTS + "test_ddpg.py",)),
@@ -129,7 +139,9 @@ TARGETS: tuple[Target, ...] = (
     Target("tune/protocol", "benchmark/tune/protocol.py",
            (TESTS + "test_tune_halving.py", TESTS + "test_tuning_specs.py",
             TESTS + "test_tune_report_code.py"), copies=("ablations",),
-           scope="the whole module (the tuning protocol file: fields, checks, digest)"),
+           deselect=HALVING_PROCESSES,
+           scope="the whole module (the tuning protocol file: fields, checks, digest); of "
+                 "test_tune_halving.py all but the two tests that start other processes"),
     Target("tune/search", "benchmark/tune/search.py",
            (TESTS + "test_tune.py", TESTS + "test_tune_objectives.py"),
            scope="the whole module (objectives, pruner steps, trials); the multi-worker "
@@ -146,11 +158,13 @@ TARGETS: tuple[Target, ...] = (
     Target("tune/output", "benchmark/tune/output.py",
            (TESTS + "test_tune.py", TESTS + "test_tuning_specs.py"), copies=("ablations",)),
     Target("tune/halving", "benchmark/tune/halving.py", (TESTS + "test_tune_halving.py",),
-           copies=("ablations",)),
+           copies=("ablations",), deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("tune/halving_search", "benchmark/tune/halving_search.py",
-           (TESTS + "test_tune_halving.py",), copies=("ablations",)),
+           (TESTS + "test_tune_halving.py",), copies=("ablations",),
+           deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("tune/halving_report", "benchmark/tune/halving_report.py",
-           (TESTS + "test_tune_halving.py",), copies=("ablations",)),
+           (TESTS + "test_tune_halving.py",), copies=("ablations",),
+           deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("run/spec", "benchmark/run/spec.py",
            (TESTS + "test_runs.py", TESTS + "test_checkpoints.py",
             TESTS + "test_run_identity.py"),
