@@ -85,6 +85,17 @@ mutant they would make a module's run hours long, so each behaviour they check a
 in-process test that the mutation run does select."""
 HALVING_SCOPE = ("the whole module; of test_tune_halving.py all but the two tests that start "
                  "other processes (SIGKILL and resume, hash salts)")
+TUNE_TRAINING = tuple(TESTS + "test_tune.py::" + name for name in (
+    "test_a_study_writes_the_best_params_and_a_rerun_continues_it",
+    "test_a_resumed_study_samples_what_an_unbroken_one_does",
+    "test_the_command_line_runs_a_study"))
+"""The three tests of test_tune.py that train whole tiny studies (17, 10 and 5 s): run once
+per surviving mutant of tune/output or tune/search they would make each run hours long.
+What they check of those modules is also checked in-process without training:
+test_tune_output.py (the tuned TOML, the importances and their plot, a rerun rewriting
+nothing: write_tuned on hand-made studies), test_tune_search.py (a trial's value,
+intermediate values, attributes and run directories: the study's objective on a stub
+method's scripted curves)."""
 TARGETS: tuple[Target, ...] = (
     Target("core/replay", "benchmark/core/replay.py", (TESTS + "test_replay.py",)),
     Target("core/ddpg", "benchmark/core/ddpg.py", (TESTS + "test_ddpg.py",)),
@@ -143,9 +154,13 @@ TARGETS: tuple[Target, ...] = (
            scope="the whole module (the tuning protocol file: fields, checks, digest); of "
                  "test_tune_halving.py all but the two tests that start other processes"),
     Target("tune/search", "benchmark/tune/search.py",
-           (TESTS + "test_tune.py", TESTS + "test_tune_objectives.py"),
-           scope="the whole module (objectives, pruner steps, trials); the multi-worker "
-                 "tests (test_tune_workers.py, PostgreSQL) are left to tune/study"),
+           (TESTS + "test_tune.py", TESTS + "test_tune_objectives.py",
+            TESTS + "test_tune_search.py"),
+           scope="the whole module (objectives, pruner steps, trials); of test_tune.py all "
+                 "but the three tests that train whole studies (test_tune_search.py checks "
+                 "their trials on a stub method); the multi-worker tests "
+                 "(test_tune_workers.py, PostgreSQL) are left to tune/study",
+           deselect=TUNE_TRAINING),
     Target("tune/study", "benchmark/tune/study.py",
            (TESTS + "test_tune_workers.py", TESTS + "test_tune_state.py"),
            scope="the whole module (storage, workers, requeue); its PostgreSQL cases skip "
@@ -153,10 +168,20 @@ TARGETS: tuple[Target, ...] = (
     Target("tune/state", "benchmark/tune/state.py", (TESTS + "test_tune_state.py",),
            scope="the whole module (the snapshot and restore of a tuning's state)"),
     Target("tune/report", "benchmark/tune/report.py",
-           (TESTS + "test_tune_report_code.py", TESTS + "test_tune_workers.py",
-            TESTS + "test_tune_state.py")),
+           (TESTS + "test_tune_report_code.py", TESTS + "test_tune_state.py",
+            TESTS + "test_tune_report_table.py"),
+           scope="the whole module (the record's table, core-hours, unfinished trials); "
+                 "test_tune_workers.py, whose tests start worker processes (10 min "
+                 "together, per surviving mutant), is left to tune/study: "
+                 "test_tune_report_table.py checks the report of hand-made studies"),
     Target("tune/output", "benchmark/tune/output.py",
-           (TESTS + "test_tune.py", TESTS + "test_tuning_specs.py"), copies=("ablations",)),
+           (TESTS + "test_tune.py", TESTS + "test_tuning_specs.py",
+            TESTS + "test_tune_output.py", TESTS + "test_tune_output_fixed_choices.py",
+            TESTS + "test_tune_output_under_user_rc.py"),
+           copies=("ablations",), deselect=TUNE_TRAINING,
+           scope="the whole module (importances, their plot, the rerun rule, the TOML "
+                 "writer); of test_tune.py all but the three tests that train whole studies "
+                 "(test_tune_output.py checks their files on hand-made studies)"),
     Target("tune/halving", "benchmark/tune/halving.py", (TESTS + "test_tune_halving.py",),
            copies=("ablations",), deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("tune/halving_search", "benchmark/tune/halving_search.py",
