@@ -82,7 +82,13 @@ HALVING_PROCESSES = (
 """The two tests of test_tune_halving.py that start other Python processes (a search
 killed by SIGKILL, 23 s; a sampler drawn under two hash salts, 8 s): run once per surviving
 mutant they would make a module's run hours long, so each behaviour they check also has an
-in-process test that the mutation run does select."""
+in-process test that the mutation run does select (:data:`HALVING_IN_PROCESS`)."""
+HALVING_IN_PROCESS = (TESTS + "test_tune_halving_sampling.py",
+                      TESTS + "test_tune_halving_resume.py")
+"""Their in-process counterparts: the pinned sampler seeds and first draws, the draws a
+function of (protocol, method) only; a search killed mid-run (between an evaluation and its
+checkpoint) continuing each run from its checkpoint to the unbroken search's curves and
+state, through the default trainer (``train_run`` a stand-in with its contract)."""
 HALVING_SCOPE = ("the whole module; of test_tune_halving.py all but the two tests that start "
                  "other processes (SIGKILL and resume, hash salts)")
 TUNE_TRAINING = tuple(TESTS + "test_tune.py::" + name for name in (
@@ -182,13 +188,17 @@ TARGETS: tuple[Target, ...] = (
            scope="the whole module (importances, their plot, the rerun rule, the TOML "
                  "writer); of test_tune.py all but the three tests that train whole studies "
                  "(test_tune_output.py checks their files on hand-made studies)"),
-    Target("tune/halving", "benchmark/tune/halving.py", (TESTS + "test_tune_halving.py",),
+    Target("tune/halving", "benchmark/tune/halving.py",
+           (TESTS + "test_tune_halving.py", *HALVING_IN_PROCESS,
+            TESTS + "test_tune_halving_protocol_file.py", TESTS + "test_tune_halving_plan.py"),
            copies=("ablations",), deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("tune/halving_search", "benchmark/tune/halving_search.py",
            (TESTS + "test_tune_halving.py",), copies=("ablations",),
            deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("tune/halving_report", "benchmark/tune/halving_report.py",
-           (TESTS + "test_tune_halving.py",), copies=("ablations",),
+           (TESTS + "test_tune_halving.py", *HALVING_IN_PROCESS,
+            TESTS + "test_tune_halving_report_text.py",
+            TESTS + "test_tune_halving_report_offline.py"), copies=("ablations",),
            deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("run/spec", "benchmark/run/spec.py",
            (TESTS + "test_runs.py", TESTS + "test_checkpoints.py",
