@@ -155,9 +155,13 @@ TARGETS: tuple[Target, ...] = (
                  "test_paper.py all but the two tests that write the whole paper"),
     Target("tune/protocol", "benchmark/tune/protocol.py",
            (TESTS + "test_tune_halving.py", TESTS + "test_tuning_specs.py",
-            TESTS + "test_tune_report_code.py"), copies=("ablations",),
+            TESTS + "test_tune_report_code.py", TESTS + "test_tune_protocol_file.py",
+            TESTS + "test_tune_protocol_workers.py", TESTS + "test_tune_protocol_edges.py",
+            *HALVING_IN_PROCESS),
+           copies=("ablations",),
            deselect=HALVING_PROCESSES,
-           scope="the whole module (the tuning protocol file: fields, checks, digest); of "
+           scope="the whole module (the tuning protocol file: fields, checks, digest; the "
+                 "worker loop, its deadline and price, on stand-in studies); of "
                  "test_tune_halving.py all but the two tests that start other processes"),
     Target("tune/search", "benchmark/tune/search.py",
            (TESTS + "test_tune.py", TESTS + "test_tune_objectives.py",
@@ -193,7 +197,9 @@ TARGETS: tuple[Target, ...] = (
             TESTS + "test_tune_halving_protocol_file.py", TESTS + "test_tune_halving_plan.py"),
            copies=("ablations",), deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("tune/halving_search", "benchmark/tune/halving_search.py",
-           (TESTS + "test_tune_halving.py",), copies=("ablations",),
+           (TESTS + "test_tune_halving.py", *HALVING_IN_PROCESS,
+            TESTS + "test_halving_search_bookkeeping.py",
+            TESTS + "test_halving_search_train_to.py"), copies=("ablations",),
            deselect=HALVING_PROCESSES, scope=HALVING_SCOPE),
     Target("tune/halving_report", "benchmark/tune/halving_report.py",
            (TESTS + "test_tune_halving.py", *HALVING_IN_PROCESS,
