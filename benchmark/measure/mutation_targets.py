@@ -89,6 +89,37 @@ HALVING_IN_PROCESS = (TESTS + "test_tune_halving_sampling.py",
 function of (protocol, method) only; a search killed mid-run (between an evaluation and its
 checkpoint) continuing each run from its checkpoint to the unbroken search's curves and
 state, through the default trainer (``train_run`` a stand-in with its contract)."""
+REUSE_TESTS = (
+    STUDY_TESTS + "test_reuse_key.py", STUDY_TESTS + "test_reuse_report.py",
+    *(STUDY_TESTS + "test_study.py::" + name for name in (
+        "test_a_new_study_directory_reuses_the_committed_runs_read_only",
+        "test_adopted_runs_are_not_trained_again",
+        "test_a_run_whose_override_equals_the_default_is_adopted",
+        "test_runs_from_uncommitted_code_are_not_adopted_and_status_names_them")))
+"""The runner's reuse key against the tests of reuse: test_reuse_key.py (run directories
+written by hand, in process), test_reuse_report.py and the adoption tests of test_study.py.
+The rest of test_study.py and test_policies.py (runs trained in worker processes, 5 s to
+2 min each) reach the key only through run_study's count of copies, which none of them
+checks, or (test_policies.py's ``--with-policies`` adoption, 15 s) check what
+test_reuse_key.py checks in process; run once per surviving mutant they made the run
+hours long."""
+TUNE_STUDY_TESTS = (
+    TESTS + "test_tune_study.py", TESTS + "test_tune_study_edges.py",
+    TESTS + "test_tune_state.py",
+    *(TESTS + "test_tune_workers.py::" + name for name in (
+        "test_the_protocol_derives_each_method_budget_from_its_grid",
+        "test_only_the_schema_race_is_retried",
+        "test_run_auc_is_the_metric_and_grows_to_it_as_the_run_trains")))
+"""The tuning study's module against test_tune_study.py and test_tune_study_edges.py (a
+stand-in objective, in process), test_tune_state.py and the fast tests of
+test_tune_workers.py. Its other tests start worker processes (two workers on one study, a
+worker killed mid-trial, four processes opening one new database: 1 to 2 min each, on
+SQLite and on PostgreSQL) or train real trials in process (the time limit, the report: 8
+to 35 s each); run once per surviving mutant they made the run hours long. The two new
+files check in process what those check of this module: the trial count held by a shared
+study, the surplus trial, the reference enqueued once, a dead worker's trial failed and
+retried (on this host, and by heartbeat), the schema race retried, the tuned file's
+record and its rewrite."""
 HALVING_SCOPE = ("the whole module; of test_tune_halving.py all but the two tests that start "
                  "other processes (SIGKILL and resume, hash salts)")
 TUNE_TRAINING = tuple(TESTS + "test_tune.py::" + name for name in (
@@ -165,25 +196,34 @@ TARGETS: tuple[Target, ...] = (
                  "test_tune_halving.py all but the two tests that start other processes"),
     Target("tune/search", "benchmark/tune/search.py",
            (TESTS + "test_tune.py", TESTS + "test_tune_objectives.py",
-            TESTS + "test_tune_search.py"),
+            TESTS + "test_tune_search.py", TESTS + "test_tune_search_trial_runs.py",
+            TESTS + "test_tune_search_edges.py"),
            scope="the whole module (objectives, pruner steps, trials); of test_tune.py all "
                  "but the three tests that train whole studies (test_tune_search.py checks "
                  "their trials on a stub method); the multi-worker tests "
                  "(test_tune_workers.py, PostgreSQL) are left to tune/study",
            deselect=TUNE_TRAINING),
-    Target("tune/study", "benchmark/tune/study.py",
-           (TESTS + "test_tune_workers.py", TESTS + "test_tune_state.py"),
-           scope="the whole module (storage, workers, requeue); its PostgreSQL cases skip "
-                 "where no server is installed"),
+    Target("tune/study", "benchmark/tune/study.py", TUNE_STUDY_TESTS,
+           copies=("ablations", "tasks"),
+           scope="the whole module (storage, workers, requeue, the tuned file); against "
+                 "test_tune_study.py, test_tune_study_edges.py, test_tune_state.py and the "
+                 "in-process tests of "
+                 "test_tune_workers.py under 3 s (not those that start worker processes or "
+                 "train real trials)"),
     Target("tune/state", "benchmark/tune/state.py", (TESTS + "test_tune_state.py",),
            scope="the whole module (the snapshot and restore of a tuning's state)"),
+    # ablations/ copied: a mutant that drops a tuned_root writes to the default, the
+    # ablations/tuned of whichever ablations package is imported (the checkout's otherwise).
     Target("tune/report", "benchmark/tune/report.py",
            (TESTS + "test_tune_report_code.py", TESTS + "test_tune_state.py",
-            TESTS + "test_tune_report_table.py"),
-           scope="the whole module (the record's table, core-hours, unfinished trials); "
-                 "test_tune_workers.py, whose tests start worker processes (10 min "
-                 "together, per surviving mutant), is left to tune/study: "
-                 "test_tune_report_table.py checks the report of hand-made studies"),
+            TESTS + "test_tune_report_table.py", TESTS + "test_tune_report_rows.py",
+            TESTS + "test_tune_report_outputs.py"), copies=("ablations",),
+           scope="the whole module (the record's table, core-hours, unfinished trials, the "
+                 "tuned files, their transfers, the history figure); test_tune_workers.py, "
+                 "whose tests start worker processes (10 min together, per surviving "
+                 "mutant), is left to tune/study: test_tune_report_table.py, "
+                 "test_tune_report_rows.py and test_tune_report_outputs.py check the "
+                 "report of hand-made studies"),
     Target("tune/output", "benchmark/tune/output.py",
            (TESTS + "test_tune.py", TESTS + "test_tuning_specs.py",
             TESTS + "test_tune_output.py", TESTS + "test_tune_output_fixed_choices.py",
@@ -220,14 +260,15 @@ TARGETS: tuple[Target, ...] = (
                  "(ddpg-her, rail, gail: 500 env steps each); of test_checkpoints.py all but "
                  "the scan of the sources for unsafe loads (it reads the text, and mutmut's "
                  "copy holds every mutant's, so the unmutated run fails it)"),
-    Target("study/runner.reuse", "benchmark/study/runner.py",
-           (STUDY_TESTS + "test_reuse_report.py", STUDY_TESTS + "test_study.py",
-            TESTS + "test_policies.py"),
+    Target("study/runner.reuse", "benchmark/study/runner.py", REUSE_TESTS,
            functions=("x_equivalence_key", "x_adopt_from", "x_adopt_runs", "x_is_copy",
                       "x_copied_runs", "xǁAdoptionǁ*"),
            part="reuse", copies=("tasks", "ablations"),
            scope="the reuse key: equivalence_key, adopt_from/adopt_runs (Adoption), is_copy, "
-                 "copied_runs"),
+                 "copied_runs; against test_reuse_key.py, test_reuse_report.py and the "
+                 "adoption tests of test_study.py (not its other runner tests nor "
+                 "test_policies.py, which train runs in worker processes and check no "
+                 "copy)"),
     Target("methods/rail.train", "benchmark/methods/rail.py",
            (*(f"{test}[{name}]" for test in (RESUME, PINNED)
               for name in ("rail", "rail-no-disc")),
