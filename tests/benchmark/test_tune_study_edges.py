@@ -53,10 +53,20 @@ def test_probing_a_live_process_leaves_it_running() -> None:
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         assert tune_study._process_alive(child.pid)
-        assert child.poll() is None  # the probe sent no signal that ends it
+        with pytest.raises(subprocess.TimeoutExpired):  # still running a moment later: the
+            child.wait(timeout=0.3)  # probe sent nothing that ends it (a delivery takes time)
     finally:
         child.kill()
         child.wait()
+
+
+def test_the_probe_is_signal_0_which_delivers_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Signal 0 only asks whether the process exists; any other is delivered (SIGHUP ends a
+    live worker, unless it ignores SIGHUP, as under nohup, where probing one cannot tell)."""
+    sent: list[tuple[int, int]] = []
+    monkeypatch.setattr(tune_study.os, "kill", lambda pid, signal: sent.append((pid, signal)))
+    assert tune_study._process_alive(4321)
+    assert sent == [(4321, 0)]
 
 
 def test_the_sampler_and_the_reference_silence_only_experimental_warnings(
@@ -238,7 +248,8 @@ def test_failed_trials_take_no_slot(tmp_path: Path) -> None:
 
 
 def _optuna_warnings(call: Any, *args: Any) -> list[str]:
-    """What optuna logs at WARNING or above during ``call(*args)`` (it raises through)."""
+    """What optuna logs at WARNING or above, or warns, during ``call(*args)`` (it raises
+    through): optuna 5 warns (a UserWarning) where older versions logged."""
     import logging
 
     records: list[logging.LogRecord] = []
@@ -247,18 +258,21 @@ def _optuna_warnings(call: Any, *args: Any) -> list[str]:
     logger = logging.getLogger("optuna")
     logger.addHandler(handler)
     try:
-        call(*args)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            call(*args)
     except (KeyboardInterrupt, RuntimeError):
         pass
     finally:
         logger.removeHandler(handler)
-    return [record.getMessage() for record in records]
+    return [record.getMessage() for record in records] + [str(w.message) for w in caught]
 
 
 def test_a_trial_given_back_or_failed_is_told_failed_not_left_to_optuna(
         tmp_path: Path, monkeypatch) -> None:
-    """Each failed trial is told ``state=FAIL``: told without a value optuna would fail it
-    too, but log a warning that the objective returned nothing."""
+    """Each failed trial is told ``state=FAIL``: told without a value (or ``state=None``)
+    optuna would fail it too, but warn that the objective returned nothing ("The value None
+    could not be cast to float.")."""
     config = _config(tmp_path, trials=1)
     study = tune_study.open_study(config)
     tune_study.run_one_trial(study, config, _scored_by_polyak)
@@ -322,10 +336,9 @@ def test_the_retry_of_an_interrupted_trial_silences_only_experimental_warnings(
         warnings.simplefilter("always")
         with pytest.raises(KeyboardInterrupt):
             tune_study.run_one_trial(study, config, interrupt)
-    escaped = {(w.category, str(w.message)) for w in caught}
-    assert (UserWarning, "its own") in escaped
-    assert not any(issubclass(category, optuna.exceptions.ExperimentalWarning)
-                   for category, _ in escaped)
+    # Made twice: by the dead workers' check that starts each trial, and for the retry; the
+    # retry's own warning gets out too, not only the check's.
+    assert [(w.category, str(w.message)) for w in caught] == [(UserWarning, "its own")] * 2
 
 
 def test_a_protocol_recorded_without_a_field_is_another_protocol(tmp_path: Path) -> None:
