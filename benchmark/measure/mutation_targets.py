@@ -260,6 +260,26 @@ TARGETS: tuple[Target, ...] = (
                  "(ddpg-her, rail, gail: 500 env steps each); of test_checkpoints.py all but "
                  "the scan of the sources for unsafe loads (it reads the text, and mutmut's "
                  "copy holds every mutant's, so the unmutated run fails it)"),
+    Target("run/train", "benchmark/run/train.py",
+           (TESTS + "test_run_train.py", TESTS + "test_run_train_checks.py",
+            TESTS + "test_runs.py", TESTS + "test_checkpoints.py",
+            *(TESTS + "test_policies.py::" + name for name in (
+                "test_a_resumed_run_keeps_each_policy_once",
+                "test_the_progress_file_moves_between_evaluations"))),
+           scope="the whole module (train_run: run record, curve, status, progress file, kept "
+                 "policies, the bar; its resume path: segments, the resume line, the records "
+                 "and policies after the checkpoint replaced; the code-committed check; demos "
+                 "loading) through a stub method that scripts the recorder's calls "
+                 "(test_run_train.py), and real ddpg-her runs: test_runs.py, "
+                 "test_checkpoints.py and two of test_policies.py (its others render videos "
+                 "or train several methods, a minute each); the resume property "
+                 "(test_resume_every_method.py) trains through method.train, never "
+                 "train_run, so it is not selected"),
+    Target("run/directory", "benchmark/run/directory.py",
+           (TESTS + "test_runs.py", TESTS + "test_run_directory.py"),
+           scope="the whole module (a run directory's files: run record, curve, status, "
+                 "progress, stale temp files; run folders, policy labels, the default "
+                 "folder)"),
     Target("study/runner.reuse", "benchmark/study/runner.py", REUSE_TESTS,
            functions=("x_equivalence_key", "x_adopt_from", "x_adopt_runs", "x_is_copy",
                       "x_copied_runs", "xǁAdoptionǁ*"),

@@ -89,12 +89,17 @@ def read_curve(directory: Path) -> list[EvaluationRecord]:
 
 
 def remove_stale_temp_files(directory: Path) -> list[Path]:
-    """Delete the temp files of atomic writes a killed process left (``.<name>.<random>``
-    beside ``<name>``); only the process that claims a run calls this. The removed paths."""
+    """Delete the temp files of atomic writes a killed process left beside ``<name>``:
+    ``.<name>.<random><suffix>`` as :func:`benchmark.common.fileio.atomic_output` names them
+    (``.<name>.<random>`` from older writers), where ``<name>`` is a run file (present or
+    not) or a file present; only the process that claims a run calls this. The removed
+    paths (none where ``directory`` does not exist yet)."""
+    if not directory.is_dir():
+        return []
+    names = {*RUN_FILES, *(p.name for p in directory.iterdir())}
     removed = []
     for path in directory.glob(".*.*"):
-        name = path.name[1:].rsplit(".", 1)[0]
-        if path.is_file() and (name in RUN_FILES or (directory / name).exists()):
+        if path.is_file() and any(path.name.startswith(f".{name}.") for name in names):
             path.unlink(missing_ok=True)
             removed.append(path)
     return removed

@@ -229,7 +229,8 @@ def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,
     records: list[EvaluationRecord] = read_curve(directory)
     bar = tqdm(total=spec.budget_env_steps, disable=not progress, unit="step",
                initial=min(records[-1].env_steps, spec.budget_env_steps) if records else 0,
-               desc=f"{spec.method} {spec.task} {spec.demo_level or ''} s{spec.seed}".strip())
+               desc=" ".join(part for part in (spec.method, spec.task, spec.demo_level,
+                                                 f"s{spec.seed}") if part))
 
     stopped: list[bool] = []
     resumed_at: list[int] = []
