@@ -11,6 +11,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 
+def temp_prefix(name: str) -> str:
+    """How every temp file :func:`atomic_output` makes for the file ``name`` starts
+    (``.<name>.``): what recognises a killed writer's leftovers."""
+    return f".{name}."
+
+
 @contextlib.contextmanager
 def atomic_output(path: Path | str) -> Iterator[Path]:
     """A temp path beside ``path`` (same suffix, so writers that read it still work) to
@@ -22,7 +28,8 @@ def atomic_output(path: Path | str) -> Iterator[Path]:
     stop_signals = {signal.SIGINT, signal.SIGTERM}
     held = signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path.name), suffix=path.suffix,
+                                   dir=path.parent)
         os.close(fd)
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from benchmark.common.fileio import atomic_write_bytes
+from benchmark.common.fileio import atomic_write_bytes, temp_prefix
 from benchmark.core.evaluation import EvaluationRecord
 
 if TYPE_CHECKING:
@@ -99,7 +99,7 @@ def remove_stale_temp_files(directory: Path) -> list[Path]:
     names = {*RUN_FILES, *(p.name for p in directory.iterdir())}
     removed = []
     for path in directory.glob(".*.*"):
-        if path.is_file() and any(path.name.startswith(f".{name}.") for name in names):
+        if path.is_file() and any(path.name.startswith(temp_prefix(name)) for name in names):
             path.unlink(missing_ok=True)
             removed.append(path)
     return removed
