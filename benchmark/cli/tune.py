@@ -17,6 +17,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 DELEGATED: dict[tuple[str, ...], tuple[str, str]] = {
     ("tune",): ("benchmark.cli.tune", "Optuna tuning: one study, or the tuning protocol"),
@@ -144,11 +145,12 @@ def study_main(argv: Sequence[str] | None = None, prog: str = PROG,
 
 
 # ----- the tuning protocol's commands -------------------------------------------------------
-PROTOCOL_ACTIONS = ("halving", "halving-report", "work", "spaces", "report", "snapshot",
-                    "restore")
-"""First words that run the tuning protocol's commands instead of one study: ``halving`` and
-``halving-report`` (the multi-fidelity protocol, ``ablations/tuning.toml``:
-:mod:`benchmark.tune.halving`), the others the superseded single-fidelity one's
+PROTOCOL_ACTIONS = ("halving", "halving-report", "halving-snapshot", "work", "spaces", "report",
+                    "snapshot", "restore")
+"""First words that run the tuning protocol's commands instead of one study: ``halving``,
+``halving-report`` and ``halving-snapshot`` (the multi-fidelity protocol,
+``ablations/tuning.toml``: :mod:`benchmark.tune.halving`), the others the superseded
+single-fidelity one's
 (``ablations/tuning-equal-2026.toml``: :mod:`benchmark.tune.protocol`)."""
 
 
@@ -167,7 +169,11 @@ def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentPars
                         "then the selection on two seeds (benchmark.tune.halving)")
     halving_report = actions.add_parser(
         "halving-report", help="tuning.md and rungs.png from the halving searches' state")
-    for sub in (halving, halving_report):
+    halving_snapshot = actions.add_parser(
+        "halving-snapshot", help="copy searches' state and run records, no checkpoints, to "
+                                 "another --out: to commit, or onto a new machine "
+                                 "(benchmark.tune.halving_carry)")
+    for sub in (halving, halving_report, halving_snapshot):
         sub.add_argument("--protocol", type=Path, default=DEFAULT_HALVING_PROTOCOL,
                          help="the halving protocol file (default: %(default)s)")
     halving.add_argument("--method", dest="methods", nargs="+", default=None, metavar="M",
@@ -180,9 +186,22 @@ def build_protocol_parser(prog: str = "railbench tune") -> argparse.ArgumentPars
                               "committed ones the specs read: ablations/tuned)")
     halving.add_argument("--dry-run", action="store_true",
                          help="print the plan and its price at measured speeds; run nothing")
+    halving.add_argument("--max-hours", type=float, default=None, metavar="H",
+                         help="start a trial's runs at a rung only if their price (at the "
+                              "--speeds) fits in what is left of H hours; the search then "
+                              "stops on scored trials, ready to snapshot and continue")
     halving.add_argument("--speeds", type=Path, nargs="+", default=[DEFAULT_SPEEDS_ROOT],
-                         help="run records whose wall times price the plan (default "
-                              "%(default)s)")
+                         help="run records whose wall times price the plan and --max-hours "
+                              "(default %(default)s)")
+    halving_snapshot.add_argument("--runs", type=Path, default=HALVING_OUT,
+                                  help="the searches' --out (default %(default)s)")
+    halving_snapshot.add_argument("--to", type=Path, required=True,
+                                  help="the copy's folder, <to>/<method>/ (the committed one: "
+                                       "results/tuning/halving-state; back onto a machine: "
+                                       "its --out)")
+    halving_snapshot.add_argument("--method", dest="methods", nargs="+", default=None,
+                                  metavar="M", help="the searches to copy (default: every "
+                                                    "one under --runs)")
     halving_report.add_argument("--runs", type=Path, default=HALVING_OUT,
                                 help="the searches' --out (default %(default)s)")
     halving_report.add_argument("--out", type=Path, default=DEFAULT_REPORT_OUT,
@@ -276,6 +295,8 @@ def halving_main(args: argparse.Namespace, command: Sequence[str]) -> int:
         states = {m: halving_search.read_state(args.runs, m) for m in protocol.methods}
         print("\n".join(halving_report.summary_lines(protocol, states)))
         return 0
+    if args.action == "halving-snapshot":
+        return _halving_snapshot(args, protocol)
     methods = list(args.methods or protocol.methods)
     unknown = [m for m in methods if m not in protocol.methods]
     if unknown:
@@ -289,13 +310,53 @@ def halving_main(args: argparse.Namespace, command: Sequence[str]) -> int:
     import torch
 
     torch.set_num_threads(1)  # one core per search
+    fits = None
+    if args.max_hours is not None:
+        from benchmark.study.pricing import finished_speeds
+        from benchmark.tune.halving_carry import fits_in_hours
+
+        speeds = finished_speeds(args.speeds)
+        label = ", ".join(map(str, args.speeds))
     for method in methods:
+        if args.max_hours is not None:
+            fits = fits_in_hours(protocol.task, method, args.max_hours, speeds, label)
         try:
-            halving_search.run_search(protocol, method, args.out, tuned_root=args.tuned_dir,
-                                      log=_log, command=command)
+            state = halving_search.run_search(protocol, method, args.out,
+                                              tuned_root=args.tuned_dir, log=_log,
+                                              command=command, fits=fits)
         except halving_search.HalvingStateError as error:
             print(f"error: {error}", file=sys.stderr)
             return 2
+        if state["decision"] is None:  # stopped by --max-hours: no time for the rest
+            break
+    return 0
+
+
+def _halving_snapshot(args: argparse.Namespace, protocol: Any) -> int:
+    """``railbench tune halving-snapshot``: each search's copy, or why not."""
+    from benchmark.tune import halving_carry, halving_search
+
+    methods = list(args.methods or [m for m in protocol.methods
+                                    if halving_search.state_path(args.runs, m).exists()])
+    if not methods:
+        print(f"error: {args.runs}: no search to copy (no <method>/"
+              f"{halving_search.STATE_FILE})", file=sys.stderr)
+        return 2
+    for method in methods:
+        try:
+            copied = halving_carry.snapshot_search(args.runs, method, args.to)
+        except halving_search.HalvingStateError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        if copied is None:
+            print(f"{method}: {halving_search.method_dir(args.to, method)} is the live search, "
+                  "as far along as the copy: left as it is")
+            continue
+        state = halving_search.read_state(args.to, method)
+        files = sum(1 for path in copied.rglob("*") if path.is_file())
+        print(f"{method}: copied to {copied} ({files} files, "
+              f"{halving_carry.progress(state)} scores, "
+              f"{'decided' if state['decision'] else 'undecided'})")
     return 0
 
 
@@ -311,7 +372,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "railbench tune") -> int
     if not argv_list or argv_list[0] not in PROTOCOL_ACTIONS:
         return study_main(argv_list, prog, build_parser(prog))
     args = build_protocol_parser(prog).parse_args(argv_list)
-    if args.action in ("halving", "halving-report"):
+    if args.action in ("halving", "halving-report", "halving-snapshot"):
         return halving_main(args, [*prog.split(), *argv_list])
     if args.action in ("snapshot", "restore"):
         try:

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmark.common.fileio import atomic_write_text
+from benchmark.common.fileio import atomic_write_bytes, atomic_write_text
 from benchmark.run.spec import RunSpec
 from benchmark.run.train import NonFiniteLossError
 from benchmark.study.tuned_params import TUNED_SCHEMA_VERSION, tuned_params_path
@@ -86,6 +86,90 @@ def train_to(spec: RunSpec, directory: Path, env_steps: int,
                   on_record=lambda record: record.env_steps >= env_steps)
         records = read_curve(directory)
     return [(int(r.env_steps), float(r.success_rate)) for r in records]
+
+
+# ----- runs carried without their checkpoint (benchmark.tune.halving_carry) -----------------
+CARRIED_CURVE_FILE = "curve.carried.jsonl"
+"""The recorded curve of a run carried without its checkpoint, kept until the retrained
+run has reproduced it."""
+
+
+class CarriedRunMismatchError(HalvingStateError):
+    """A run trained again from env step 0 whose curve differs from the one it carried."""
+
+
+def _curve_lines(path: Path) -> dict[int, float]:
+    """env steps -> success rate of a ``curve.jsonl``-format file."""
+    curve: dict[int, float] = {}
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        try:
+            record = json.loads(line)
+            curve[int(record["env_steps"])] = float(record["success_rate"])
+        except (ValueError, KeyError, TypeError) as error:
+            raise HalvingStateError(f"{path}:{number}: not an evaluation record "
+                                    f"({error})") from None
+    return curve
+
+
+def keep_carried_curve(directory: Path) -> bool:
+    """Before a run with records and no checkpoint is trained again: keep its curve as
+    :data:`CARRIED_CURVE_FILE` (once: a file already there is the original). True if the
+    run now carries a curve to reproduce."""
+    carried = directory / CARRIED_CURVE_FILE
+    if carried.exists():
+        return True
+    curve = directory / "curve.jsonl"
+    if (directory / "checkpoint.pt").exists() or not curve.exists() \
+            or not curve.read_text().strip():
+        return False
+    atomic_write_bytes(carried, curve.read_bytes())
+    return True
+
+
+def check_carried_curve(directory: Path, curve: Curve) -> int:
+    """Compare a retrained run's ``curve`` with the one it carried: every carried
+    evaluation up to the curve's last must be in it with the same success rate
+    (:class:`CarriedRunMismatchError` otherwise). Once the curve has passed them all the carried
+    file goes. Returns how many carried evaluations were checked (0: none carried)."""
+    carried_path = directory / CARRIED_CURVE_FILE
+    if not carried_path.exists():
+        return 0
+    carried = _curve_lines(carried_path)
+    now = dict(curve)
+    reached = max(now, default=-1)
+    checked = 0
+    for env_steps, success in sorted(carried.items()):
+        if env_steps > reached:
+            break
+        if now.get(env_steps) != success:
+            shown = "none" if env_steps not in now else f"{now[env_steps]:g}"
+            raise CarriedRunMismatchError(
+                f"{directory}: trained again from env step 0 (carried without its "
+                f"checkpoint), the run does not reproduce its recorded curve at env step "
+                f"{env_steps}: recorded success {success:g}, now {shown}. The rungs scored "
+                f"on the recorded curve would be another run's; the machine, the library "
+                f"versions or the code differ from the run's (run.json, segments). The "
+                f"recorded curve is kept in {carried_path.name}. Continue the search where "
+                f"it started, or begin it again under another --out")
+        checked += 1
+    if reached >= max(carried):
+        carried_path.unlink()
+    return checked
+
+
+def train_carried(spec: RunSpec, directory: Path, env_steps: int,
+                  command: Sequence[str] | None = None,
+                  log: Callable[[str], Any] | None = None) -> Curve:
+    """The search's default trainer: :func:`train_to`, for runs that may have been carried
+    to this machine without their checkpoint (:mod:`benchmark.tune.halving_carry`): such a
+    run is trained again from env step 0 and must reproduce its recorded curve."""
+    carried = keep_carried_curve(directory)
+    curve = train_to(spec, directory, env_steps, command)
+    checked = check_carried_curve(directory, curve) if carried else 0
+    if checked and log is not None:
+        log(f"{directory}: trained again from env step 0 (carried without its checkpoint): "
+            f"its {checked} recorded evaluations reproduced")
+    return curve
 
 
 def run_directory_name(level: str | None, seed: int) -> str:
@@ -173,7 +257,7 @@ def _open_state(protocol: HalvingProtocol, method: str, out_dir: Path) -> dict[s
 
 
 @contextlib.contextmanager
-def _locked(directory: Path) -> Iterator[None]:
+def search_lock(directory: Path) -> Iterator[None]:
     directory.mkdir(parents=True, exist_ok=True)
     with (directory / ".lock").open("w") as handle:
         try:
@@ -207,6 +291,28 @@ def _score(protocol: HalvingProtocol, method: str, trial: Trial, out_dir: Path, 
             "diverged": diverged}
 
 
+def _to_train(protocol: HalvingProtocol, method: str, number: int, out_dir: Path, seed: int,
+              env_steps: int, skip: set[str]) -> tuple[int, int]:
+    """Env steps and runs a trial's scoring would train with the default trainer: none for
+    a run done, diverged or already at a rung short of the budget; from its last
+    evaluation for a run with a checkpoint; from env step 0 otherwise."""
+    from benchmark.run.directory import read_curve, read_status
+
+    budget = protocol.methods[method].budget_env_steps
+    steps = runs = 0
+    for level in levels_of(protocol, method):
+        name = run_directory_name(level, seed)
+        directory = trial_dir(out_dir, method, number) / name
+        records = read_curve(directory)
+        at = records[-1].env_steps if records else 0
+        if name in skip or read_status(directory)["state"] == "done" or (
+                records and at >= env_steps and env_steps < budget):
+            continue
+        steps += env_steps - (at if (directory / "checkpoint.pt").exists() else 0)
+        runs += 1
+    return steps, runs
+
+
 def _diverged(state: Mapping[str, Any], number: int) -> set[str]:
     return {name for rung in state["rungs"] for name in
             rung["scores"].get(str(number), {}).get("diverged", [])}
@@ -219,18 +325,33 @@ def _now() -> str:
 def run_search(protocol: HalvingProtocol, method: str, out_dir: Path | str = DEFAULT_OUT, *,
                tuned_root: Path | str | None = DEFAULT_TUNED_OUT,
                trainer: Trainer | None = None, log: Callable[[str], Any] = print,
-               command: Sequence[str] | None = None) -> dict[str, Any]:
+               command: Sequence[str] | None = None,
+               fits: Callable[[int, int], bool] | None = None) -> dict[str, Any]:
     """Run (or continue) the method's search (module docstring) and write its tuned file
     (to ``tuned_root``, by default the uncommitted ``runs/tuned``; the committed files the
-    specs read are the project's ``ablations/tuned``; None writes none); returns the final
-    state."""
+    specs read are the project's ``ablations/tuned``; None writes none); returns the
+    state. The default trainer is :func:`train_carried`: a run
+    carried to this machine without its checkpoint is trained again and must reproduce its
+    recorded curve. ``fits(env_steps, runs)`` (:func:`benchmark.tune.halving_carry.fits_in_hours`)
+    is asked before each trial's scoring; where it says no, the search stops there, its
+    state written and undecided (rerun to go on)."""
     if method not in protocol.methods:
         raise HalvingStateError(f"{protocol.path}: no method {method!r} (it has "
                                 f"{list(protocol.methods)})")
     out_dir = Path(out_dir)
-    trainer = trainer or (lambda spec, directory, steps: train_to(spec, directory, steps,
-                                                                  command))
-    with _locked(method_dir(out_dir, method)):
+    if trainer is None:
+        def trainer(spec: RunSpec, directory: Path, steps: int) -> Curve:
+            return train_carried(spec, directory, steps, command, log)
+
+    def stop_here(where: str, number: int, seed: int, env_steps: int) -> bool:
+        if fits is None or fits(*_to_train(protocol, method, number, out_dir, seed, env_steps,
+                                           _diverged(state, number))):
+            return False
+        log(f"{method}: stopped before {where}, trial {number}: its price does not fit in the "
+            "time left; rerun the same command to go on")
+        return True
+
+    with search_lock(method_dir(out_dir, method)):
         state = _open_state(protocol, method, out_dir)
         trials = {t["number"]: Trial(**t) for t in state["trials"]}
         rungs = state["rungs"]
@@ -239,6 +360,9 @@ def run_search(protocol: HalvingProtocol, method: str, out_dir: Path | str = DEF
             for position, number in enumerate(members, 1):
                 if str(number) in rung["scores"]:
                     continue
+                if stop_here(f"rung {index + 1}", number, protocol.search_seed,
+                             rung["env_steps"]):
+                    return state
                 score = _score(protocol, method, trials[number], out_dir, protocol.search_seed,
                                rung["env_steps"], trainer, _diverged(state, number))
                 score["at"] = _now()
@@ -263,6 +387,8 @@ def run_search(protocol: HalvingProtocol, method: str, out_dir: Path | str = DEF
         for number in selection["members"]:
             if str(number) in selection["scores"]:
                 continue
+            if stop_here("the selection", number, selection["seed"], budget):
+                return state
             second = _score(protocol, method, trials[number], out_dir, selection["seed"],
                             budget, trainer, _diverged(state, number))
             first = rungs[-1]["scores"][str(number)]

@@ -73,7 +73,8 @@ class StandInTraining:
     ``eval_every_env_steps`` up to the budget, each evaluation's success drawn from a
     generator seeded by the run's spec, and after each evaluation writes the curve and
     status, asks ``on_record`` whether to stop, and saves a checkpoint (the env steps and
-    the generator's state); at the budget the run is done, stopped or not. A rerun
+    the generator's state, in ``checkpoint.pt`` as a real run names it: the search looks
+    for that file); at the budget the run is done, stopped or not. A rerun
     resumes from the checkpoint, dropping the records past it. ``kill``: (run directory
     relative to the search's, env steps): the process dies after writing that
     evaluation's record, before its checkpoint."""
@@ -90,7 +91,7 @@ class StandInTraining:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         name = directory.relative_to(self.root).as_posix()
-        checkpoint = directory / "checkpoint.json"
+        checkpoint = directory / "checkpoint.pt"
         generator = np.random.default_rng(int(hashlib.sha256(json.dumps(
             spec.to_dict(), sort_keys=True).encode()).hexdigest()[:8], 16))
         if checkpoint.exists():

@@ -1,0 +1,133 @@
+"""Carrying a successive-halving search across machines and sessions without its
+checkpoints.
+
+A search takes longer than one sitting on most machines (``ddpg-her-bc``'s is about 4 core
+hours, ``gail``'s 9), and its checkpoints (replay buffers, tens of MB a run) are too big
+to commit. What travels is small: the state file and each run's records
+(:func:`snapshot_search`, ``railbench tune halving-snapshot``; a few hundred kB a method).
+A carried run that stopped at a rung then has its records and no checkpoint. Promoted, it
+is trained again from env step 0. Training is deterministic on one machine, so the retrained
+run must reproduce the curve the earlier rungs were scored on.
+:func:`benchmark.tune.halving_search.train_carried`, the search's default trainer, checks
+this at every recorded evaluation. Until the check passes, the recorded curve is kept
+beside the run as ``curve.carried.jsonl`` (it survives a kill and a second carry). A run
+that does not reproduce its curve stops the search (:class:`CarriedRunMismatchError`): the
+rungs already scored would belong to another run. The retraining is the price of carrying a
+search: the env steps of the rungs a run had reached, once more.
+
+A search also stops cleanly before it runs out of time (:func:`fits_in_hours`,
+``--max-hours``): a trial's runs start only if their price at measured speeds fits in what
+is left, so a sitting ends on scored trials, ready to carry.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import secrets
+import shutil
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from benchmark.tune.halving_search import (
+    CARRIED_CURVE_FILE,
+    STATE_FILE,
+    HalvingStateError,
+    method_dir,
+    read_state,
+    search_lock,
+)
+
+CARRIED_RUN_FILES = ("run.json", "curve.jsonl", "status.json", CARRIED_CURVE_FILE)
+"""What a snapshot keeps of each run: its records; no checkpoint, policy or progress file."""
+
+# ----- stopping in time ----------------------------------------------------------------------
+Fits = Callable[[int, int], bool]
+"""Whether a trial's scoring may start that trains this many env steps over this many
+runs (the runs count for an offline method, whose price is per run)."""
+
+
+def fits_in_hours(task: str, method: str, hours: float, speeds: Any, speeds_label: str,
+                  clock: Callable[[], float] = time.monotonic) -> Fits:
+    """A :data:`Fits` that lets a scoring start only if its price at ``speeds`` (a
+    :class:`benchmark.study.pricing.MeasuredSpeeds`) fits in what is left of ``hours``
+    from now. A scoring the speeds cannot price is let start (nothing to go by)."""
+    from benchmark.study.pricing import price_run
+
+    deadline = clock() + hours * 3600
+
+    def fits(env_steps: int, runs: int) -> bool:
+        if env_steps == 0 and runs == 0:
+            return True
+        priced = price_run(speeds, speeds, speeds_label, task, method, env_steps, 0)
+        if priced is None:
+            return True
+        seconds = priced[0] if env_steps else priced[0] * runs
+        return seconds <= deadline - clock()
+
+    return fits
+
+
+# ----- the snapshot --------------------------------------------------------------------------
+def progress(state: Mapping[str, Any]) -> int:
+    """How far a search's state is: the scores it holds, and its decision."""
+    return (sum(len(rung["scores"]) for rung in state["rungs"])
+            + len(state["selection"]["scores"]) + (state["decision"] is not None))
+
+
+def _has_checkpoints(directory: Path) -> bool:
+    return any(directory.rglob("checkpoint.pt"))
+
+
+def snapshot_search(runs_dir: Path | str, method: str, to_dir: Path | str) -> Path | None:
+    """Copy a method's search from ``runs_dir`` to ``to_dir`` (both ``--out`` folders of
+    ``railbench tune halving``): its state file and other top-level files, and each run's
+    :data:`CARRIED_RUN_FILES`. Used both ways: to a folder to commit, and from it onto a
+    new machine. The copy is staged beside the destination and swapped in. A destination
+    further along than the source is refused. One as far along that still holds
+    checkpoints is the live search; it is left as it is (None)."""
+    source, destination = method_dir(runs_dir, method), method_dir(to_dir, method)
+    if source.resolve() == destination.resolve():
+        raise HalvingStateError(f"{source}: the snapshot's source and destination are one "
+                                "folder")
+    with contextlib.ExitStack() as locks:
+        for folder in (source, destination):  # neither search may be running
+            if folder.exists():
+                locks.enter_context(search_lock(folder))
+        state = read_state(runs_dir, method)
+        if state is None:
+            raise HalvingStateError(f"{source}: no search of {method} to copy (no "
+                                    f"{STATE_FILE})")
+        held = read_state(to_dir, method) if destination.exists() else None
+        if held is not None:
+            if progress(held) > progress(state):
+                raise HalvingStateError(
+                    f"{destination} is further along ({progress(held)} scores) than "
+                    f"{source} ({progress(state)}): copying would lose its progress")
+            if progress(held) == progress(state) and _has_checkpoints(destination):
+                return None
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        staging = destination.parent / f".{method}.{secrets.token_hex(4)}"
+        try:
+            staging.mkdir()
+            for path in sorted(source.iterdir()):
+                if path.is_file() and not path.name.startswith("."):
+                    shutil.copy2(path, staging / path.name)
+            for trial in sorted(source.glob("trial-*")):
+                for run in sorted(p for p in trial.iterdir() if p.is_dir()):
+                    kept = staging / trial.name / run.name
+                    kept.mkdir(parents=True)
+                    for name in CARRIED_RUN_FILES:
+                        if (run / name).is_file():
+                            shutil.copy2(run / name, kept / name)
+            aside = None
+            if destination.exists():
+                aside = destination.parent / f".{method}.old.{secrets.token_hex(4)}"
+                destination.rename(aside)
+            staging.rename(destination)
+            if aside is not None:
+                shutil.rmtree(aside)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+    return destination
