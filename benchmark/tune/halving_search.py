@@ -258,6 +258,8 @@ def _open_state(protocol: HalvingProtocol, method: str, out_dir: Path) -> dict[s
 
 @contextlib.contextmanager
 def search_lock(directory: Path) -> Iterator[None]:
+    """Held by the one process working (or copying) a method's search: ``<folder>/.lock``
+    (git-ignored: a snapshot copied out of the committed record locks it too)."""
     directory.mkdir(parents=True, exist_ok=True)
     with (directory / ".lock").open("w") as handle:
         try:
