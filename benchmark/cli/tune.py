@@ -311,15 +311,16 @@ def halving_main(args: argparse.Namespace, command: Sequence[str]) -> int:
 
     torch.set_num_threads(1)  # one core per search
     fits = None
-    if args.max_hours is not None:
+    if args.max_hours is not None:  # one deadline for every method of this command
         from benchmark.study.pricing import finished_speeds
-        from benchmark.tune.halving_carry import fits_in_hours
+        from benchmark.tune.halving_carry import fits_until
 
+        deadline = time.monotonic() + args.max_hours * 3600
         speeds = finished_speeds(args.speeds)
         label = ", ".join(map(str, args.speeds))
     for method in methods:
         if args.max_hours is not None:
-            fits = fits_in_hours(protocol.task, method, args.max_hours, speeds, label)
+            fits = fits_until(deadline, protocol.task, method, speeds, label)
         try:
             state = halving_search.run_search(protocol, method, args.out,
                                               tuned_root=args.tuned_dir, log=_log,
@@ -349,8 +350,8 @@ def _halving_snapshot(args: argparse.Namespace, protocol: Any) -> int:
             print(f"error: {error}", file=sys.stderr)
             return 2
         if copied is None:
-            print(f"{method}: {halving_search.method_dir(args.to, method)} is the live search, "
-                  "as far along as the copy: left as it is")
+            print(f"{method}: {halving_search.method_dir(args.to, method)} already holds this "
+                  "state: left as it is")
             continue
         state = halving_search.read_state(args.to, method)
         files = sum(1 for path in copied.rglob("*") if path.is_file())

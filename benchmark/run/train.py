@@ -127,17 +127,20 @@ def _segments(directory: Path, provenance_now: dict[str, Any],
               records: Sequence[EvaluationRecord], checkpointed: bool) -> list[dict[str, Any]]:
     """The run's segments so far plus this one: each (re)start's provenance, the env step
     and the run's wall time it started from (a resumed run keeps every segment's code).
-    This one's start is the last recorded evaluation until the run says where it resumed
-    (``resumed_from_env_steps``: None while it has not, i.e. a start from env step 0)."""
+    With a checkpoint, this one's start is the last recorded evaluation until the run says
+    where it resumed (``resumed_from_env_steps``: None while it has not); without one (a
+    method that cannot checkpoint, or a run carried to another machine without its
+    checkpoint) it starts again from env step 0, and says so."""
     previous: list[dict[str, Any]] = []
     run_file = directory / "run.json"
     if (records or checkpointed) and run_file.exists():
         recorded = json.loads(run_file.read_text())
         previous = recorded.get("segments") or [
             {"provenance": recorded["provenance"], "from_env_steps": 0, "from_wall_s": 0.0}]
+    resumes = checkpointed and bool(records)
     return [*previous, {"provenance": provenance_now,
-                        "from_env_steps": records[-1].env_steps if records else 0,
-                        "from_wall_s": records[-1].wall_s if records else 0.0,
+                        "from_env_steps": records[-1].env_steps if resumes else 0,
+                        "from_wall_s": records[-1].wall_s if resumes else 0.0,
                         "resumed_from_env_steps": None}]
 
 
@@ -159,11 +162,14 @@ def resume_message(name: str, segment: int, env_steps: int, age_s: float | None)
 
 
 def _previous_policies(directory: Path, resuming: bool) -> list[dict[str, Any]]:
-    """The policies run.json lists, when the run continues (else none: a fresh start)."""
+    """The policies run.json lists, when the run continues (else none: a fresh start),
+    whose files are there: a run copied without its policies (a carried halving search's)
+    keeps them again as it gets there."""
     run_file = directory / "run.json"
     if not resuming or not run_file.exists():
         return []
-    return list(json.loads(run_file.read_text()).get("policies", []))
+    return [entry for entry in json.loads(run_file.read_text()).get("policies", [])
+            if (directory / entry["file"]).is_file()]
 
 
 def train_run(spec: RunSpec, directory: Path | str, progress: bool = True,

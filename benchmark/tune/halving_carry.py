@@ -15,14 +15,13 @@ that does not reproduce its curve stops the search (:class:`CarriedRunMismatchEr
 rungs already scored would belong to another run. The retraining is the price of carrying a
 search: the env steps of the rungs a run had reached, once more.
 
-A search also stops cleanly before it runs out of time (:func:`fits_in_hours`,
+A search also stops cleanly before it runs out of time (:func:`fits_until`,
 ``--max-hours``): a trial's runs start only if their price at measured speeds fits in what
 is left, so a sitting ends on scored trials, ready to carry.
 """
 
 from __future__ import annotations
 
-import contextlib
 import secrets
 import shutil
 import time
@@ -48,14 +47,13 @@ Fits = Callable[[int, int], bool]
 runs (the runs count for an offline method, whose price is per run)."""
 
 
-def fits_in_hours(task: str, method: str, hours: float, speeds: Any, speeds_label: str,
-                  clock: Callable[[], float] = time.monotonic) -> Fits:
+def fits_until(deadline: float, task: str, method: str, speeds: Any, speeds_label: str,
+               clock: Callable[[], float] = time.monotonic) -> Fits:
     """A :data:`Fits` that lets a scoring start only if its price at ``speeds`` (a
-    :class:`benchmark.study.pricing.MeasuredSpeeds`) fits in what is left of ``hours``
-    from now. A scoring the speeds cannot price is let start (nothing to go by)."""
+    :class:`benchmark.study.pricing.MeasuredSpeeds`) fits before ``deadline`` (on
+    ``clock``; one deadline for all the methods a command searches). A scoring the speeds
+    cannot price is let start: there is nothing to go by."""
     from benchmark.study.pricing import price_run
-
-    deadline = clock() + hours * 3600
 
     def fits(env_steps: int, runs: int) -> bool:
         if env_steps == 0 and runs == 0:
@@ -76,58 +74,70 @@ def progress(state: Mapping[str, Any]) -> int:
             + len(state["selection"]["scores"]) + (state["decision"] is not None))
 
 
-def _has_checkpoints(directory: Path) -> bool:
-    return any(directory.rglob("checkpoint.pt"))
-
-
 def snapshot_search(runs_dir: Path | str, method: str, to_dir: Path | str) -> Path | None:
     """Copy a method's search from ``runs_dir`` to ``to_dir`` (both ``--out`` folders of
     ``railbench tune halving``): its state file and other top-level files, and each run's
     :data:`CARRIED_RUN_FILES`. Used both ways: to a folder to commit, and from it onto a
-    new machine. The copy is staged beside the destination and swapped in. A destination
-    further along than the source is refused. One as far along that still holds
-    checkpoints is the live search; it is left as it is (None)."""
+    new machine. The copy is staged beside the destination and swapped in, both searches
+    locked meanwhile. Refused: a destination further along than the source, or under
+    another protocol file. A destination that holds the very same state is left as it is
+    (None: the live search the copy came from keeps its checkpoints and policies)."""
     source, destination = method_dir(runs_dir, method), method_dir(to_dir, method)
     if source.resolve() == destination.resolve():
         raise HalvingStateError(f"{source}: the snapshot's source and destination are one "
                                 "folder")
-    with contextlib.ExitStack() as locks:
-        for folder in (source, destination):  # neither search may be running
-            if folder.exists():
-                locks.enter_context(search_lock(folder))
+    if not (source / STATE_FILE).is_file():
+        raise HalvingStateError(f"{source}: no search of {method} to copy (no {STATE_FILE})")
+    with search_lock(source), search_lock(destination):  # neither may be running
         state = read_state(runs_dir, method)
-        if state is None:
+        held = read_state(to_dir, method)
+        if state is None:  # removed since
             raise HalvingStateError(f"{source}: no search of {method} to copy (no "
                                     f"{STATE_FILE})")
-        held = read_state(to_dir, method) if destination.exists() else None
         if held is not None:
+            if held == state:
+                return None
+            if held["protocol"]["sha256_12"] != state["protocol"]["sha256_12"]:
+                raise HalvingStateError(
+                    f"{destination} holds a search under another protocol file (sha256 "
+                    f"{held['protocol']['sha256_12']}, not {state['protocol']['sha256_12']}"
+                    "): copy to another folder")
             if progress(held) > progress(state):
                 raise HalvingStateError(
                     f"{destination} is further along ({progress(held)} scores) than "
                     f"{source} ({progress(state)}): copying would lose its progress")
-            if progress(held) == progress(state) and _has_checkpoints(destination):
-                return None
-        destination.parent.mkdir(parents=True, exist_ok=True)
-        staging = destination.parent / f".{method}.{secrets.token_hex(4)}"
-        try:
-            staging.mkdir()
-            for path in sorted(source.iterdir()):
-                if path.is_file() and not path.name.startswith("."):
-                    shutil.copy2(path, staging / path.name)
-            for trial in sorted(source.glob("trial-*")):
-                for run in sorted(p for p in trial.iterdir() if p.is_dir()):
-                    kept = staging / trial.name / run.name
-                    kept.mkdir(parents=True)
-                    for name in CARRIED_RUN_FILES:
-                        if (run / name).is_file():
-                            shutil.copy2(run / name, kept / name)
-            aside = None
-            if destination.exists():
-                aside = destination.parent / f".{method}.old.{secrets.token_hex(4)}"
-                destination.rename(aside)
-            staging.rename(destination)
-            if aside is not None:
-                shutil.rmtree(aside)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
+        _copy_swapped(source, destination)
     return destination
+
+
+def _copy_swapped(source: Path, destination: Path) -> None:
+    """The copy staged in ``.<name>.<random>`` beside ``destination``, then renamed into
+    place (the old one moved aside first, and back if the rename fails)."""
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    staging = destination.parent / f".{destination.name}.{secrets.token_hex(4)}"
+    try:
+        staging.mkdir()
+        for path in sorted(source.iterdir()):
+            if path.is_file() and not path.name.startswith("."):
+                shutil.copy2(path, staging / path.name)
+        for trial in sorted(source.glob("trial-*")):
+            for run in sorted(p for p in trial.iterdir() if p.is_dir()):
+                kept = staging / trial.name / run.name
+                kept.mkdir(parents=True)
+                for name in CARRIED_RUN_FILES:
+                    if (run / name).is_file():
+                        shutil.copy2(run / name, kept / name)
+        aside = None
+        if destination.exists():
+            aside = destination.parent / f".{destination.name}.old.{secrets.token_hex(4)}"
+            destination.rename(aside)
+        try:
+            staging.rename(destination)
+        except OSError:
+            if aside is not None:
+                aside.rename(destination)
+            raise
+        if aside is not None:
+            shutil.rmtree(aside)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

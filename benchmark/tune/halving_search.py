@@ -14,7 +14,8 @@ Files, under ``<out>/<method>/``:
   mid-rung continues from its checkpoint (its curve is the uninterrupted run's). The state
   is tied to the protocol file's settings (its sha256) and to the sampled configurations:
   a rerun under another is refused.
-- ``.lock``: held by the process working the method's search (a second one is refused).
+- ``<out>/.<method>.lock``: held by the process working the method's search (a second one
+  is refused), or copying it (:mod:`benchmark.tune.halving_carry`).
 
 The objective at a rung is each run's ``auc`` over the rung's env steps (the area under its
 success curve up to there, divided by them), averaged over the trial's runs; a run whose
@@ -70,18 +71,23 @@ class HalvingStateError(ValueError):
     """A search's state that cannot be continued as asked (the message says why)."""
 
 
+def trains(records: Sequence[Any], state: str, env_steps: int, budget_env_steps: int) -> bool:
+    """Whether :func:`train_to` trains a run with these records and status state: not when
+    it is done, nor when its curve already reaches a rung short of the budget."""
+    reached = bool(records) and records[-1].env_steps >= env_steps
+    return state != "done" and not (reached and env_steps < budget_env_steps)
+
+
 def train_to(spec: RunSpec, directory: Path, env_steps: int,
              command: Sequence[str] | None = None) -> Curve:
-    """The default :data:`Trainer`: ``train_run`` resumed from the run's checkpoint and
+    """The plain :data:`Trainer`: ``train_run`` resumed from the run's checkpoint and
     stopped after its evaluation at ``env_steps`` (the run stays resumable); nothing is
-    trained when the curve already reaches a rung short of the budget or the run is done."""
+    trained where :func:`trains` says so."""
     from benchmark.run.directory import read_curve, read_status
     from benchmark.run.train import train_run
 
     records = read_curve(directory)
-    reached = bool(records) and records[-1].env_steps >= env_steps
-    if read_status(directory)["state"] != "done" and not (
-            reached and env_steps < spec.budget_env_steps):
+    if trains(records, read_status(directory)["state"], env_steps, spec.budget_env_steps):
         train_run(spec, directory, progress=False, command=command,
                   on_record=lambda record: record.env_steps >= env_steps)
         records = read_curve(directory)
@@ -92,23 +98,29 @@ def train_to(spec: RunSpec, directory: Path, env_steps: int,
 CARRIED_CURVE_FILE = "curve.carried.jsonl"
 """The recorded curve of a run carried without its checkpoint, kept until the retrained
 run has reproduced it."""
+UNCOMPARED_FIELDS = ("wall_s",)
+"""Fields of an evaluation record a retrained run need not reproduce: its timing."""
 
 
 class CarriedRunMismatchError(HalvingStateError):
     """A run trained again from env step 0 whose curve differs from the one it carried."""
 
 
-def _curve_lines(path: Path) -> dict[int, float]:
-    """env steps -> success rate of a ``curve.jsonl``-format file."""
-    curve: dict[int, float] = {}
+def _records(path: Path) -> dict[int, dict[str, Any]]:
+    """env steps -> the evaluation record (less its timing) of a ``curve.jsonl``-format
+    file."""
+    records: dict[int, dict[str, Any]] = {}
+    if not path.exists():
+        return records
     for number, line in enumerate(path.read_text().splitlines(), start=1):
         try:
             record = json.loads(line)
-            curve[int(record["env_steps"])] = float(record["success_rate"])
-        except (ValueError, KeyError, TypeError) as error:
+            records[int(record["env_steps"])] = {
+                k: v for k, v in record.items() if k not in UNCOMPARED_FIELDS}
+        except (ValueError, KeyError, TypeError, AttributeError) as error:
             raise HalvingStateError(f"{path}:{number}: not an evaluation record "
                                     f"({error})") from None
-    return curve
+    return records
 
 
 def keep_carried_curve(directory: Path) -> bool:
@@ -126,31 +138,35 @@ def keep_carried_curve(directory: Path) -> bool:
     return True
 
 
-def check_carried_curve(directory: Path, curve: Curve) -> int:
-    """Compare a retrained run's ``curve`` with the one it carried: every carried
-    evaluation up to the curve's last must be in it with the same success rate
-    (:class:`CarriedRunMismatchError` otherwise). Once the curve has passed them all the carried
-    file goes. Returns how many carried evaluations were checked (0: none carried)."""
+def check_carried_curve(directory: Path) -> int:
+    """Compare a retrained run's curve with the one it carried: every carried evaluation
+    up to the run's last must be in it, each field but the timing the same
+    (:class:`CarriedRunMismatchError` otherwise). Once the run has passed them all the
+    carried file goes. Returns how many carried evaluations were checked (0: none
+    carried)."""
     carried_path = directory / CARRIED_CURVE_FILE
     if not carried_path.exists():
         return 0
-    carried = _curve_lines(carried_path)
-    now = dict(curve)
+    carried = _records(carried_path)
+    now = _records(directory / "curve.jsonl")
     reached = max(now, default=-1)
     checked = 0
-    for env_steps, success in sorted(carried.items()):
+    for env_steps, record in sorted(carried.items()):
         if env_steps > reached:
             break
-        if now.get(env_steps) != success:
-            shown = "none" if env_steps not in now else f"{now[env_steps]:g}"
+        if now.get(env_steps) != record:
+            differ = "no evaluation there" if env_steps not in now else ", ".join(
+                f"{k} {record.get(k)!r} recorded, {now[env_steps].get(k)!r} now"
+                for k in sorted(set(record) | set(now[env_steps]))
+                if record.get(k) != now[env_steps].get(k))
             raise CarriedRunMismatchError(
                 f"{directory}: trained again from env step 0 (carried without its "
                 f"checkpoint), the run does not reproduce its recorded curve at env step "
-                f"{env_steps}: recorded success {success:g}, now {shown}. The rungs scored "
-                f"on the recorded curve would be another run's; the machine, the library "
-                f"versions or the code differ from the run's (run.json, segments). The "
-                f"recorded curve is kept in {carried_path.name}. Continue the search where "
-                f"it started, or begin it again under another --out")
+                f"{env_steps}: {differ}. The rungs scored on the recorded curve would be "
+                f"another run's; the machine (its CPU model), the library versions or the "
+                f"code differ from the run's (run.json, segments). The recorded curve is "
+                f"kept in {carried_path.name}. Continue the search where it started, or "
+                f"begin it again under another --out")
         checked += 1
     if reached >= max(carried):
         carried_path.unlink()
@@ -162,10 +178,26 @@ def train_carried(spec: RunSpec, directory: Path, env_steps: int,
                   log: Callable[[str], Any] | None = None) -> Curve:
     """The search's default trainer: :func:`train_to`, for runs that may have been carried
     to this machine without their checkpoint (:mod:`benchmark.tune.halving_carry`): such a
-    run is trained again from env step 0 and must reproduce its recorded curve."""
-    carried = keep_carried_curve(directory)
-    curve = train_to(spec, directory, env_steps, command)
-    checked = check_carried_curve(directory, curve) if carried else 0
+    run is trained again from env step 0 and must reproduce its recorded curve. One whose
+    losses become non-finite before the end of its recorded curve did not reproduce it
+    either."""
+    from benchmark.run.directory import read_curve, read_status
+
+    carried = trains(read_curve(directory), read_status(directory)["state"], env_steps,
+                     spec.budget_env_steps) and keep_carried_curve(directory)
+    try:
+        curve = train_to(spec, directory, env_steps, command)
+    except NonFiniteLossError as error:
+        if carried:
+            check_carried_curve(directory)
+            if (directory / CARRIED_CURVE_FILE).exists():
+                raise CarriedRunMismatchError(
+                    f"{directory}: trained again from env step 0 (carried without its "
+                    f"checkpoint), its losses became non-finite before the end of its "
+                    f"recorded curve ({error}); the recorded run's did not. The recorded "
+                    f"curve is kept in {CARRIED_CURVE_FILE}") from error
+        raise
+    checked = check_carried_curve(directory) if carried else 0
     if checked and log is not None:
         log(f"{directory}: trained again from env step 0 (carried without its checkpoint): "
             f"its {checked} recorded evaluations reproduced")
@@ -258,10 +290,11 @@ def _open_state(protocol: HalvingProtocol, method: str, out_dir: Path) -> dict[s
 
 @contextlib.contextmanager
 def search_lock(directory: Path) -> Iterator[None]:
-    """Held by the one process working (or copying) a method's search: ``<folder>/.lock``
+    """Held by the one process working (or copying) a method's search folder: the file
+    ``.<folder>.lock`` beside it, which stays put while a snapshot swaps the folder
     (git-ignored: a snapshot copied out of the committed record locks it too)."""
-    directory.mkdir(parents=True, exist_ok=True)
-    with (directory / ".lock").open("w") as handle:
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    with (directory.parent / f".{directory.name}.lock").open("w") as handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -310,8 +343,9 @@ def _to_train(protocol: HalvingProtocol, method: str, number: int, out_dir: Path
         if name in skip or read_status(directory)["state"] == "done" or (
                 records and at >= env_steps and env_steps < budget):
             continue
-        steps += env_steps - (at if (directory / "checkpoint.pt").exists() else 0)
-        runs += 1
+        more = env_steps - (at if (directory / "checkpoint.pt").exists() else 0)
+        if more > 0 or budget == 0:
+            steps, runs = steps + more, runs + 1
     return steps, runs
 
 
@@ -354,6 +388,7 @@ def run_search(protocol: HalvingProtocol, method: str, out_dir: Path | str = DEF
         return True
 
     with search_lock(method_dir(out_dir, method)):
+        method_dir(out_dir, method).mkdir(parents=True, exist_ok=True)
         state = _open_state(protocol, method, out_dir)
         trials = {t["number"]: Trial(**t) for t in state["trials"]}
         rungs = state["rungs"]

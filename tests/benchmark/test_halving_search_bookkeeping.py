@@ -455,7 +455,7 @@ def test_a_search_another_process_holds_is_refused(tmp_path: Path) -> None:
     out = tmp_path / "out"
     directory = out / BC
     directory.mkdir(parents=True)
-    with (directory / ".lock").open("w") as held:
+    with (out / f".{BC}.lock").open("w") as held:  # the lock beside the search
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
         with pytest.raises(halving_search.HalvingStateError) as error:
             halving_search.run_search(protocol, BC, out, tuned_root=None,

@@ -22,6 +22,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -555,13 +556,33 @@ def test_a_method_without_checkpoints_starts_again_as_a_new_segment(
     assert _steps(result.records) == [(0, 2.0), (100, 2.0), (200, 2.0), (300, 2.0),
                                       (400, 2.0)]
     recorded = _read(tmp_path, "run.json")
-    assert recorded["segments"] == [_segment(1), _segment(2, 200)]
+    assert recorded["segments"] == [_segment(1), _segment(2)]  # again from env step 0
     # The policy of 100 is kept once (the rerun's 100 is not kept again), then the final.
     assert recorded["policies"] == [policies[0], _policy(tmp_path, "final", None, 400)]
     assert _read(tmp_path, "status.json") == {"state": "done", "env_steps": 400, "wall_s": 4.0,
                                               "success_rate": 1.0, "resumable": False}
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "curve.jsonl", "policies", "run.json", "status.json"]
+
+
+def test_a_run_carried_without_checkpoint_and_policies_starts_again_and_keeps_them_again(
+        stub: Stub, tmp_path: Path) -> None:
+    """A run copied to another machine with its records only (a carried halving search):
+    it trains again from env step 0, as a new segment that says so, and run.json lists no
+    policy whose file did not come along; each is kept again as the run gets there."""
+    spec = _spec(budget=400)
+    train_run(spec, tmp_path, keep_policies_at=(100,), on_record=lambda r: r.env_steps >= 200)
+    assert [p["label"] for p in _read(tmp_path, "run.json")["policies"]] == ["100"]
+    (tmp_path / "checkpoint.pt").unlink()
+    shutil.rmtree(tmp_path / "policies")
+    result = train_run(spec, tmp_path, keep_policies_at=(100,))
+    assert result.resumed_from_env_steps is None
+    assert _steps(result.records) == [(0, 2.0), (100, 2.0), (200, 2.0), (300, 2.0),
+                                      (400, 2.0)]
+    recorded = _read(tmp_path, "run.json")
+    assert recorded["segments"] == [_segment(1), _segment(2)]
+    assert recorded["policies"] == [_policy(tmp_path, "100", 100, 100),
+                                    _policy(tmp_path, "final", None, 400)]
 
 
 def test_a_start_that_left_no_record_nor_checkpoint_is_a_fresh_start(

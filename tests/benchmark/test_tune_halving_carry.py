@@ -15,7 +15,8 @@ from typing import Any
 import pytest
 
 from benchmark.core.evaluation import EvaluationRecord
-from benchmark.run.directory import read_curve
+from benchmark.run.directory import read_curve, read_status
+from benchmark.run.train import NonFiniteLossError
 from benchmark.study.pricing import MeasuredSpeeds
 from benchmark.tune import halving_carry, halving_search
 from tests.benchmark.test_tune_halving_resume import (
@@ -64,20 +65,34 @@ def test_a_run_with_a_checkpoint_or_no_records_carries_nothing(tmp_path: Path,
     assert not (run / halving_search.CARRIED_CURVE_FILE).exists()
 
 
+CARRIED = [(0, 0.1), (100, 0.2), (200, 0.3)]
+
+
 def _carrying(tmp_path: Path) -> Path:
     run = tmp_path / "run"
-    _write_curve(run, [(0, 0.1), (100, 0.2), (200, 0.3)])
+    _write_curve(run, CARRIED)
     halving_search.keep_carried_curve(run)
     return run
 
 
+def _retrained(run: Path, points: list[tuple[int, float]], **changed: Any) -> int:
+    """The run's curve replaced by a retrained one (``changed``: fields of its record at
+    100 set otherwise), then checked."""
+    _write_curve(run, points)
+    if changed:
+        records = [r.to_dict() for r in read_curve(run)]
+        records[1].update(changed)
+        (run / "curve.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    return halving_search.check_carried_curve(run)
+
+
 def test_a_retrained_run_that_reproduces_its_curve_drops_the_carried_file(
         tmp_path: Path) -> None:
+    """Its timing may differ (another sitting); every other field matches."""
     run = _carrying(tmp_path)
-    assert halving_search.check_carried_curve(run, [(0, 0.1), (100, 0.2), (200, 0.3),
-                                                   (300, 0.9)]) == 3
+    assert _retrained(run, [*CARRIED, (300, 0.9)], wall_s=123.0) == 3
     assert not (run / halving_search.CARRIED_CURVE_FILE).exists()
-    assert halving_search.check_carried_curve(run, [(0, 0.5)]) == 0  # nothing carried now
+    assert halving_search.check_carried_curve(run) == 0  # nothing carried now
 
 
 def test_a_retrained_run_short_of_its_carried_curve_keeps_the_rest_to_check(
@@ -85,32 +100,88 @@ def test_a_retrained_run_short_of_its_carried_curve_keeps_the_rest_to_check(
     """Killed on the way, the part retrained so far is checked and the file stays for the
     rest."""
     run = _carrying(tmp_path)
-    assert halving_search.check_carried_curve(run, [(0, 0.1), (100, 0.2)]) == 2
+    assert _retrained(run, CARRIED[:2]) == 2
     assert (run / halving_search.CARRIED_CURVE_FILE).exists()
-    assert halving_search.check_carried_curve(run, [(0, 0.1), (100, 0.2), (200, 0.3)]) == 3
+    assert _retrained(run, CARRIED) == 3
     assert not (run / halving_search.CARRIED_CURVE_FILE).exists()
 
 
-@pytest.mark.parametrize(("curve", "at", "now"), [
-    ([(0, 0.1), (100, 0.25), (200, 0.3)], 100, "now 0.25"),
-    ([(0, 0.1), (200, 0.3)], 100, "now none"),  # an evaluation missing
-    ([(0, 0.0), (100, 0.2), (200, 0.3)], 0, "now 0"),
+@pytest.mark.parametrize(("curve", "changed", "at", "shown"), [
+    ([(0, 0.1), (100, 0.25), (200, 0.3)], {}, 100, "success_rate 0.2 recorded, 0.25 now"),
+    ([(0, 0.1), (200, 0.3)], {}, 100, "no evaluation there"),
+    ([(0, 0.0), (100, 0.2), (200, 0.3)], {}, 0, "success_rate 0.1 recorded, 0.0 now"),
+    (CARRIED, {"critic_loss": 0.5}, 100, "critic_loss None recorded, 0.5 now"),
+    (CARRIED, {"mean_return": -3.0}, 100, "mean_return 0.0 recorded, -3.0 now"),
 ])
-def test_a_retrained_run_that_differs_stops_the_search(tmp_path: Path, curve: Any, at: int,
-                                                       now: str) -> None:
+def test_a_retrained_run_that_differs_stops_the_search(
+        tmp_path: Path, curve: Any, changed: Any, at: int, shown: str) -> None:
     run = _carrying(tmp_path)
     with pytest.raises(halving_search.CarriedRunMismatchError,
-                       match=f"at env step {at}: recorded success .*, {now}"):
-        halving_search.check_carried_curve(run, curve)
+                       match=f"at env step {at}: {shown}"):
+        _retrained(run, curve, **changed)
     assert (run / halving_search.CARRIED_CURVE_FILE).exists()  # the evidence stays
 
 
 def test_a_bad_carried_file_is_named(tmp_path: Path) -> None:
     run = _carrying(tmp_path)
-    (run / halving_search.CARRIED_CURVE_FILE).write_text('{"env_steps": 0}\n')
+    (run / halving_search.CARRIED_CURVE_FILE).write_text('{"success_rate": 0}\n')
     with pytest.raises(halving_search.HalvingStateError,
                        match=r"curve\.carried\.jsonl:1: not an evaluation record"):
-        halving_search.check_carried_curve(run, [(0, 0.1)])
+        halving_search.check_carried_curve(run)
+
+
+class _Spec:
+    budget_env_steps = 400
+
+
+def test_train_carried_keeps_and_checks_only_a_run_it_trains(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A carried run already at the rung, or done, is read, not trained: nothing kept,
+    checked or said. One it trains is checked and said to have reproduced."""
+    run = tmp_path / "run"
+    _write_curve(run, CARRIED)
+    trained: list[int] = []
+
+    def train_to(spec: Any, directory: Path, env_steps: int, command: Any = None) -> Any:
+        if halving_search.trains(read_curve(directory), read_status(directory)["state"],
+                                 env_steps, 400):
+            trained.append(env_steps)
+            _write_curve(directory, [*CARRIED, (300, 0.4)])
+        return [(r.env_steps, r.success_rate) for r in read_curve(directory)]
+
+    monkeypatch.setattr(halving_search, "train_to", train_to)
+    lines: list[str] = []
+    halving_search.train_carried(_Spec(), run, 200, log=lines.append)
+    (run / "status.json").write_text('{"state": "done"}')
+    halving_search.train_carried(_Spec(), run, 400, log=lines.append)
+    assert trained == [] and lines == []
+    assert not (run / halving_search.CARRIED_CURVE_FILE).exists()
+    (run / "status.json").write_text('{"state": "running"}')
+    halving_search.train_carried(_Spec(), run, 300, log=lines.append)
+    assert trained == [300]
+    assert lines == [f"{run}: trained again from env step 0 (carried without its "
+                     "checkpoint): its 3 recorded evaluations reproduced"]
+
+
+@pytest.mark.parametrize(("diverged_at", "raised"), [
+    (100, halving_search.CarriedRunMismatchError),  # before the recorded curve's end
+    (300, NonFiniteLossError),  # past it: the run's own divergence, scored as such
+])
+def test_a_carried_run_that_diverges_early_did_not_reproduce(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, diverged_at: int,
+        raised: type[Exception]) -> None:
+    run = tmp_path / "run"
+    _write_curve(run, CARRIED)
+
+    def train_to(spec: Any, directory: Path, env_steps: int, command: Any = None) -> Any:
+        _write_curve(directory, [p for p in [*CARRIED, (300, 0.4)] if p[0] < diverged_at])
+        raise NonFiniteLossError(f"critic_loss nan at env step {diverged_at}")
+
+    monkeypatch.setattr(halving_search, "train_to", train_to)
+    with pytest.raises(raised, match=f"nan at env step {diverged_at}"):
+        halving_search.train_carried(_Spec(), run, 400)
+    kept = (run / halving_search.CARRIED_CURVE_FILE).exists()
+    assert kept == (raised is halving_search.CarriedRunMismatchError)
 
 
 # ----- stopping in time ----------------------------------------------------------------------
@@ -122,20 +193,21 @@ class Clock:
         return self.now
 
 
-def test_fits_in_hours_prices_a_scoring_at_measured_speeds() -> None:
+def test_fits_until_prices_a_scoring_at_measured_speeds() -> None:
     """0.1 s an env step (one 1000-step run of 100 s), 30 s a bc run; 100 s to go."""
     speeds = MeasuredSpeeds()
     speeds.add("Push", METHOD, 1000, 100.0)
     speeds.add("Push", "bc", 0, 30.0)
     clock = Clock()
-    online = halving_carry.fits_in_hours("Push", METHOD, 100 / 3600, speeds, "x", clock)
-    offline = halving_carry.fits_in_hours("Push", "bc", 100 / 3600, speeds, "x", clock)
+    deadline = clock() + 100
+    online = halving_carry.fits_until(deadline, "Push", METHOD, speeds, "x", clock)
+    offline = halving_carry.fits_until(deadline, "Push", "bc", speeds, "x", clock)
     assert online(1000, 2) and not online(1001, 2)  # 100 s fits, 100.1 s does not
     assert offline(0, 3) and not offline(0, 4)  # 90 s, 120 s
     assert online(0, 0) and offline(0, 0)  # nothing to train
     clock.now += 60
     assert online(400, 1) and not online(500, 1)  # 40 s left
-    unmeasured = halving_carry.fits_in_hours("Push", "gail", 0.0, speeds, "x", clock)
+    unmeasured = halving_carry.fits_until(clock(), "Push", "gail", speeds, "x", clock)
     assert unmeasured(10**9, 2)  # no speed to go by: let it start
 
 
@@ -179,6 +251,8 @@ def test_what_a_trial_would_train_counts_from_a_checkpoint_or_from_zero(
                                     {"poor-seed10000"}) == (100, 1)  # diverged: not trained
     (poor / "status.json").write_text('{"state": "done"}')
     assert to_train(400) == (300, 1)
+    _write_curve(expert, [(0, 0.1), (400, 0.2)])  # at the budget, not yet said done
+    assert to_train(400) == (0, 0)
 
 
 # ----- carried across machines ---------------------------------------------------------------
@@ -273,7 +347,9 @@ def test_a_snapshot_holds_the_state_and_run_records_only(
         f"trial-0000/expert-seed10000/{file}"
         for file in ("run.json", halving_search.CARRIED_CURVE_FILE)}
     assert (copy / "halving.json").read_bytes() == (live / METHOD / "halving.json").read_bytes()
-    assert not [p for p in tmp_path.joinpath("copy").iterdir() if p.name.startswith(".")]
+    # Beside it no staging nor old copy, only the search's lock.
+    assert [p.name for p in tmp_path.joinpath("copy").iterdir() if p.name.startswith(".")] \
+        == [f".{METHOD}.lock"]
 
 
 def test_a_snapshot_replaces_an_older_copy_and_refuses_to_go_back(
@@ -322,3 +398,25 @@ def test_the_command_copies_every_search_under_runs(
     assert tune.main(["halving-snapshot", "--protocol", str(protocol), "--runs",
                       str(tmp_path / "empty"), "--to", str(tmp_path / "copy")]) == 2
     assert "no search to copy" in capsys.readouterr().err
+
+
+def test_a_snapshot_onto_the_same_state_leaves_it_and_onto_another_protocol_refuses(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same state (a decided bc search has no checkpoints, but kept policies): nothing
+    copied, nothing lost. A state of another protocol file: refused."""
+    live = _stopped_search(tmp_path, monkeypatch, 4)
+    copy = tmp_path / "copy"
+    halving_carry.snapshot_search(live, METHOD, copy)
+    for path in (live / METHOD).rglob("checkpoint.pt"):
+        path.unlink()
+    kept = live / METHOD / "trial-0000" / "expert-seed10000" / "policies" / "final.pt"
+    kept.parent.mkdir()
+    kept.write_bytes(b"policy")
+    assert halving_carry.snapshot_search(copy, METHOD, live) is None
+    assert kept.read_bytes() == b"policy"
+    state = json.loads((copy / METHOD / "halving.json").read_text())
+    state["protocol"]["sha256_12"] = "0" * 12
+    (copy / METHOD / "halving.json").write_text(json.dumps(state))
+    with pytest.raises(halving_search.HalvingStateError,
+                       match=r"another protocol file \(sha256 000000000000, not "):
+        halving_carry.snapshot_search(live, METHOD, copy)
