@@ -346,6 +346,34 @@ def _metric(item: Planned) -> str:
     return "final_success" if item.metric == AT_RAILS_BUDGET else item.metric
 
 
+PLAN_SCHEMA_VERSION = 1
+
+
+def _planned_record(item: Planned) -> dict[str, object]:
+    return {"label": item.label, "key": item.key, "claim": item.claim,
+            "control": item.control, "metric": item.metric, "scope": item.scope,
+            "pairs": [[list(a), list(b)] for a, b in item.pairs],
+            "interval_at_3_seeds": dataclasses.asdict(item.interval), "spread": item.spread,
+            "threshold": item.threshold, "margin": item.margin, "n": item.n,
+            "expected_half_width": item.half_width, "decides_by": item.decides_by}
+
+
+def plan_json(plan: Plan) -> str:
+    """``power_plan.json``: the plan as data, for the judgement at each planned n (which
+    comparisons, their cells and n; the seeds per cell; the price). The table says the
+    same for readers."""
+    import json
+
+    record = {
+        "schema_version": PLAN_SCHEMA_VERSION, "rule": PLAN_RULE,
+        "comparisons": [_planned_record(item) for item in plan.comparisons],
+        "deferred": [_planned_record(item) for item in plan.deferred],
+        "seeds_per_cell": {"/".join(cell): n for cell, n in sorted(plan.seeds.items())},
+        "core_hours": plan.core_hours,
+    }
+    return json.dumps(record, indent=1, sort_keys=True) + "\n"
+
+
 def plan_spec_toml(plan: Plan, base: str = "reduced") -> str:
     """``ablations/power.toml``: the base profile's protocol, each planned cell at seeds
     3..n-1 (``seeds_per_cell``), so its runs have the ids the base grid would give them."""
@@ -388,7 +416,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                         default=Path("results/studies/reduced/results.parquet"))
     parser.add_argument("--profile", default="reduced", help="the grid's spec (its protocol)")
     parser.add_argument("--out", type=Path, default=Path("runs/power"),
-                        help="folder of power_plan.md/.tex and power.toml (default: runs/power;"
+                        help="folder of power_plan.md/.tex/.json and power.toml (default: "
+                             "runs/power;"
                              " the committed plan: paper/tables and ablations)")
     parser.add_argument("--spec-out", type=Path, default=None,
                         help="the spec's path (default: OUT/power.toml)")
@@ -413,6 +442,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
                        command="python -m benchmark.report.power", bands=False)
     for path in write_tables(args.out / "power_plan", "Power plan", lines, [plan_table(plan)]):
         print(path)
+    print(atomic_write_text(args.out / "power_plan.json", plan_json(plan)))
     print(atomic_write_text(args.spec_out or args.out / "power.toml",
                             plan_spec_toml(plan, args.profile)))
     return 0

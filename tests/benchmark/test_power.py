@@ -123,3 +123,24 @@ def test_the_plan_spec_names_seeds_three_to_n_of_the_base_grid() -> None:
     wider = expand_runs(dataclasses.replace(base, seeds=(0, 1, 2, 3, 4)))
     assert {p.directory_name.rsplit("-", 1)[0]: p.run_id for p in wider
             if p.directory_name.rsplit("-", 1)[0] in runs} == runs
+
+
+def test_the_plan_as_data_names_each_comparison_its_cells_and_n() -> None:
+    import json
+
+    fixed_w = planned("c", "rail-fixed-w", "Push", 6, "poor")
+    no_hc = planned("d", "rail-no-hc", "Push", 6, "expert")
+    hours = {("Push", "rail", "poor"): 1.0, ("Push", "rail-fixed-w", "poor"): 1.0,
+             ("Push", "rail", "expert"): 1.0, ("Push", "rail-no-hc", "expert"): 1.0}
+    record = json.loads(power.plan_json(power.make_plan([no_hc, fixed_w], hours, budget=7.0)))
+    assert record["seeds_per_cell"] == {"Push/rail-fixed-w/poor": 6, "Push/rail/poor": 6}
+    assert record["core_hours"] == pytest.approx(6.0)
+    (judged,) = record["comparisons"]
+    assert judged == {
+        "label": "(c) rail v rail-fixed-w", "key": "c", "claim": "claim",
+        "control": "rail-fixed-w", "metric": "final_success", "scope": "Push",
+        "pairs": [[["Push", "rail", "poor"], ["Push", "rail-fixed-w", "poor"]]],
+        "interval_at_3_seeds": {"point": 0.0, "low": -0.1, "high": 0.1, "confidence": 0.95},
+        "spread": 0.1, "threshold": 0.0, "margin": 0.05, "n": 6,
+        "expected_half_width": 0.05, "decides_by": "clears 0"}
+    assert [item["control"] for item in record["deferred"]] == ["rail-no-hc"]
