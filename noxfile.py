@@ -7,6 +7,7 @@ Every session installs the project with the exact pins of constraints.txt.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import nox
 
@@ -170,10 +171,12 @@ def tune(session: nox.Session) -> None:
 def paper(session: nox.Session) -> None:
     """The maintainers' regeneration of the committed outputs: the paper's tables and figures
     (``railbench paper --out paper``: paper/tables/*.md and .tex, paper/figures/*.png and
-    .pdf, and the READMEs' generated blocks) and the leaderboard (``railbench leaderboard
+    .pdf, and the READMEs' generated blocks), the leaderboard (``railbench leaderboard
     --out results/leaderboard.md``, with the committed entries of
-    results/studies/leaderboard), from the reduced study's results table (and the tuned
-    study's, results/studies/tuned/results.parquet, for paper/tables/tuned.md); a minute
+    results/studies/leaderboard) and the power plan's verdicts (``python -m
+    benchmark.report.power_verdicts``, once a plan is committed), from the reduced study's
+    results table (and the tuned study's, results/studies/tuned/results.parquet, for
+    paper/tables/tuned.md; the power study's, results/studies/power, for the verdicts); a minute
     on one core. It writes tracked files on purpose; ``railbench paper`` alone writes runs/paper.
     Arguments after ``--`` go to both commands (``--results PATH``, ``--spec``, ``--study``,
     ``--seed``, ``--reps``)."""
@@ -184,6 +187,9 @@ def paper(session: nox.Session) -> None:
                 *session.posargs, env=env)
     session.run("railbench", "leaderboard", "--out", "results/leaderboard.md",
                 "--entries", "results/studies/leaderboard", *session.posargs, env=env)
+    if Path("paper/tables/power_plan.json").exists():  # the committed plan, judged at its n
+        session.run("python", "-m", "benchmark.report.power_verdicts", "--out", "paper/tables",
+                    env=env)
 
 
 @nox.session(python=PYTHON)
