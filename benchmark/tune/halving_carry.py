@@ -79,9 +79,10 @@ def snapshot_search(runs_dir: Path | str, method: str, to_dir: Path | str) -> Pa
     ``railbench tune halving``): its state file and other top-level files, and each run's
     :data:`CARRIED_RUN_FILES`. Used both ways: to a folder to commit, and from it onto a
     new machine. The copy is staged beside the destination and swapped in, both searches
-    locked meanwhile. Refused: a destination further along than the source, or under
-    another protocol file. A destination that holds the very same state is left as it is
-    (None: the live search the copy came from keeps its checkpoints and policies)."""
+    locked meanwhile. A destination that holds the very same state is left as it is (None:
+    the live search the copy came from keeps its checkpoints and policies). Refused: a
+    destination under another protocol file, or with another state as far along or further
+    (two searches that went apart: neither is the other's past)."""
     source, destination = method_dir(runs_dir, method), method_dir(to_dir, method)
     if source.resolve() == destination.resolve():
         raise HalvingStateError(f"{source}: the snapshot's source and destination are one "
@@ -91,9 +92,8 @@ def snapshot_search(runs_dir: Path | str, method: str, to_dir: Path | str) -> Pa
     with search_lock(source), search_lock(destination):  # neither may be running
         state = read_state(runs_dir, method)
         held = read_state(to_dir, method)
-        if state is None:  # removed since
-            raise HalvingStateError(f"{source}: no search of {method} to copy (no "
-                                    f"{STATE_FILE})")
+        if state is None:  # removed while the copy waited for the lock
+            raise HalvingStateError(f"{source}: its {STATE_FILE} went before the copy")
         if held is not None:
             if held == state:
                 return None
@@ -102,18 +102,19 @@ def snapshot_search(runs_dir: Path | str, method: str, to_dir: Path | str) -> Pa
                     f"{destination} holds a search under another protocol file (sha256 "
                     f"{held['protocol']['sha256_12']}, not {state['protocol']['sha256_12']}"
                     "): copy to another folder")
-            if progress(held) > progress(state):
+            if progress(held) >= progress(state):  # further along, or as far but not it
                 raise HalvingStateError(
-                    f"{destination} is further along ({progress(held)} scores) than "
-                    f"{source} ({progress(state)}): copying would lose its progress")
+                    f"{destination} holds a state as far along or further ({progress(held)} "
+                    f"scores) than {source} ({progress(state)}) and not the same: copying "
+                    "would lose its progress")
         _copy_swapped(source, destination)
     return destination
 
 
 def _copy_swapped(source: Path, destination: Path) -> None:
-    """The copy staged in ``.<name>.<random>`` beside ``destination``, then renamed into
-    place (the old one moved aside first, and back if the rename fails)."""
-    destination.parent.mkdir(parents=True, exist_ok=True)
+    """The copy staged in ``.<name>.<random>`` beside ``destination`` (whose folder the
+    destination's lock made), then renamed into place (the old one moved aside first, and
+    back if the rename fails)."""
     staging = destination.parent / f".{destination.name}.{secrets.token_hex(4)}"
     try:
         staging.mkdir()

@@ -209,6 +209,8 @@ def test_fits_until_prices_a_scoring_at_measured_speeds() -> None:
     assert online(400, 1) and not online(500, 1)  # 40 s left
     unmeasured = halving_carry.fits_until(clock(), "Push", "gail", speeds, "x", clock)
     assert unmeasured(10**9, 2)  # no speed to go by: let it start
+    clock.now += 3600  # past the deadline: only a scoring with nothing to train starts
+    assert online(0, 0) and offline(0, 0) and not online(1, 1) and not offline(0, 1)
 
 
 def test_a_search_stops_before_a_scoring_that_does_not_fit(
@@ -363,7 +365,8 @@ def test_a_snapshot_replaces_an_older_copy_and_refuses_to_go_back(
     assert halving_search.read_state(copy, METHOD) == halving_search.read_state(late, METHOD)
     assert not (copy / METHOD / "stray.txt").exists()
     with pytest.raises(halving_search.HalvingStateError,
-                       match=r"further along \(6 scores\) than .*early.* \(5\)"):
+                       match=r"as far along or further \(6 scores\) than .*early.* \(5\) "
+                             r"and not the same: copying would lose its progress$"):
         halving_carry.snapshot_search(early, METHOD, copy)
     # Onto the live search it came from (as far along, with checkpoints): left as it is.
     assert halving_carry.snapshot_search(copy, METHOD, late) is None
@@ -372,11 +375,14 @@ def test_a_snapshot_replaces_an_older_copy_and_refuses_to_go_back(
 
 def test_a_snapshot_is_refused_without_a_search_into_itself_or_while_it_runs(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    with pytest.raises(halving_search.HalvingStateError, match="no search of ddpg-her-bc"):
+    with pytest.raises(halving_search.HalvingStateError,
+                       match=r"none/ddpg-her-bc: no search of ddpg-her-bc to copy \(no "
+                             r"halving\.json\)$"):
         halving_carry.snapshot_search(tmp_path / "none", METHOD, tmp_path / "copy")
     assert not (tmp_path / "none").exists()
     live = _stopped_search(tmp_path, monkeypatch, 1)
-    with pytest.raises(halving_search.HalvingStateError, match="source and destination"):
+    with pytest.raises(halving_search.HalvingStateError,
+                       match=r"the snapshot's source and destination are one folder$"):
         halving_carry.snapshot_search(live, METHOD, live)
     with halving_search.search_lock(live / METHOD), pytest.raises(
             halving_search.HalvingStateError, match="another process is running"):
@@ -418,5 +424,53 @@ def test_a_snapshot_onto_the_same_state_leaves_it_and_onto_another_protocol_refu
     state["protocol"]["sha256_12"] = "0" * 12
     (copy / METHOD / "halving.json").write_text(json.dumps(state))
     with pytest.raises(halving_search.HalvingStateError,
-                       match=r"another protocol file \(sha256 000000000000, not "):
+                       match=r"another protocol file \(sha256 000000000000, not \w{12}\): "
+                             r"copy to another folder$"):
         halving_carry.snapshot_search(live, METHOD, copy)
+
+
+def test_progress_counts_every_score_and_the_decision() -> None:
+    state = {"rungs": [{"scores": {"0": 1, "1": 1, "2": 1}}, {"scores": {"0": 1, "2": 1}}],
+             "selection": {"scores": {"0": 1, "2": 1}}, "decision": None}
+    assert halving_carry.progress(state) == 3 + 2 + 2
+    assert halving_carry.progress({**state, "decision": {"decision": "x"}}) == 8
+
+
+def test_a_snapshot_onto_another_state_as_far_along_is_refused(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two states with as many scores that differ went apart: neither is copied over the
+    other."""
+    live = _stopped_search(tmp_path, monkeypatch, 4)
+    copy = tmp_path / "copy"
+    halving_carry.snapshot_search(live, METHOD, copy)
+    state = json.loads((copy / METHOD / "halving.json").read_text())
+    state["rungs"][0]["scores"]["0"]["value"] += 0.5
+    (copy / METHOD / "halving.json").write_text(json.dumps(state))
+    with pytest.raises(halving_search.HalvingStateError, match=r"as far along or further"):
+        halving_carry.snapshot_search(live, METHOD, copy)
+    assert json.loads((copy / METHOD / "halving.json").read_text()) == state
+
+
+def test_a_failed_swap_puts_the_old_copy_back_and_leaves_no_staging(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    early = _stopped_search(tmp_path, monkeypatch, 3, "early")
+    late = _stopped_search(tmp_path, monkeypatch, 5, "late")
+    copy = tmp_path / "copy"
+    halving_carry.snapshot_search(early, METHOD, copy)
+    (late / METHOD / ".halving.json.a1b2c3d4.tmp").write_text("a killed writer's")
+    before = halving_search.read_state(copy, METHOD)
+    rename = Path.rename
+
+    def failing(self: Path, target: Path) -> Path:
+        if self.name.startswith(f".{METHOD}.") and ".old." not in self.name:
+            raise OSError("no room")  # the staged copy cannot take the folder's place
+        return rename(self, target)
+
+    monkeypatch.setattr(Path, "rename", failing)
+    with pytest.raises(OSError, match="no room"):
+        halving_carry.snapshot_search(late, METHOD, copy)
+    monkeypatch.setattr(Path, "rename", rename)
+    assert halving_search.read_state(copy, METHOD) == before
+    assert sorted(p.name for p in copy.iterdir()) == [f".{METHOD}.lock", METHOD]
+    halving_carry.snapshot_search(late, METHOD, copy)
+    assert not [p for p in (copy / METHOD).iterdir() if p.name.startswith(".")]
