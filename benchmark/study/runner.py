@@ -480,6 +480,7 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
     for source in reuse:
         if Path(source).resolve() != out_dir.resolve() and Path(source).exists():
             reused_now += len(adopt_from(spec_path, out_dir, source).adopted)
+    known_seeds = sorted({p.spec.seed for p in planned})  # seeds_per_cell's included
     if methods is not None:
         unknown = sorted(set(methods) - set(spec.methods))
         if unknown:
@@ -504,10 +505,10 @@ def run_study(spec_file: Path | str, out_dir: Path | str, *, executor: str = "lo
                              f"({sorted(spec.tasks)})")
         planned = [p for p in planned if p.spec.task in tasks]
     if seeds is not None:
-        unknown = sorted(set(seeds) - set(spec.seeds))
+        unknown = sorted(set(seeds) - set(known_seeds))
         if unknown:
             raise ValueError(f"--seeds {unknown}: not seeds of study {spec.name!r} "
-                             f"({sorted(spec.seeds)})")
+                             f"({known_seeds})")
         planned = [p for p in planned if p.spec.seed in seeds]
     unfinished = [p for p in planned
                   if read_status(run_directory(out_dir, p))["state"] != "done"]

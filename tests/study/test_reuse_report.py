@@ -59,6 +59,18 @@ def test_the_seeds_filter_runs_only_those_seeds(tmp_path: Path) -> None:
         run_study(spec, tmp_path / "s", workers=1, progress=False, seeds=[7])
 
 
+def test_the_seeds_filter_knows_the_seeds_a_cell_lists(tmp_path: Path) -> None:
+    """A spec whose cells list their own seeds (the power plan's: seeds_per_cell) takes
+    those seeds in --seeds, not only the study-wide list."""
+    path = fake_spec(tmp_path, seeds=(0,))
+    path.write_text(path.read_text() + "seeds_per_cell = {Reach = [3, 4]}\n")
+    report = run_study(path, tmp_path / "s", workers=1, progress=False, seeds=[4])
+    assert report.trained_now == 1 and report.status.counts["pending"] == 1
+    with pytest.raises(ValueError, match=r"--seeds \[0\]: not seeds of study 'fake' "
+                                         r"\(\[3, 4\]\)"):
+        run_study(path, tmp_path / "s", workers=1, progress=False, seeds=[0])
+
+
 def test_study_run_prints_the_counts_last_and_the_way_to_train_instead(
         tmp_path: Path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)  # results/studies/fake is the committed record here
