@@ -79,7 +79,8 @@ class Stub:
     at env step 0 before the first evaluation too; ``nan_at``: the env steps
     whose record has a NaN loss; ``ignore_stop``: train on though the recorder asks to
     stop; ``returns``: what train returns instead of its records; ``on_cycle``: called with
-    the env steps of each cycle before the progress hook hears of them."""
+    the env steps of each cycle before the progress hook hears of them; ``at_start``: called
+    as train begins, before it loads its checkpoint."""
 
     config_type = StubConfig
     uses_demos = False
@@ -94,6 +95,7 @@ class Stub:
         self.exportable = True
         self.checkpoint_first = False
         self.on_cycle: Callable[[int], None] | None = None
+        self.at_start: Callable[[], None] | None = None
 
     def _record(self, env_steps: int, budget: int) -> EvaluationRecord:
         loss = math.nan if env_steps == self.nan_at else 0.5
@@ -117,6 +119,8 @@ class Stub:
                 checkpointer.path, checkpointer.run_id, checkpointer.config_digest,
                 checkpointer.every_s, checkpointer.on_save),
             "threads": torch.get_num_threads()})
+        if self.at_start is not None:
+            self.at_start()
         state = checkpointer.load() if checkpointer is not None else None
         if state is None:
             env_steps, records, due = 0, [], True
@@ -483,7 +487,11 @@ def test_a_resumed_run_records_its_segment_and_says_where_it_resumed(
     _age_checkpoint(directory, 600)
     Bar.events.clear()
     seen: list[int] = []
+    at_start: list[Any] = []
+    stub.at_start = lambda: at_start.append(_read(directory, "run.json")["segments"])
     second = train_run(spec, directory, on_record=lambda r: seen.append(r.env_steps))
+    # Before the method says where it resumed, the new segment starts at the last record.
+    assert at_start == [[_segment(1), _segment(2, 200)]]
     assert seen == [300, 400]
     assert second == RunResult(directory, read_curve(directory), 200, already_done=False)
     assert _steps(second.records) == [(0, 1.0), (100, 1.0), (200, 1.0), (300, 2.0), (400, 2.0)]
