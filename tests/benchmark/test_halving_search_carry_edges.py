@@ -120,3 +120,23 @@ def test_the_price_leaves_out_a_run_that_diverged(tmp_path: Path) -> None:
     halving_search.run_search(protocol, METHOD, tmp_path / "out", tuned_root=None,
                               trainer=trainer, log=lambda line: None, fits=fits)
     assert asked[6] == (200, 1)
+
+
+def test_an_offline_methods_runs_count_though_they_train_no_env_steps() -> None:
+    from benchmark.tune import halving
+
+    protocol = halving.load_halving_protocol("ablations/tuning.toml")
+    assert protocol.methods["bc"].budget_env_steps == 0
+    assert halving_search._to_train(protocol, "bc", 1, Path("/nonexistent"), 10000, 0,
+                                    set()) == (0, 2)
+
+
+def test_the_selection_is_priced_from_its_own_seeds_runs(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The reference's expert run on the selection's seed already checkpointed at 200 (a
+    search stopped there earlier): only its other 200 env steps are priced."""
+    run = tmp_path / "out" / METHOD / "trial-0000" / "expert-seed10001"
+    _write_curve(run, [(0, 0.1), (100, 0.2), (200, 0.3)])
+    (run / "checkpoint.pt").write_bytes(b"not read: the search stops before training it")
+    asked, _ = _stopped(tmp_path, monkeypatch, 11)
+    assert asked[-1] == (200 + 400, 2)
